@@ -1,0 +1,430 @@
+"""Preprocessing of one raw recording into MDSSB features (SPEC section 4, steps 1-5).
+
+Each step is its own function so a researcher can inspect or replace it; `preprocess`
+chains them in the order the study used.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy.signal import butter, savgol_filter, sosfiltfilt
+from scipy.spatial.transform import Rotation, Slerp
+
+__all__ = [
+    "CHANNELS",
+    "DEFAULT_CHANNELS",
+    "Recording",
+    "validate_recording",
+    "to_tooth_frame",
+    "continuous_quaternions",
+    "resample_uniform",
+    "rotation_features",
+    "feature_matrix",
+    "lowpass",
+    "smooth",
+    "preprocess",
+]
+
+#: Every channel `preprocess` can produce: rotation vector, position, force, torque.
+CHANNELS = ("rx", "ry", "rz", "px", "py", "pz", "fx", "fy", "fz", "tx", "ty", "tz")
+#: The study's channels: rotation since the first sample, in the tooth frame's axes.
+DEFAULT_CHANNELS = ("rx", "ry", "rz")
+
+# Below half a unit the "quaternion" is more likely a dropped or garbled reading than a
+# rotation that merely lost precision, so normalising it would invent an orientation.
+_MIN_QUATERNION_NORM = 0.5
+# A 100 Hz rig never leaves half a second between samples on average; a median step
+# that large almost always means the clock was sent in milliseconds.
+_MAX_MEDIAN_STEP_S = 0.5
+
+
+@dataclass(frozen=True)
+class Recording:
+    """A validated recording: float64 arrays, one row per sample.
+
+    ``force`` and ``torque`` are ``None`` when the recording has no wrench.
+    """
+
+    t: np.ndarray
+    position: np.ndarray
+    quaternion: np.ndarray
+    force: np.ndarray | None = None
+    torque: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+
+def _as_rows(name: str, value, width: int, n: int) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: must be numbers, shape ({n}, {width})") from None
+    if arr.ndim != 2 or arr.shape[1] != width:
+        raise ValueError(f"{name}: expected shape ({n}, {width}), got {arr.shape}")
+    if arr.shape[0] != n:
+        raise ValueError(f"{name}: has {arr.shape[0]} rows but t has {n} samples")
+    bad = ~np.isfinite(arr).all(axis=1)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise ValueError(f"{name}: sample {i} is not finite ({arr[i].tolist()})")
+    return arr
+
+
+def validate_recording(t, position, quaternion, force=None, torque=None) -> Recording:
+    """Check a raw recording and return it as float64 arrays.
+
+    Parameters
+    ----------
+    t : array_like, shape (T,)
+        Time in seconds, strictly increasing.
+    position : array_like, shape (T, 3)
+        Forceps position in metres.
+    quaternion : array_like, shape (T, 4)
+        Forceps orientation as ``w, x, y, z``; normalised here.
+    force, torque : array_like, shape (T, 3), optional
+        Wrench on the jaw (N and N m).
+
+    Raises
+    ------
+    ValueError
+        Naming the field and the first offending sample: empty recording, wrong shape
+        or length, non-finite value, time not strictly increasing or apparently in
+        milliseconds, quaternion with a norm below 0.5.
+    """
+    try:
+        t = np.asarray(t, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError("t: must be numbers (seconds)") from None
+    if t.ndim != 1:
+        raise ValueError(f"t: expected a 1-D array of seconds, got shape {t.shape}")
+    n = len(t)
+    if n == 0:
+        raise ValueError("t: the recording has no samples")
+    if not np.isfinite(t).all():
+        raise ValueError(f"t: sample {int(np.argmax(~np.isfinite(t)))} is not finite")
+    steps = np.diff(t)
+    if (steps <= 0).any():
+        i = int(np.argmax(steps <= 0)) + 1
+        raise ValueError(
+            f"t: must be strictly increasing; t[{i}]={t[i]!r} follows t[{i - 1}]={t[i - 1]!r}"
+        )
+    if n > 1 and np.median(steps) > _MAX_MEDIAN_STEP_S:
+        raise ValueError(
+            f"t: median step is {np.median(steps):g} s; t must be in seconds "
+            "(milliseconds?)"
+        )
+    position = _as_rows("position", position, 3, n)
+    quaternion = _as_rows("quaternion", quaternion, 4, n)
+    norms = np.linalg.norm(quaternion, axis=1)
+    if (norms < _MIN_QUATERNION_NORM).any():
+        i = int(np.argmax(norms < _MIN_QUATERNION_NORM))
+        raise ValueError(
+            f"quaternion: sample {i} has norm {norms[i]:.3g}; a rotation needs a unit "
+            "quaternion (w, x, y, z)"
+        )
+    quaternion = quaternion / norms[:, None]
+    force = None if force is None else _as_rows("force", force, 3, n)
+    torque = None if torque is None else _as_rows("torque", torque, 3, n)
+    return Recording(t, position, quaternion, force, torque)
+
+
+def _frame(tooth_frame) -> tuple[np.ndarray, Rotation]:
+    try:
+        origin = np.asarray(tooth_frame["position"], dtype=np.float64)
+        q = np.asarray(tooth_frame["quaternion"], dtype=np.float64)
+    except (KeyError, TypeError, ValueError):
+        raise ValueError(
+            "tooth_frame: expected {'position': [x, y, z], 'quaternion': [w, x, y, z]}"
+        ) from None
+    if origin.shape != (3,) or not np.isfinite(origin).all():
+        raise ValueError("tooth_frame.position: expected 3 finite numbers")
+    if q.shape != (4,) or not np.isfinite(q).all():
+        raise ValueError("tooth_frame.quaternion: expected 4 finite numbers (w, x, y, z)")
+    if np.linalg.norm(q) < _MIN_QUATERNION_NORM:
+        raise ValueError("tooth_frame.quaternion: norm below 0.5, not a rotation")
+    return origin, Rotation.from_quat(q, scalar_first=True)
+
+
+def to_tooth_frame(recording: Recording, tooth_frame) -> Recording:
+    """Express a recording in the tooth's local frame (z along the long axis).
+
+    Parameters
+    ----------
+    recording : Recording
+        Samples in the sensor frame.
+    tooth_frame : mapping
+        The tooth's pose in the sensor frame: ``{"position": [3], "quaternion": [4]}``.
+
+    Returns
+    -------
+    Recording
+        Pose relative to the tooth; force in tooth axes; torque about the tooth's origin
+        in tooth axes (the sensor measures it about its own origin).
+    """
+    origin, frame = _frame(tooth_frame)
+    inverse = frame.inv()
+    local = inverse * Rotation.from_quat(recording.quaternion, scalar_first=True)
+    force = torque = None
+    if recording.force is not None:
+        force = inverse.apply(recording.force)
+    if recording.torque is not None:
+        torque = recording.torque
+        if recording.force is not None:
+            # Moving the reference point from the sensor origin to the tooth origin.
+            torque = torque - np.cross(origin, recording.force)
+        torque = inverse.apply(torque)
+    return replace(
+        recording,
+        position=inverse.apply(recording.position - origin),
+        quaternion=local.as_quat(scalar_first=True),
+        force=force,
+        torque=torque,
+    )
+
+
+def continuous_quaternions(quaternion) -> np.ndarray:
+    """Flip quaternion signs so consecutive samples lie in the same hemisphere.
+
+    ``q`` and ``-q`` are the same rotation; rigs switch between them freely, which
+    would show as jumps in any component-wise processing.
+    """
+    q = np.array(quaternion, dtype=np.float64)
+    if len(q) < 2:
+        return q
+    dots = np.einsum("ij,ij->i", q[1:], q[:-1])
+    signs = np.cumprod(np.where(dots < 0, -1.0, 1.0))
+    q[1:] *= signs[:, None]
+    return q
+
+
+def _grid(t: np.ndarray, fs: float, start: float | None) -> tuple[np.ndarray, int]:
+    origin = t[0] if start is None else start
+    # A tolerance of a millionth of a step keeps samples that sit exactly on the grid
+    # from being lost to floating-point rounding.
+    first = int(np.ceil((t[0] - origin) * fs - 1e-6))
+    last = int(np.floor((t[-1] - origin) * fs + 1e-6))
+    index = np.arange(first, max(last, first - 1) + 1)
+    return origin + index / fs, first
+
+
+def resample_uniform(
+    recording: Recording, fs: float = 100.0, start: float | None = None
+) -> tuple[Recording, int]:
+    """Resample onto a uniform grid: linear for vectors, slerp for orientation.
+
+    Parameters
+    ----------
+    recording : Recording
+        Validated samples (strictly increasing ``t``).
+    fs : float
+        Grid rate in Hz.
+    start : float, optional
+        Time of grid index 0; default the first sample. A live session passes its
+        first sample's time so every chunk lands on the same grid.
+
+    Returns
+    -------
+    Recording
+        The resampled recording.
+    first : int
+        Grid index of its first sample (0 unless ``start`` lies before the recording).
+    """
+    if fs <= 0:
+        raise ValueError(f"fs: must be positive, got {fs!r}")
+    grid, first = _grid(recording.t, fs, start)
+    t = recording.t
+    if len(t) == 1:
+        return replace(recording, t=grid), first
+    # Clipping absorbs the sub-microsecond overshoot the grid tolerance allows.
+    at = np.clip(grid, t[0], t[-1])
+
+    def linear(values):
+        if values is None:
+            return None
+        return np.column_stack([np.interp(at, t, values[:, k]) for k in range(values.shape[1])])
+
+    slerp = Slerp(t, Rotation.from_quat(recording.quaternion, scalar_first=True))
+    quaternion = continuous_quaternions(slerp(at).as_quat(scalar_first=True))
+    return Recording(
+        grid, linear(recording.position), quaternion, linear(recording.force),
+        linear(recording.torque),
+    ), first
+
+
+def rotation_features(quaternion, reference=None) -> np.ndarray:
+    """Rotation since the reference, ``R(t) R(0)^T``, as a rotation vector (rad).
+
+    In tooth-frame quaternions the vector's axes are the tooth's, so a twist about the
+    long axis shows in ``rz``.
+
+    Parameters
+    ----------
+    quaternion : array_like, shape (T, 4)
+        Orientation, ``w, x, y, z``.
+    reference : array_like, shape (4,), optional
+        Orientation at time zero; default the first sample.
+    """
+    q = np.asarray(quaternion, dtype=np.float64)
+    rotations = Rotation.from_quat(q, scalar_first=True)
+    ref = rotations[0] if reference is None else Rotation.from_quat(reference, scalar_first=True)
+    return (rotations * ref.inv()).as_rotvec()
+
+
+def feature_matrix(recording: Recording, channels=DEFAULT_CHANNELS, reference=None) -> np.ndarray:
+    """Stack the selected channels of a (resampled, tooth-frame) recording.
+
+    Raises
+    ------
+    ValueError
+        For an unknown channel, or a force/torque channel when the recording has none.
+    """
+    channels = _check_channels(channels)
+    blocks = {}
+    if any(c[0] == "r" for c in channels):
+        blocks["r"] = rotation_features(recording.quaternion, reference)
+    blocks["p"] = recording.position
+    blocks["f"] = recording.force
+    blocks["t"] = recording.torque
+    columns = []
+    for c in channels:
+        block = blocks[c[0]]
+        if block is None:
+            field = "force" if c[0] == "f" else "torque"
+            raise ValueError(f"channels: {c!r} needs {field} samples, which are missing")
+        columns.append(block[:, "xyz".index(c[1])])
+    return np.column_stack(columns)
+
+
+def _check_channels(channels) -> tuple[str, ...]:
+    if isinstance(channels, str):
+        channels = (channels,)
+    channels = tuple(channels)
+    if not channels:
+        raise ValueError("channels: select at least one channel")
+    unknown = [c for c in channels if c not in CHANNELS]
+    if unknown:
+        raise ValueError(f"channels: unknown {unknown}; choose from {list(CHANNELS)}")
+    if len(set(channels)) != len(channels):
+        raise ValueError(f"channels: {list(channels)} names a channel twice")
+    return channels
+
+
+def lowpass(x, cutoff: float = 1.0, fs: float = 100.0, order: int = 4) -> np.ndarray:
+    """Zero-phase Butterworth low-pass along axis 0 (forward-backward, second-order sections).
+
+    Signals too short for the filter's padding get the longest padding they allow; a
+    single sample is returned unchanged.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    if not 0 < cutoff < fs / 2:
+        raise ValueError(f"cutoff: must lie in (0, {fs / 2:g}) Hz for fs={fs:g}, got {cutoff!r}")
+    if int(order) != order or order < 1:
+        raise ValueError(f"order: must be a positive integer, got {order!r}")
+    if len(x) < 2:
+        return x.copy()
+    sos = butter(int(order), cutoff, fs=fs, output="sos")
+    default_pad = 3 * (2 * len(sos) + 1 - min((sos[:, 2] == 0).sum(), (sos[:, 5] == 0).sum()))
+    return sosfiltfilt(sos, x, axis=0, padlen=min(default_pad, len(x) - 1))
+
+
+def smooth(x, window: int = 31, polyorder: int = 3) -> np.ndarray:
+    """Savitzky-Golay smoothing along axis 0.
+
+    The window shrinks to the signal's length (kept odd) when the signal is shorter;
+    a signal too short for the polynomial is returned unchanged.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    if int(window) != window or window < 1:
+        raise ValueError(f"savgol_window: must be a positive integer, got {window!r}")
+    if int(polyorder) != polyorder or polyorder < 0 or polyorder >= window:
+        raise ValueError(
+            f"savgol_order: must be a non-negative integer below the window ({window}), "
+            f"got {polyorder!r}"
+        )
+    window = min(int(window), len(x) if len(x) % 2 else len(x) - 1)
+    if window <= polyorder:
+        return x.copy()
+    return savgol_filter(x, window, int(polyorder), axis=0, mode="interp")
+
+
+def preprocess(
+    t,
+    position=None,
+    quaternion=None,
+    force=None,
+    torque=None,
+    *,
+    tooth_frame=None,
+    channels=DEFAULT_CHANNELS,
+    fs: float = 100.0,
+    cutoff: float = 1.0,
+    order: int = 4,
+    savgol_window: int = 31,
+    savgol_order: int = 3,
+    start: float | None = None,
+    reference=None,
+) -> np.ndarray:
+    """Turn one raw recording into MDSSB features on a uniform grid.
+
+    Validate, move into the tooth frame, make quaternion signs continuous, resample to
+    ``fs``, compute the selected channels, low-pass (zero-phase Butterworth) and smooth
+    (Savitzky-Golay).
+
+    Parameters
+    ----------
+    t : array_like or object
+        Time in seconds, shape (T,). An object with ``t``, ``position``, ``quaternion``
+        (and optionally ``force``, ``torque``, ``tooth_frame``) attributes or keys, such
+        as a :class:`mdssb.synthetic.Extraction`, may be passed alone instead.
+    position, quaternion, force, torque : array_like
+        See :func:`validate_recording`.
+    tooth_frame : mapping, optional
+        The tooth's pose in the sensor frame; without it the sensor frame is used.
+    channels : sequence of str
+        Channels to return, from :data:`CHANNELS`; default the rotation vector.
+    fs : float
+        Output rate in Hz.
+    cutoff, order : float, int
+        Butterworth low-pass cutoff (Hz) and order.
+    savgol_window, savgol_order : int
+        Savitzky-Golay window (samples) and polynomial order.
+    start, reference : optional
+        Grid origin (s) and time-zero orientation (``w, x, y, z`` in the tooth frame);
+        a live labeller passes its session's so chunks match the whole recording.
+
+    Returns
+    -------
+    ndarray, shape (T', D)
+        One row per grid sample, one column per channel.
+    """
+    if position is None and quaternion is None:
+        t, position, quaternion, force, torque, frame = _unpack(t)
+        tooth_frame = frame if tooth_frame is None else tooth_frame
+    channels = _check_channels(channels)
+    recording = validate_recording(t, position, quaternion, force, torque)
+    if tooth_frame is not None:
+        recording = to_tooth_frame(recording, tooth_frame)
+    recording = replace(recording, quaternion=continuous_quaternions(recording.quaternion))
+    recording, _ = resample_uniform(recording, fs, start)
+    if len(recording) == 0:
+        return np.empty((0, len(channels)))
+    features = feature_matrix(recording, channels, reference)
+    return smooth(lowpass(features, cutoff, fs, order), savgol_window, savgol_order)
+
+
+def _unpack(obj):
+    def get(name):
+        if isinstance(obj, dict):
+            value = obj.get(name)
+            if value is None and isinstance(obj.get("samples"), dict):
+                value = obj["samples"].get(name)
+            return value
+        return getattr(obj, name, None)
+
+    if get("t") is None or get("position") is None or get("quaternion") is None:
+        raise ValueError("preprocess: pass t, position and quaternion, or a recording object")
+    return (get("t"), get("position"), get("quaternion"), get("force"), get("torque"),
+            get("tooth_frame"))

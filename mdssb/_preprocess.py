@@ -7,10 +7,11 @@ chains them in the order the study used.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from functools import lru_cache
 
 import numpy as np
 from scipy.signal import butter, savgol_filter, sosfiltfilt
-from scipy.spatial.transform import Rotation, Slerp
+from scipy.spatial.transform import Rotation
 
 __all__ = [
     "CHANNELS",
@@ -20,6 +21,7 @@ __all__ = [
     "to_tooth_frame",
     "continuous_quaternions",
     "resample_uniform",
+    "slerp",
     "rotation_features",
     "feature_matrix",
     "lowpass",
@@ -38,6 +40,41 @@ _MIN_QUATERNION_NORM = 0.5
 # A 100 Hz rig never leaves half a second between samples on average; a median step
 # that large almost always means the clock was sent in milliseconds.
 _MAX_MEDIAN_STEP_S = 0.5
+
+
+def _rotations(quaternion) -> Rotation:
+    """Rotations of a (T, 4) ``w, x, y, z`` array, held as a (T, 1) stack.
+
+    scipy 1.17 composes and converts an N-D stack several times faster than the same
+    rotations as a flat (T,) stack, and rotation maths dominates preprocessing time.
+    """
+    return Rotation.from_quat(np.asarray(quaternion)[:, None, :], scalar_first=True)
+
+
+def _quaternions(rotations: Rotation) -> np.ndarray:
+    return rotations.as_quat(scalar_first=True)[:, 0]
+
+
+def _one(quaternion) -> Rotation:
+    return Rotation.from_quat(np.asarray(quaternion, dtype=np.float64)[None, None])
+
+
+def slerp(t, quaternion, at) -> np.ndarray:
+    """Spherical linear interpolation of orientations sampled at ``t``, evaluated at ``at``.
+
+    The same construction as ``scipy.spatial.transform.Slerp`` (each interval's relative
+    rotation scaled along its rotation vector), on N-D rotation stacks for speed;
+    ``at`` must lie within ``[t[0], t[-1]]``.
+    """
+    t = np.asarray(t, dtype=np.float64)
+    q = np.asarray(quaternion, dtype=np.float64)
+    if len(t) == 1:
+        return np.repeat(q[:1], len(at), axis=0)
+    rotations = _rotations(q)
+    steps = (rotations[:-1].inv() * rotations[1:]).as_rotvec()
+    i = np.clip(np.searchsorted(t, at, side="right") - 1, 0, len(t) - 2)
+    alpha = (at - t[i]) / (t[i + 1] - t[i])
+    return _quaternions(rotations[i] * Rotation.from_rotvec(steps[i] * alpha[:, None, None]))
 
 
 @dataclass(frozen=True)
@@ -166,7 +203,7 @@ def to_tooth_frame(recording: Recording, tooth_frame) -> Recording:
     """
     origin, frame = _frame(tooth_frame)
     inverse = frame.inv()
-    local = inverse * Rotation.from_quat(recording.quaternion, scalar_first=True)
+    local = _one(inverse.as_quat()) * _rotations(recording.quaternion)
     force = torque = None
     if recording.force is not None:
         force = inverse.apply(recording.force)
@@ -179,7 +216,7 @@ def to_tooth_frame(recording: Recording, tooth_frame) -> Recording:
     return replace(
         recording,
         position=inverse.apply(recording.position - origin),
-        quaternion=local.as_quat(scalar_first=True),
+        quaternion=_quaternions(local),
         force=force,
         torque=torque,
     )
@@ -246,8 +283,7 @@ def resample_uniform(
             return None
         return np.column_stack([np.interp(at, t, values[:, k]) for k in range(values.shape[1])])
 
-    slerp = Slerp(t, Rotation.from_quat(recording.quaternion, scalar_first=True))
-    quaternion = continuous_quaternions(slerp(at).as_quat(scalar_first=True))
+    quaternion = continuous_quaternions(slerp(t, recording.quaternion, at))
     return Recording(
         grid, linear(recording.position), quaternion, linear(recording.force),
         linear(recording.torque),
@@ -268,9 +304,9 @@ def rotation_features(quaternion, reference=None) -> np.ndarray:
         Orientation at time zero; default the first sample.
     """
     q = np.asarray(quaternion, dtype=np.float64)
-    rotations = Rotation.from_quat(q, scalar_first=True)
-    ref = rotations[0] if reference is None else Rotation.from_quat(reference, scalar_first=True)
-    return (rotations * ref.inv()).as_rotvec()
+    ref = q[0] if reference is None else np.asarray(reference, dtype=np.float64)
+    inverse = Rotation.from_quat(ref[None, None], scalar_first=True).inv()
+    return (_rotations(q) * inverse).as_rotvec()[:, 0]
 
 
 def feature_matrix(recording: Recording, channels=DEFAULT_CHANNELS, reference=None) -> np.ndarray:
@@ -325,9 +361,17 @@ def lowpass(x, cutoff: float = 1.0, fs: float = 100.0, order: int = 4) -> np.nda
         raise ValueError(f"order: must be a positive integer, got {order!r}")
     if len(x) < 2:
         return x.copy()
-    sos = butter(int(order), cutoff, fs=fs, output="sos")
+    sos = _butter(int(order), float(cutoff), float(fs)).copy()
     default_pad = 3 * (2 * len(sos) + 1 - min((sos[:, 2] == 0).sum(), (sos[:, 5] == 0).sum()))
-    return sosfiltfilt(sos, x, axis=0, padlen=min(default_pad, len(x) - 1))
+    # Filtering along contiguous rows is several times faster than along axis 0.
+    out = sosfiltfilt(sos, np.ascontiguousarray(x.T), axis=-1,
+                      padlen=min(default_pad, len(x) - 1))
+    return np.ascontiguousarray(out.T)
+
+
+@lru_cache(maxsize=32)
+def _butter(order: int, cutoff: float, fs: float) -> np.ndarray:
+    return butter(order, cutoff, fs=fs, output="sos")
 
 
 def smooth(x, window: int = 31, polyorder: int = 3) -> np.ndarray:
@@ -347,7 +391,8 @@ def smooth(x, window: int = 31, polyorder: int = 3) -> np.ndarray:
     window = min(int(window), len(x) if len(x) % 2 else len(x) - 1)
     if window <= polyorder:
         return x.copy()
-    return savgol_filter(x, window, int(polyorder), axis=0, mode="interp")
+    out = savgol_filter(np.ascontiguousarray(x.T), window, int(polyorder), axis=-1, mode="interp")
+    return np.ascontiguousarray(out.T)
 
 
 def preprocess(

@@ -1,0 +1,33 @@
+"""MDSSB: movement primitives of tooth extraction.
+
+A numpy/scipy implementation of multidimensional self-supervised bootstrapping: cut
+preprocessed recordings into fixed-length segments, cluster them by mean-centred MSE,
+and mine the recurring label sequences as movement primitives.
+
+>>> from mdssb import MDSSB, preprocess, synthetic
+>>> library = synthetic.library(20, seed=1)
+>>> features = [preprocess(e) for e in library]
+>>> model = MDSSB(m_sim="auto").fit(features)
+"""
+
+from . import analysis, mining, synthetic, teeth
+from ._auto import adjusted_rand_index
+from ._model import MDSSB
+from ._preprocess import CHANNELS, DEFAULT_CHANNELS, preprocess
+from ._primitive import Instance, Primitive
+
+__all__ = [
+    "MDSSB",
+    "CHANNELS",
+    "DEFAULT_CHANNELS",
+    "Instance",
+    "Primitive",
+    "adjusted_rand_index",
+    "analysis",
+    "mining",
+    "preprocess",
+    "synthetic",
+    "teeth",
+]
+
+__version__ = "0.1.0"

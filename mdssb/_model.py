@@ -1,0 +1,329 @@
+"""The MDSSB estimator: segment, cluster, consolidate, mine (SPEC section 4)."""
+
+from __future__ import annotations
+
+import json
+import numbers
+
+import numpy as np
+
+from . import mining
+from ._auto import choose_m_sim, cluster_segments, stability
+from ._cluster import assign
+from ._primitive import Instance, Primitive, describe_primitive
+from ._segment import mean_centre, segment
+
+__all__ = ["MDSSB"]
+
+_FORMAT = "mdssb.library.v1"
+
+
+def _check_features(features, n_channels: int | None = None) -> list[np.ndarray]:
+    if isinstance(features, np.ndarray) and features.ndim == 2:
+        features = [features]
+    if isinstance(features, np.ndarray) and features.ndim != 3:
+        raise ValueError(
+            f"features: expected a list of (T, D) arrays, got an array of shape {features.shape}"
+        )
+    try:
+        features = list(features)
+    except TypeError:
+        raise ValueError("features: expected a list of (T, D) arrays") from None
+    if not features:
+        raise ValueError("features: no extractions given")
+    out = []
+    for k, x in enumerate(features):
+        try:
+            x = np.asarray(x, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"features[{k}]: must be a numeric (T, D) array") from None
+        if x.ndim != 2:
+            raise ValueError(f"features[{k}]: expected shape (T, D), got {x.shape}")
+        if not np.isfinite(x).all():
+            row = int(np.argmax(~np.isfinite(x).all(axis=1)))
+            raise ValueError(f"features[{k}]: sample {row} is not finite")
+        width = out[0].shape[1] if out else n_channels
+        if width is not None and x.shape[1] != width:
+            raise ValueError(f"features[{k}]: has {x.shape[1]} channels, expected {width}")
+        out.append(x)
+    return out
+
+
+def _jsonable(params):
+    if params is None:
+        return None
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in params.items()}
+
+
+class MDSSB:
+    """Multidimensional self-supervised bootstrapping of movement primitives.
+
+    Parameters
+    ----------
+    l_seg : int
+        Segment length in samples (100 = 1 s at 100 Hz).
+    m_sim : float or "auto"
+        Similarity threshold on the MSE between mean-centred segments; ``"auto"``
+        chooses it from the data (see :mod:`mdssb._auto`).
+    q : float
+        Mining stops once less than ``q`` of the collapsed labels remain unexplained.
+    min_cluster_size : int
+        Clusters with fewer members become outliers (label -1).
+    n_iter : int
+        Mining passes; later passes merge primitives that always follow each other.
+    fs : float
+        Sample rate of the features (for durations in seconds).
+    n_bootstrap : int
+        Bootstrap resamples for the stability report of ``m_sim="auto"``.
+    random_state : int
+        Seed for the stability bootstrap.
+
+    Attributes
+    ----------
+    m_sim_ : float
+        The threshold used (chosen or given).
+    clusters_ : ndarray, shape (K, l_seg, D)
+        Cluster means after consolidation.
+    cluster_sizes_ : ndarray of int, shape (K,)
+    segment_labels_ : list of ndarray of int
+        One label per segment of each extraction, -1 for outliers.
+    segment_distances_ : list of ndarray
+        MSE of each segment to its nearest cluster mean.
+    sample_labels_ : list of ndarray of int
+        One label per sample: the primitive explaining it, or -1.
+    primitives_ : list of Primitive
+    channels_ : tuple of str
+    n_samples_ : list of int
+        Length of each training extraction.
+    m_sim_search_ : dict or None
+        The candidate table of ``m_sim="auto"``.
+    stability_ : dict or None
+        Label agreement at neighbouring thresholds and over bootstrap resamples
+        (``m_sim="auto"`` only).
+    """
+
+    def __init__(
+        self, l_seg=100, m_sim=0.01, q=0.5, min_cluster_size=3, n_iter=1, fs=100.0,
+        n_bootstrap=10, random_state=0,
+    ):
+        self.l_seg = l_seg
+        self.m_sim = m_sim
+        self.q = q
+        self.min_cluster_size = min_cluster_size
+        self.n_iter = n_iter
+        self.fs = fs
+        self.n_bootstrap = n_bootstrap
+        self.random_state = random_state
+
+    def get_params(self) -> dict:
+        return {k: getattr(self, k) for k in (
+            "l_seg", "m_sim", "q", "min_cluster_size", "n_iter", "fs", "n_bootstrap",
+            "random_state")}
+
+    def __repr__(self) -> str:
+        args = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items())
+        return f"MDSSB({args})"
+
+    # -- validation -------------------------------------------------------------------
+
+    def _check_params(self):
+        def integer(name, value, low):
+            if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < low:
+                raise ValueError(f"{name}: must be an integer >= {low}, got {value!r}")
+
+        integer("l_seg", self.l_seg, 2)
+        integer("min_cluster_size", self.min_cluster_size, 1)
+        integer("n_iter", self.n_iter, 1)
+        integer("n_bootstrap", self.n_bootstrap, 0)
+        if not (isinstance(self.m_sim, str) and self.m_sim == "auto"):
+            if (isinstance(self.m_sim, bool) or not isinstance(self.m_sim, numbers.Real)
+                    or not np.isfinite(self.m_sim) or self.m_sim <= 0):
+                raise ValueError(f"m_sim: must be a positive number or 'auto', got {self.m_sim!r}")
+        if isinstance(self.q, bool) or not isinstance(self.q, numbers.Real) or not 0 <= self.q <= 1:
+            raise ValueError(f"q: must lie in [0, 1], got {self.q!r}")
+        if not isinstance(self.fs, numbers.Real) or not self.fs > 0:
+            raise ValueError(f"fs: must be a positive rate in Hz, got {self.fs!r}")
+
+    def _check_fitted(self):
+        if not hasattr(self, "clusters_"):
+            raise RuntimeError("MDSSB: call fit() (or load a fitted library) first")
+
+    def _segments(self, features):
+        return [mean_centre(segment(x, self.l_seg)) for x in features]
+
+    # -- fitting ----------------------------------------------------------------------
+
+    def fit(self, features, channels=None, preprocessing=None) -> MDSSB:
+        """Learn clusters and primitives from a library of extractions.
+
+        Parameters
+        ----------
+        features : list of ndarray, shape (T_k, D)
+            Preprocessed extractions (see :func:`mdssb.preprocess`), in id order.
+        channels : sequence of str, optional
+            Channel names; default ``rx, ry, rz`` for three channels, else ``c0, c1, ..``.
+        preprocessing : mapping, optional
+            The :func:`mdssb.preprocess` settings that made the features; stored with
+            the library (``preprocessing_``) so a live labeller repeats them.
+
+        Returns
+        -------
+        self
+        """
+        self._check_params()
+        features = _check_features(features)
+        d = features[0].shape[1]
+        if channels is None:
+            channels = ("rx", "ry", "rz") if d == 3 else tuple(f"c{i}" for i in range(d))
+        channels = tuple(str(c) for c in channels)
+        if len(channels) != d:
+            raise ValueError(f"channels: {len(channels)} names for {d} feature columns")
+        per_extraction = self._segments(features)
+        counts = [len(s) for s in per_extraction]
+        if sum(counts) == 0:
+            longest = max(len(x) for x in features)
+            raise ValueError(
+                f"features: no extraction is long enough for one segment "
+                f"(l_seg={self.l_seg} samples; the longest has {longest})"
+            )
+        everything = np.concatenate(per_extraction)
+        self.m_sim_search_ = self.stability_ = None
+        if isinstance(self.m_sim, str):
+            self.m_sim_, self.m_sim_search_ = choose_m_sim(everything, self.min_cluster_size)
+        else:
+            self.m_sim_ = float(self.m_sim)
+        means, sizes, labels, distances = cluster_segments(
+            everything, self.m_sim_, self.min_cluster_size
+        )
+        self.clusters_ = means
+        self.cluster_sizes_ = sizes
+        self.channels_ = channels
+        self.preprocessing_ = dict(preprocessing) if preprocessing else None
+        self.n_features_in_ = d
+        split = np.cumsum(counts)[:-1]
+        self.segment_labels_ = np.split(labels, split)
+        self.segment_distances_ = np.split(distances, split)
+        self.n_samples_ = [len(x) for x in features]
+        fragments = mining.split_sequences(self.segment_labels_)
+        library = mining.mine_passes(fragments, self.q, self.n_iter).primitives
+        spans = self._spans(self.segment_labels_, library)
+        self.primitives_ = [
+            describe_primitive(p, labels, [Instance(*s) for s in spans[p]], features,
+                               channels, self.fs)
+            for p, labels in enumerate(library)
+        ]
+        self.sample_labels_ = self.sample_labels(self.segment_labels_, self.n_samples_)
+        if self.m_sim_search_ is not None:
+            self.stability_ = stability(
+                per_extraction, self.m_sim_, self.min_cluster_size, labels,
+                self.n_bootstrap, self.random_state,
+            )
+        return self
+
+    # -- labelling --------------------------------------------------------------------
+
+    def _spans(self, segment_labels, library) -> list[list[tuple[int, int, int]]]:
+        # Training instances come from the same cutting rule as new data, so relabelling
+        # a training extraction gives back exactly its instances.
+        fragments = mining.split_sequences(segment_labels)
+        instances = mining.encode(fragments, library)
+        out: list[list[tuple[int, int, int]]] = [[] for _ in library]
+        for p, extraction, start, end in mining.instance_spans(fragments, instances, self.l_seg):
+            out[p].append((extraction, start, end))
+        return out
+
+    def predict(self, features) -> list[np.ndarray]:
+        """Segment labels of new extractions with the learned clusters (-1: none close enough).
+
+        Extractions shorter than ``l_seg`` get an empty label array.
+        """
+        self._check_fitted()
+        features = _check_features(features, self.n_features_in_)
+        return [assign(s, self.clusters_, self.m_sim_)[0] for s in self._segments(features)]
+
+    def primitive_spans(self, segment_labels) -> list[list[dict]]:
+        """Primitive instances in labelled extractions, the way mining cut them.
+
+        Parameters
+        ----------
+        segment_labels : list of ndarray of int
+            As returned by :meth:`predict` (or ``segment_labels_``).
+
+        Returns
+        -------
+        list (one per extraction) of ``{"primitive", "start", "end"}`` dicts in sample
+        indices (end exclusive), in time order.
+        """
+        self._check_fitted()
+        library = [p.labels for p in self.primitives_]
+        per_extraction: list[list[dict]] = [[] for _ in segment_labels]
+        for p, spans in enumerate(self._spans(segment_labels, library)):
+            for extraction, start, end in spans:
+                per_extraction[extraction].append({"primitive": p, "start": start, "end": end})
+        for spans in per_extraction:
+            spans.sort(key=lambda s: s["start"])
+        return per_extraction
+
+    def sample_labels(self, segment_labels, n_samples) -> list[np.ndarray]:
+        """Per-sample primitive ids (-1 unexplained) from segment labels."""
+        self._check_fitted()
+        out = [np.full(int(n), -1, dtype=np.int64) for n in n_samples]
+        for k, spans in enumerate(self.primitive_spans(segment_labels)):
+            for s in spans:
+                out[k][s["start"] : s["end"]] = s["primitive"]
+        return out
+
+    # -- serialisation ----------------------------------------------------------------
+
+    def to_dict(self, include_training: bool = True) -> dict:
+        """A JSON-ready description of the fitted library (lossless for float64)."""
+        self._check_fitted()
+        out = {
+            "format": _FORMAT,
+            "params": self.get_params(),
+            "m_sim_": self.m_sim_,
+            "channels": list(self.channels_),
+            "preprocessing": _jsonable(self.preprocessing_),
+            "clusters": self.clusters_.tolist(),
+            "cluster_sizes": self.cluster_sizes_.tolist(),
+            "primitives": [p.to_dict() for p in self.primitives_],
+            "m_sim_search": self.m_sim_search_,
+            "stability": self.stability_,
+        }
+        if include_training:
+            out["segment_labels"] = [s.tolist() for s in self.segment_labels_]
+            out["segment_distances"] = [s.tolist() for s in self.segment_distances_]
+            out["n_samples"] = list(self.n_samples_)
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict) -> MDSSB:
+        """Rebuild a fitted model from :meth:`to_dict` output."""
+        if data.get("format") != _FORMAT:
+            raise ValueError(f"library: format {data.get('format')!r} is not {_FORMAT!r}")
+        model = cls(**data["params"])
+        model.m_sim_ = float(data["m_sim_"])
+        model.channels_ = tuple(data["channels"])
+        model.n_features_in_ = len(model.channels_)
+        model.preprocessing_ = data.get("preprocessing")
+        clusters = np.asarray(data["clusters"], dtype=np.float64)
+        model.clusters_ = clusters.reshape(-1, model.l_seg, model.n_features_in_)
+        model.cluster_sizes_ = np.asarray(data["cluster_sizes"], dtype=np.int64)
+        model.primitives_ = [Primitive.from_dict(p) for p in data["primitives"]]
+        model.m_sim_search_ = data.get("m_sim_search")
+        model.stability_ = data.get("stability")
+        if "segment_labels" in data:
+            model.segment_labels_ = [np.asarray(s, dtype=np.int64) for s in data["segment_labels"]]
+            model.segment_distances_ = [
+                np.asarray(s, dtype=np.float64) for s in data["segment_distances"]
+            ]
+            model.n_samples_ = [int(n) for n in data["n_samples"]]
+            model.sample_labels_ = model.sample_labels(model.segment_labels_, model.n_samples_)
+        return model
+
+    def to_json(self, include_training: bool = True) -> str:
+        return json.dumps(self.to_dict(include_training))
+
+    @classmethod
+    def from_json(cls, text: str) -> MDSSB:
+        return cls.from_dict(json.loads(text))

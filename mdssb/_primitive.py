@@ -1,0 +1,177 @@
+"""Movement primitives as objects: instances, mean curve, durations, kind (SPEC 4 step 8)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["Instance", "Primitive", "describe_primitive", "motion_kind"]
+
+# A primitive is called a twist (or a rock) when at least this share of its rotation
+# energy lies about the long axis (or about the two axes across it); anything more
+# even is a compound movement. Two thirds is a clear majority that still tolerates
+# the off-axis wobble every hand adds.
+_DOMINANT_SHARE = 2 / 3
+
+
+@dataclass(frozen=True)
+class Instance:
+    """One occurrence of a primitive: samples ``[start, end)`` of one extraction."""
+
+    extraction: int
+    start: int
+    end: int
+
+    def to_dict(self) -> dict:
+        return {"extraction": self.extraction, "start": self.start, "end": self.end}
+
+
+@dataclass
+class Primitive:
+    """A recurring sequence of segment clusters and what it looks like.
+
+    Attributes
+    ----------
+    id : int
+        Index in the library (mining order: the first explains the most data).
+    labels : tuple of int
+        The cluster sequence.
+    instances : list of Instance
+    channels : tuple of str
+    mean_curve, spread : ndarray, shape (L, D)
+        Instances mean-centred, resampled to their median length ``L`` and averaged;
+        ``spread`` is the standard deviation across instances.
+    duration_s : dict
+        ``mean``, ``std``, ``min``, ``median``, ``max`` of the instance durations.
+    energy_share : dict
+        Each channel's share of the motion energy (sum of squares of the mean-centred
+        instances).
+    kind : str
+        Plain words: ``"twist"``, ``"rock"``, ``"compound"`` (or the dominant channel
+        family when rotation channels are not among the features).
+    """
+
+    id: int
+    labels: tuple[int, ...]
+    instances: list[Instance] = field(default_factory=list)
+    channels: tuple[str, ...] = ()
+    mean_curve: np.ndarray = field(default_factory=lambda: np.empty((0, 0)))
+    spread: np.ndarray = field(default_factory=lambda: np.empty((0, 0)))
+    duration_s: dict = field(default_factory=dict)
+    energy_share: dict = field(default_factory=dict)
+    kind: str = "compound"
+
+    @property
+    def length(self) -> int:
+        """Number of cluster labels in the sequence."""
+        return len(self.labels)
+
+    def to_dict(self) -> dict:
+        return {
+            "id": self.id,
+            "labels": list(self.labels),
+            "kind": self.kind,
+            "length": self.length,
+            "n_instances": len(self.instances),
+            "instances": [i.to_dict() for i in self.instances],
+            "channels": list(self.channels),
+            "mean_curve": self.mean_curve.tolist(),
+            "spread": self.spread.tolist(),
+            "duration_s": dict(self.duration_s),
+            "energy_share": dict(self.energy_share),
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict) -> Primitive:
+        width = len(data.get("channels", ()))
+        return cls(
+            id=int(data["id"]),
+            labels=tuple(int(x) for x in data["labels"]),
+            instances=[Instance(int(i["extraction"]), int(i["start"]), int(i["end"]))
+                       for i in data.get("instances", [])],
+            channels=tuple(data.get("channels", ())),
+            mean_curve=np.asarray(data.get("mean_curve", []), dtype=np.float64).reshape(-1, width),
+            spread=np.asarray(data.get("spread", []), dtype=np.float64).reshape(-1, width),
+            duration_s={k: float(v) for k, v in data.get("duration_s", {}).items()},
+            energy_share={k: float(v) for k, v in data.get("energy_share", {}).items()},
+            kind=str(data.get("kind", "compound")),
+        )
+
+
+def motion_kind(energy_share: dict) -> str:
+    """Name the movement from each channel's energy share.
+
+    With rotation channels: ``twist`` when rotation about the long axis (``rz``)
+    dominates, ``rock`` when rotation across it (``rx``, ``ry``) dominates, else
+    ``compound``. Without them, the dominant channel family (``translation``,
+    ``force``, ``torque``) or ``compound``.
+    """
+    rotation = {c: e for c, e in energy_share.items() if c in ("rx", "ry", "rz")}
+    total = sum(rotation.values())
+    if total > 0:
+        about_z = rotation.get("rz", 0.0) / total
+        if about_z >= _DOMINANT_SHARE:
+            return "twist"
+        if 1 - about_z >= _DOMINANT_SHARE:
+            return "rock"
+        return "compound"
+    families = {"p": "translation", "f": "force", "t": "torque"}
+    shares: dict[str, float] = {}
+    for c, e in energy_share.items():
+        shares[families.get(c[0], c)] = shares.get(families.get(c[0], c), 0.0) + e
+    total = sum(shares.values())
+    if total > 0:
+        name, share = max(shares.items(), key=lambda kv: kv[1])
+        if share / total >= _DOMINANT_SHARE:
+            return name
+    return "compound"
+
+
+def _resample(curve: np.ndarray, length: int) -> np.ndarray:
+    if len(curve) == length:
+        return curve
+    old = np.linspace(0.0, 1.0, len(curve))
+    new = np.linspace(0.0, 1.0, length)
+    return np.column_stack([np.interp(new, old, curve[:, k]) for k in range(curve.shape[1])])
+
+
+def describe_primitive(
+    pid: int, labels, instances, features, channels, fs: float = 100.0
+) -> Primitive:
+    """Build a :class:`Primitive` from its instances in the training features.
+
+    Parameters
+    ----------
+    pid : int
+    labels : sequence of int
+    instances : sequence of Instance
+    features : list of ndarray, shape (T_k, D)
+        The features the instances index into.
+    channels : sequence of str
+    fs : float
+        Sample rate of the features, for durations in seconds.
+    """
+    channels = tuple(channels)
+    d = len(channels)
+    curves = [features[i.extraction][i.start : i.end] for i in instances]
+    curves = [c - c.mean(axis=0) for c in curves if len(c)]
+    if not curves:
+        empty = np.empty((0, d))
+        return Primitive(pid, tuple(labels), list(instances), channels, empty, empty.copy(),
+                         {}, {c: 0.0 for c in channels}, "compound")
+    lengths = np.array([len(c) for c in curves])
+    median = int(np.median(lengths))
+    stack = np.stack([_resample(c, median) for c in curves])
+    energy = np.array([sum(float(np.sum(c[:, k] ** 2)) for c in curves) for k in range(d)])
+    share = energy / energy.sum() if energy.sum() > 0 else np.zeros(d)
+    energy_share = {c: float(s) for c, s in zip(channels, share, strict=True)}
+    seconds = lengths / fs
+    duration = {
+        "mean": float(seconds.mean()), "std": float(seconds.std()), "min": float(seconds.min()),
+        "median": float(np.median(seconds)), "max": float(seconds.max()),
+    }
+    return Primitive(
+        pid, tuple(int(x) for x in labels), list(instances), channels, stack.mean(axis=0),
+        stack.std(axis=0), duration, energy_share, motion_kind(energy_share),
+    )

@@ -1,0 +1,249 @@
+"""What the primitives mean per tooth group: occurrence, prevalence, Fourier baseline.
+
+All tables are plain dicts of lists so they serialise to JSON as they are; per-group
+tables list the groups present in the data, in the order of :data:`mdssb.teeth.GROUPS`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.stats import gaussian_kde
+
+from .teeth import GROUPS
+
+__all__ = ["explained_samples", "occurrence", "prevalence", "fourier_baseline"]
+
+
+def _groups_present(groups) -> list[str]:
+    known = [g for g in GROUPS if g in set(groups)]
+    extra = sorted(set(groups) - set(GROUPS))
+    return known + extra
+
+
+def _check_groups(groups, n: int) -> list[str]:
+    groups = [str(g) for g in groups]
+    if len(groups) != n:
+        raise ValueError(f"groups: {len(groups)} given for {n} extractions")
+    return groups
+
+
+def explained_samples(sample_labels, n_primitives: int) -> np.ndarray:
+    """Samples each primitive explains in each extraction.
+
+    Parameters
+    ----------
+    sample_labels : list of ndarray of int
+        One label per sample: primitive id or -1 (as ``MDSSB.sample_labels_``).
+    n_primitives : int
+
+    Returns
+    -------
+    ndarray of int, shape (n_extractions, n_primitives)
+    """
+    out = np.zeros((len(sample_labels), n_primitives), dtype=np.int64)
+    for k, labels in enumerate(sample_labels):
+        labels = np.asarray(labels)
+        labels = labels[labels >= 0]
+        out[k] = np.bincount(labels, minlength=n_primitives)[:n_primitives]
+    return out
+
+
+def occurrence(primitives, groups) -> dict:
+    """For each primitive, the share of its instances found in each tooth group.
+
+    Parameters
+    ----------
+    primitives : list of Primitive
+    groups : sequence of str
+        Tooth group of each extraction (indexed by ``Instance.extraction``).
+
+    Returns
+    -------
+    dict
+        ``groups``, ``primitives`` (ids), ``counts[p][g]`` and ``values[p][g]``
+        (shares; a row sums to 1 unless the primitive has no instances).
+    """
+    groups = [str(g) for g in groups]
+    names = _groups_present(groups)
+    counts = np.zeros((len(primitives), len(names)), dtype=np.int64)
+    for p, primitive in enumerate(primitives):
+        for inst in primitive.instances:
+            counts[p, names.index(groups[inst.extraction])] += 1
+    totals = counts.sum(axis=1, keepdims=True)
+    values = np.divide(counts, totals, out=np.zeros(counts.shape), where=totals > 0)
+    return {
+        "groups": names,
+        "primitives": [p.id for p in primitives],
+        "counts": counts.tolist(),
+        "values": values.tolist(),
+    }
+
+
+def prevalence(
+    sample_labels, groups, n_primitives: int, *, n_bootstrap: int = 1000,
+    confidence: float = 0.95, random_state=0,
+) -> dict:
+    """For each tooth group, the share of its samples each primitive explains.
+
+    Rows need not sum to 1: the rest is unlabelled. Confidence intervals come from a
+    percentile bootstrap over the group's extractions (resampled with replacement),
+    because the recordings, not the samples, are the independent units.
+
+    Parameters
+    ----------
+    sample_labels : list of ndarray of int
+        Per-sample primitive ids (-1 unlabelled), one array per extraction.
+    groups : sequence of str
+        Tooth group of each extraction.
+    n_primitives : int
+    n_bootstrap : int
+        Bootstrap resamples; 0 gives intervals equal to the estimate.
+    confidence : float
+        Interval coverage, e.g. 0.95.
+    random_state : int or numpy Generator
+
+    Returns
+    -------
+    dict
+        ``groups``, ``primitives``, ``values[g][p]``, ``ci_low[g][p]``, ``ci_high[g][p]``,
+        ``n_extractions[g]``, ``n_samples[g]``, ``confidence``, ``n_bootstrap``.
+    """
+    if not 0 < confidence < 1:
+        raise ValueError(f"confidence: must lie in (0, 1), got {confidence!r}")
+    if n_bootstrap < 0:
+        raise ValueError(f"n_bootstrap: must be >= 0, got {n_bootstrap!r}")
+    groups = _check_groups(groups, len(sample_labels))
+    names = _groups_present(groups)
+    explained = explained_samples(sample_labels, n_primitives).astype(np.float64)
+    totals = np.array([len(s) for s in sample_labels], dtype=np.float64)
+    rng = np.random.default_rng(random_state)
+    alpha = (1 - confidence) / 2
+    values, low, high, n_ext, n_samp = [], [], [], [], []
+    for name in names:
+        idx = np.array([k for k, g in enumerate(groups) if g == name])
+        num, den = explained[idx], totals[idx]
+        estimate = num.sum(axis=0) / max(den.sum(), 1.0)
+        if n_bootstrap:
+            pick = rng.integers(0, len(idx), (n_bootstrap, len(idx)))
+            ratio = num[pick].sum(axis=1) / np.maximum(den[pick].sum(axis=1), 1.0)[:, None]
+            lo, hi = np.quantile(ratio, [alpha, 1 - alpha], axis=0)
+        else:
+            lo = hi = estimate
+        values.append(estimate.tolist())
+        low.append(np.asarray(lo).tolist())
+        high.append(np.asarray(hi).tolist())
+        n_ext.append(len(idx))
+        n_samp.append(int(den.sum()))
+    return {
+        "groups": names,
+        "primitives": list(range(n_primitives)),
+        "values": values,
+        "ci_low": low,
+        "ci_high": high,
+        "n_extractions": n_ext,
+        "n_samples": n_samp,
+        "confidence": confidence,
+        "n_bootstrap": n_bootstrap,
+    }
+
+
+def _spectrum(x: np.ndarray, fs: float, threshold: float):
+    x = x - x.mean()
+    amplitude = np.abs(np.fft.rfft(x)) * 2.0 / max(len(x), 1)
+    freq = np.fft.rfftfreq(len(x), 1.0 / fs)
+    # Drop the zero bin: after removing the mean it only holds round-off, and a
+    # "frequency" of a constant is not a movement.
+    amplitude, freq = amplitude[1:], freq[1:]
+    if amplitude.size == 0 or amplitude.max() <= 0:
+        return freq[:0], amplitude[:0]
+    keep = amplitude >= threshold * amplitude.max()
+    return freq[keep], amplitude[keep]
+
+
+def _weighted_density(freq, weight, grid):
+    if len(np.unique(freq)) < 2:
+        # One frequency: a KDE has no spread to estimate; a narrow bump stands in.
+        width = (grid[-1] - grid[0]) / 100 or 1.0
+        centre = freq[0] if len(freq) else grid[0]
+        bump = np.exp(-0.5 * ((grid - centre) / width) ** 2)
+        return bump / (bump.sum() * (grid[1] - grid[0]) if len(grid) > 1 else 1.0)
+    return gaussian_kde(freq, weights=weight)(grid)
+
+
+def fourier_baseline(
+    features, groups, channels, *, fs: float = 100.0, threshold: float = 0.05,
+    n_grid: int = 200, max_hz: float | None = None,
+) -> dict:
+    """The study's Fourier + KDE baseline.
+
+    Per extraction and channel, the amplitude spectrum of the mean-removed signal;
+    components below ``threshold`` of that spectrum's maximum are dropped; per tooth
+    group and channel, an amplitude-weighted Gaussian kernel density over frequency.
+
+    Parameters
+    ----------
+    features : list of ndarray, shape (T_k, D)
+    groups : sequence of str
+    channels : sequence of str
+    fs : float
+    threshold : float
+        Relative amplitude below which components are dropped (0.05 in the study).
+    n_grid : int
+        Points of the frequency grid.
+    max_hz : float, optional
+        Top of the grid; default 1.5 x the 99th percentile of the kept frequencies.
+
+    Returns
+    -------
+    dict
+        ``groups``, ``channels``, ``frequency_hz``, ``frequency_rad_s`` (the grid),
+        ``density[g][c]`` (integrates to 1 over Hz), ``magnitude[g][c]`` (density scaled
+        by the mean kept amplitude per extraction), ``peak_hz[g][c]``, ``peak_rad_s[g][c]``
+        and ``n_components[g][c]``.
+    """
+    groups = _check_groups(groups, len(features))
+    channels = [str(c) for c in channels]
+    names = _groups_present(groups)
+    kept: dict[tuple[str, int], list[tuple[np.ndarray, np.ndarray]]] = {}
+    for x, g in zip(features, groups, strict=True):
+        x = np.asarray(x, dtype=np.float64)
+        if x.ndim != 2 or x.shape[1] != len(channels):
+            raise ValueError(f"features: expected (T, {len(channels)}) arrays, got {x.shape}")
+        for c in range(len(channels)):
+            kept.setdefault((g, c), []).append(_spectrum(x[:, c], fs, threshold))
+    all_freq = np.concatenate([f for parts in kept.values() for f, _ in parts] or [np.zeros(0)])
+    if max_hz is None:
+        max_hz = 1.5 * float(np.percentile(all_freq, 99)) if all_freq.size else fs / 2
+    max_hz = min(max(max_hz, 1e-3), fs / 2)
+    grid = np.linspace(0.0, max_hz, n_grid)
+    density, magnitude, peak, count = [], [], [], []
+    for g in names:
+        rows = [[], [], [], []]
+        for c in range(len(channels)):
+            parts = kept.get((g, c), [])
+            freq = np.concatenate([f for f, _ in parts]) if parts else np.zeros(0)
+            amp = np.concatenate([a for _, a in parts]) if parts else np.zeros(0)
+            if freq.size == 0:
+                dens = np.zeros_like(grid)
+            else:
+                dens = _weighted_density(freq, amp, grid)
+            scale = amp.sum() / max(len(parts), 1)
+            rows[0].append(dens.tolist())
+            rows[1].append((dens * scale).tolist())
+            rows[2].append(float(grid[int(np.argmax(dens))]) if freq.size else None)
+            rows[3].append(int(freq.size))
+        density.append(rows[0])
+        magnitude.append(rows[1])
+        peak.append(rows[2])
+        count.append(rows[3])
+    return {
+        "groups": names,
+        "channels": channels,
+        "frequency_hz": grid.tolist(),
+        "frequency_rad_s": (2 * np.pi * grid).tolist(),
+        "density": density,
+        "magnitude": magnitude,
+        "peak_hz": peak,
+        "peak_rad_s": [[None if p is None else 2 * np.pi * p for p in row] for row in peak],
+        "n_components": count,
+    }

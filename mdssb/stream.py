@@ -1,0 +1,252 @@
+"""Labelling a recording while it is made (SPEC section 5).
+
+`StreamingLabeller` takes raw samples in any batch size and at irregular times, and
+emits an event for every completed window and every primitive instance. It runs the
+batch preprocessing on a sliding chunk: the zero-phase filter needs samples after a
+window, so a window is labelled once ``lookahead_s`` of signal past its end has
+arrived, and ``context_s`` of signal before it is included so the filter has settled
+by the window's first sample. Each window then gets the label `MDSSB.predict` gives
+it, to within the filter's edge effects.
+
+Primitive events come from the same cutting rule mining used, applied to the
+session's labels so far; an instance is reported once the run of its last cluster
+has closed (the next window has another label) or the session ends.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from ._cluster import assign
+from ._model import MDSSB
+from ._preprocess import _grid, preprocess, to_tooth_frame, validate_recording
+from ._segment import mean_centre
+
+__all__ = ["StreamingLabeller"]
+
+_PREPROCESS_KEYS = ("channels", "fs", "cutoff", "order", "savgol_window", "savgol_order")
+
+
+def _load(model_or_library) -> MDSSB:
+    if isinstance(model_or_library, MDSSB):
+        model = model_or_library
+    elif isinstance(model_or_library, dict):
+        model = MDSSB.from_dict(model_or_library)
+    elif isinstance(model_or_library, str | bytes):
+        model = MDSSB.from_dict(json.loads(model_or_library))
+    else:
+        raise ValueError("model_or_library: expected a fitted MDSSB, its to_dict() or JSON")
+    model._check_fitted()
+    return model
+
+
+class StreamingLabeller:
+    """Label a live recording with a fitted primitive library.
+
+    Parameters
+    ----------
+    model_or_library : MDSSB or dict or str
+        A fitted model, or its ``to_dict()`` / ``to_json()`` form.
+    lookahead_s : float
+        Signal needed past a window's end before it is labelled (default 1 s).
+    tooth_frame : mapping, optional
+        The tooth's pose in the sensor frame, as for :func:`mdssb.preprocess`.
+    preprocessing : mapping, optional
+        Keyword arguments of :func:`mdssb.preprocess`; default what the library was
+        fitted with (``model.preprocessing_``), else the defaults with its channels.
+    context_s : float
+        Signal kept before a window for the filter to settle.
+
+    Attributes
+    ----------
+    n_samples : int
+        Raw samples received.
+    n_segments : int
+        Windows labelled.
+    segment_labels : list of int
+        Cluster of each labelled window (-1: none close enough).
+    primitives : list of dict
+        Primitive instances reported so far.
+    """
+
+    def __init__(self, model_or_library, lookahead_s: float = 1.0, *, tooth_frame=None,
+                 preprocessing=None, context_s: float = 3.0):
+        self.model = _load(model_or_library)
+        if not lookahead_s >= 0:
+            raise ValueError(f"lookahead_s: must be >= 0, got {lookahead_s!r}")
+        if not context_s >= 0:
+            raise ValueError(f"context_s: must be >= 0, got {context_s!r}")
+        self.lookahead_s = float(lookahead_s)
+        self.context_s = float(context_s)
+        self.tooth_frame = tooth_frame
+        params = dict(getattr(self.model, "preprocessing_", None) or {})
+        params.setdefault("channels", tuple(self.model.channels_))
+        params.update(preprocessing or {})
+        unknown = set(params) - set(_PREPROCESS_KEYS)
+        if unknown:
+            raise ValueError(f"preprocessing: unknown settings {sorted(unknown)}")
+        if tuple(params["channels"]) != tuple(self.model.channels_):
+            raise ValueError(
+                f"preprocessing.channels: {list(params['channels'])} differ from the "
+                f"library's {list(self.model.channels_)}"
+            )
+        self.preprocessing = params
+        self.fs = float(params.get("fs", self.model.fs))
+        self.l_seg = self.model.l_seg
+        self._library = [p.labels for p in self.model.primitives_]
+        self._longest = max((len(p) for p in self._library), default=1)
+        self.n_samples = 0
+        self.n_segments = 0
+        self.segment_labels: list[int] = []
+        self.primitives: list[dict] = []
+        self._ended = False
+        self._t0 = None
+        self._reference = None
+        self._parts: list[tuple[np.ndarray, ...]] = []
+        self._settled = 0  # first window that may still start an unreported instance
+
+    # -- input ------------------------------------------------------------------------
+
+    def push(self, t, position, quaternion, force=None, torque=None) -> list[dict]:
+        """Add samples (one or many rows) and return the events they complete.
+
+        Raises
+        ------
+        ValueError
+            For invalid samples (as :func:`mdssb._preprocess.validate_recording`), a
+            time not after the last sample's, or a push after :meth:`end`.
+        """
+        if self._ended:
+            raise ValueError("push: the session has ended")
+        t = np.atleast_1d(np.asarray(t, dtype=np.float64))
+        rows = [None if a is None else np.atleast_2d(np.asarray(a, dtype=np.float64))
+                for a in (position, quaternion, force, torque)]
+        if len(t) == 0:
+            return []
+        recording = validate_recording(t, *rows)
+        if self._parts and t[0] <= self._parts[-1][0][-1]:
+            raise ValueError(
+                f"t: {t[0]!r} does not follow the last sample ({self._parts[-1][0][-1]!r})"
+            )
+        if self.tooth_frame is not None:
+            recording = to_tooth_frame(recording, self.tooth_frame)
+        if self._t0 is None:
+            self._t0 = float(recording.t[0])
+            self._reference = recording.quaternion[0].copy()
+        self._parts.append((recording.t, recording.position, recording.quaternion,
+                            recording.force, recording.torque))
+        self.n_samples += len(t)
+        return self._label(final=False)
+
+    def end(self) -> list[dict]:
+        """Label what is left (no lookahead needed: nothing more will come)."""
+        if self._ended:
+            return []
+        events = self._label(final=True) if self._parts else []
+        self._ended = True
+        return events
+
+    # -- work -------------------------------------------------------------------------
+
+    def _window_end_time(self, k: int) -> float:
+        return self._t0 + ((k + 1) * self.l_seg - 1) / self.fs
+
+    def _buffer(self):
+        if len(self._parts) > 1:
+            columns = []
+            for i in range(5):
+                pieces = [p[i] for p in self._parts]
+                columns.append(None if pieces[0] is None else np.concatenate(pieces))
+            self._parts = [tuple(columns)]
+        return self._parts[0]
+
+    def _label(self, final: bool) -> list[dict]:
+        last_t = self._parts[-1][0][-1]
+        ready = self.n_segments
+        while last_t >= self._window_end_time(ready) + (0.0 if final else self.lookahead_s):
+            ready += 1
+        if ready == self.n_segments:
+            return self._primitive_events(final) if final else []
+        t, position, quaternion, force, torque = self._buffer()
+        first_window_t = self._t0 + self.n_segments * self.l_seg / self.fs
+        lo = int(np.searchsorted(t, first_window_t - self.context_s, side="left"))
+        lo = max(lo - 1, 0)  # one sample before, so the grid point is interpolated
+        chunk_t = t[lo:]
+        features = preprocess(
+            chunk_t, position[lo:], quaternion[lo:],
+            None if force is None else force[lo:], None if torque is None else torque[lo:],
+            start=self._t0, reference=self._reference, **self.preprocessing,
+        )
+        _, offset = _grid(chunk_t, self.fs, self._t0)
+        events = []
+        starts = np.arange(self.n_segments, ready) * self.l_seg - offset
+        windows = np.stack([features[s : s + self.l_seg] for s in starts])
+        labels, distances = self._assign(windows)
+        for k, label, distance in zip(range(self.n_segments, ready), labels, distances,
+                                      strict=True):
+            start = k * self.l_seg
+            events.append({
+                "type": "segment", "segment": k, "start": start, "end": start + self.l_seg,
+                "t_start": self._t0 + start / self.fs,
+                "t_end": self._t0 + (start + self.l_seg) / self.fs,
+                "cluster": int(label), "distance": float(distance),
+            })
+            self.segment_labels.append(int(label))
+        self.n_segments = ready
+        events.extend(self._primitive_events(final))
+        self._trim(t)
+        return events
+
+    def _assign(self, windows):
+        labels, distances = assign(mean_centre(windows), self.model.clusters_, self.model.m_sim_)
+        return labels, np.where(np.isfinite(distances), distances, -1.0)
+
+    def _trim(self, t):
+        # Keep the context the next window needs, and nothing older.
+        keep_from = self._t0 + self.n_segments * self.l_seg / self.fs - self.context_s
+        lo = max(int(np.searchsorted(t, keep_from, side="left")) - 1, 0)
+        if lo:
+            self._parts = [tuple(None if c is None else c[lo:] for c in self._parts[0])]
+
+    def _primitive_events(self, final: bool) -> list[dict]:
+        if not self._library:
+            return []
+        labels = np.asarray(self.segment_labels[self._settled :], dtype=np.int64)
+        if final:
+            closed = len(labels)
+        else:
+            # The last run may still grow, so an instance ending in it is not final yet.
+            closed = len(labels)
+            while closed > 0 and labels[closed - 1] == labels[-1]:
+                closed -= 1
+        events = []
+        newest_end = 0
+        for span in self.model.primitive_spans([labels])[0]:
+            first, last = span["start"] // self.l_seg, span["end"] // self.l_seg
+            if last > closed:
+                break
+            start = (self._settled + first) * self.l_seg
+            end = (self._settled + last) * self.l_seg
+            primitive = self.model.primitives_[span["primitive"]]
+            event = {
+                "type": "primitive", "primitive": span["primitive"], "kind": primitive.kind,
+                "labels": list(primitive.labels), "start": start, "end": end,
+                "t_start": self._t0 + start / self.fs, "t_end": self._t0 + end / self.fs,
+            }
+            events.append(event)
+            self.primitives.append(event)
+            newest_end = last
+        # Windows before the newest reported instance, or too far back to begin an
+        # instance that is still open, can never start one again.
+        runs_start = self._run_starts(labels[:closed])
+        stale = runs_start[-self._longest] if len(runs_start) >= self._longest else 0
+        self._settled += max(newest_end, stale if not final else len(labels))
+        return events
+
+    @staticmethod
+    def _run_starts(labels: np.ndarray) -> np.ndarray:
+        if len(labels) == 0:
+            return np.zeros(0, dtype=np.int64)
+        return np.flatnonzero(np.r_[True, labels[1:] != labels[:-1]])

@@ -1,0 +1,23 @@
+import pytest
+
+from mdssb import MDSSB, preprocess, synthetic
+
+
+@pytest.fixture(scope="session")
+def expert_library():
+    return synthetic.library(60, seed=3)
+
+
+@pytest.fixture(scope="session")
+def expert_features(expert_library):
+    return [preprocess(e) for e in expert_library]
+
+
+@pytest.fixture(scope="session")
+def expert_groups(expert_library):
+    return [e.group for e in expert_library]
+
+
+@pytest.fixture(scope="session")
+def fitted(expert_features):
+    return MDSSB(m_sim="auto", n_bootstrap=4).fit(expert_features)

@@ -1,0 +1,204 @@
+import json
+
+import numpy as np
+import pytest
+
+from mdssb import MDSSB, adjusted_rand_index, analysis, preprocess, synthetic
+from mdssb.synthetic import MOTIONS
+
+
+def grid_truth(extraction, n_samples):
+    """Ground-truth motion code of each preprocessed (100 Hz grid) sample."""
+    at = extraction.t[0] + np.arange(n_samples) / 100.0
+    idx = np.clip(np.searchsorted(extraction.t, at), 0, len(extraction.t) - 1)
+    return extraction.truth[idx]
+
+
+def segment_truth(extraction, n_samples, l_seg=100):
+    truth = grid_truth(extraction, n_samples)
+    n = n_samples // l_seg
+    return np.array([np.bincount(truth[k * l_seg:(k + 1) * l_seg]).argmax() for k in range(n)])
+
+
+def test_fitted_attributes_follow_the_contract(fitted, expert_features):
+    assert len(fitted.segment_labels_) == len(expert_features)
+    for x, seg, smp in zip(expert_features, fitted.segment_labels_, fitted.sample_labels_,
+                           strict=True):
+        assert len(seg) == len(x) // fitted.l_seg
+        assert len(smp) == len(x)
+        assert seg.min() >= -1 and seg.max() < len(fitted.clusters_)
+        assert smp.min() >= -1 and smp.max() < len(fitted.primitives_)
+        # The tail shorter than one segment is never explained.
+        assert (smp[len(seg) * fitted.l_seg:] == -1).all()
+    assert fitted.clusters_.shape[1:] == (fitted.l_seg, 3)
+    assert fitted.m_sim_ > 0 and fitted.primitives_
+
+
+def test_predict_reproduces_the_training_labels(fitted, expert_features):
+    again = fitted.predict(expert_features)
+    for a, b in zip(again, fitted.segment_labels_, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_primitive_instances_are_the_mined_cuts(fitted):
+    spans = fitted.primitive_spans(fitted.segment_labels_)
+    from_primitives = sorted(
+        (i.extraction, i.start, i.end, p.id) for p in fitted.primitives_ for i in p.instances
+    )
+    from_spans = sorted(
+        (k, s["start"], s["end"], s["primitive"]) for k, row in enumerate(spans) for s in row
+    )
+    assert from_primitives == from_spans
+    for p in fitted.primitives_:
+        for inst in p.instances:
+            labels = fitted.segment_labels_[inst.extraction][
+                inst.start // fitted.l_seg: inst.end // fitted.l_seg]
+            collapsed = [int(x) for i, x in enumerate(labels) if i == 0 or x != labels[i - 1]]
+            assert tuple(collapsed) == p.labels
+
+
+def test_primitive_objects_describe_their_instances(fitted):
+    for p in fitted.primitives_:
+        assert p.kind in ("twist", "rock", "compound")
+        assert p.mean_curve.shape == p.spread.shape and p.mean_curve.shape[1] == 3
+        assert sum(p.energy_share.values()) == pytest.approx(1.0)
+        d = p.duration_s
+        assert d["min"] <= d["median"] <= d["max"] and d["min"] >= len(p.labels) * 1.0 - 1e-9
+
+
+def test_twisting_prevails_in_incisors_and_rocking_in_molars(fitted, expert_groups):
+    """The study's finding, recovered from synthetic data that follows Table I."""
+    kinds = [p.kind for p in fitted.primitives_]
+    assert "twist" in kinds and "rock" in kinds
+    table = analysis.prevalence(fitted.sample_labels_, expert_groups, len(kinds), n_bootstrap=200)
+    values = np.array(table["values"])
+    g = table["groups"]
+
+    def explained(group, kind):
+        return sum(values[g.index(group)][p] for p, k in enumerate(kinds) if k == kind)
+
+    assert explained("incisor", "twist") > explained("molar", "twist") + 0.2
+    assert explained("molar", "rock") > explained("incisor", "rock") + 0.2
+    assert explained("incisor", "twist") > explained("incisor", "rock")
+    assert explained("molar", "rock") > explained("molar", "twist")
+
+
+def test_segment_labels_recover_the_ground_truth(fitted, expert_library, expert_features):
+    truth = np.concatenate([segment_truth(e, len(x)) for e, x in zip(
+        expert_library, expert_features, strict=True)])
+    labels = np.concatenate(fitted.segment_labels_)
+    ari = adjusted_rand_index(truth, labels)
+    rng = np.random.default_rng(0)
+    null = max(adjusted_rand_index(truth, rng.permutation(labels)) for _ in range(20))
+    # One-second windows straddle the ~1 s strokes, so a window rarely holds one motion
+    # alone; the labels must still carry the motion far beyond chance.
+    assert ari > 0.15 and ari > 10 * max(null, 0.005)
+    # Clusters that hold moving segments are pure in kind: twist and rock are never mixed.
+    kind_of = {m: m.rstrip("+-") for m in MOTIONS}
+    for k in range(len(fitted.clusters_)):
+        members = [kind_of[MOTIONS[t]] for t in truth[labels == k]]
+        moving = [m for m in members if m != "rest"]
+        if len(moving) >= 50 and len(set(moving)) > 1:
+            top = max(set(moving), key=moving.count)
+            energy = (fitted.clusters_[k] ** 2).mean()
+            # Only the low-energy cluster (small early strokes and holding still) mixes.
+            if energy > np.median((fitted.clusters_ ** 2).mean(axis=(1, 2))):
+                assert moving.count(top) / len(moving) > 0.9
+
+
+def test_auto_threshold_is_exposed_with_its_stability(fitted):
+    search, stab = fitted.m_sim_search_, fitted.stability_
+    assert fitted.m_sim_ in search["candidates"]
+    best = int(np.argmax(search["scores"]))
+    assert search["scores"][best] == pytest.approx(max(search["scores"]))
+    assert set(stab["neighbour_ari"]) == {"x0.8", "x1.25"}
+    assert len(stab["bootstrap_ari"]) == 4
+    assert all(-1 <= a <= 1 for a in stab["bootstrap_ari"])
+    assert stab["bootstrap_ari_mean"] > 0.3
+
+
+def test_json_round_trip_keeps_the_library(fitted, expert_features):
+    text = fitted.to_json()
+    again = MDSSB.from_json(text)
+    np.testing.assert_array_equal(again.clusters_, fitted.clusters_)
+    assert again.m_sim_ == fitted.m_sim_
+    assert [p.to_dict() for p in again.primitives_] == [p.to_dict() for p in fitted.primitives_]
+    for a, b in zip(again.predict(expert_features[:5]), fitted.segment_labels_[:5], strict=True):
+        np.testing.assert_array_equal(a, b)
+    for a, b in zip(again.sample_labels_, fitted.sample_labels_, strict=True):
+        np.testing.assert_array_equal(a, b)
+    # Without the training labels it still labels new data.
+    slim = MDSSB.from_dict(json.loads(fitted.to_json(include_training=False)))
+    assert not hasattr(slim, "segment_labels_")
+    np.testing.assert_array_equal(slim.predict(expert_features[:1])[0], fitted.segment_labels_[0])
+    with pytest.raises(ValueError, match="format"):
+        MDSSB.from_dict({"format": "something else"})
+
+
+def _ramp_library():
+    """Extractions made of one-segment shapes 1, 2, 3 repeating, so the primitive is known."""
+    ramp = np.linspace(-1.0, 1.0, 10)
+    shapes = {1: np.column_stack([ramp, 0 * ramp]), 2: np.column_stack([-ramp, 0 * ramp]),
+              3: np.column_stack([0 * ramp, ramp])}
+    out = []
+    for order in ([1, 2, 3, 1, 2, 3, 1, 2, 3], [1, 2, 3, 1, 2, 3], [3, 1, 2, 3, 1, 2, 3]):
+        out.append(np.concatenate([shapes[k] for k in order]) * 0.1)
+    return out
+
+
+def test_a_known_sequence_is_found_as_one_primitive():
+    model = MDSSB(l_seg=10, m_sim=1e-4, q=0.5, min_cluster_size=1).fit(_ramp_library(),
+                                                                       channels=["a", "b"])
+    assert len(model.clusters_) == 3
+    assert [p.labels for p in model.primitives_][0] == (0, 1, 2)
+    # Two of the three shapes move channel a, one moves b.
+    assert model.primitives_[0].energy_share["a"] == pytest.approx(2 / 3)
+    assert model.sample_labels_[0][:90].tolist() == [0] * 90
+
+
+def test_predict_on_short_and_unlike_data(fitted):
+    short = np.zeros((50, 3))
+    assert fitted.predict([short])[0].shape == (0,)
+    wild = np.sin(np.linspace(0, 40, 300))[:, None] * np.array([[5.0, -5.0, 5.0]])
+    assert (fitted.predict([wild])[0] == -1).all()
+
+
+@pytest.mark.parametrize(
+    ("params", "message"),
+    [({"l_seg": 1}, "l_seg"), ({"l_seg": 2.5}, "l_seg"), ({"m_sim": -1}, "m_sim"),
+     ({"m_sim": "big"}, "m_sim"), ({"m_sim": float("nan")}, "m_sim"), ({"q": 1.5}, "q"),
+     ({"min_cluster_size": 0}, "min_cluster_size"), ({"n_iter": 0}, "n_iter"),
+     ({"fs": 0}, "fs")],
+)
+def test_bad_parameters_are_named(params, message):
+    with pytest.raises(ValueError, match=message):
+        MDSSB(**params).fit([np.zeros((300, 3))])
+
+
+@pytest.mark.parametrize(
+    ("features", "message"),
+    [([], "no extractions"), ([np.zeros((50, 3))], "long enough for one segment"),
+     ([np.zeros(300)], r"features\[0\]: expected shape"),
+     ([np.zeros((300, 3)), np.zeros((300, 2))], r"features\[1\]: has 2 channels"),
+     ([np.full((300, 3), np.nan)], r"features\[0\]: sample 0 is not finite"),
+     ([[["a", "b", "c"]] * 300], r"features\[0\]: must be a numeric"), (5, "list of")],
+)
+def test_bad_features_are_named(features, message):
+    with pytest.raises(ValueError, match=message):
+        MDSSB(m_sim=0.01).fit(features)
+
+
+def test_unfitted_model_refuses_to_predict():
+    with pytest.raises(RuntimeError, match="fit"):
+        MDSSB().predict([np.zeros((300, 3))])
+
+
+def test_fit_is_deterministic_and_init_holds_no_logic():
+    library = synthetic.library(8, seed=11)
+    features = [preprocess(e) for e in library]
+    a = MDSSB(m_sim="auto", n_bootstrap=2).fit(features)
+    b = MDSSB(m_sim="auto", n_bootstrap=2).fit(features)
+    assert a.m_sim_ == b.m_sim_ and a.stability_ == b.stability_
+    assert [p.labels for p in a.primitives_] == [p.labels for p in b.primitives_]
+    model = MDSSB(l_seg="nonsense")
+    assert model.get_params()["l_seg"] == "nonsense"  # validated at fit, as in scikit-learn

@@ -1,0 +1,119 @@
+import numpy as np
+import pytest
+
+from mdssb import preprocess, synthetic
+from mdssb.stream import StreamingLabeller
+
+RECORDINGS = [(11, 101), (21, 102), (13, 103), (33, 104), (24, 105), (45, 106), (16, 107),
+              (36, 108), (47, 109)]
+
+
+def stream(labeller, e, rng, max_batch=40):
+    events, i = [], 0
+    while i < len(e.t):
+        j = min(i + int(rng.integers(1, max_batch)), len(e.t))
+        events += labeller.push(e.t[i:j], e.position[i:j], e.quaternion[i:j], e.force[i:j],
+                                e.torque[i:j])
+        i = j
+    return events + labeller.end()
+
+
+def test_live_labels_agree_with_batch_labels(fitted):
+    agree = total = 0
+    for code, seed in RECORDINGS:
+        e = synthetic.extraction(code, seed=seed)
+        batch = fitted.predict([preprocess(e)])[0]
+        events = stream(StreamingLabeller(fitted, tooth_frame=e.tooth_frame), e,
+                        np.random.default_rng(seed))
+        live = [ev for ev in events if ev["type"] == "segment"]
+        assert [ev["segment"] for ev in live] == list(range(len(batch)))
+        agree += sum(int(ev["cluster"] == b) for ev, b in zip(live, batch, strict=True))
+        total += len(batch)
+    assert agree / total >= 0.95
+
+
+def test_primitive_events_match_batch_instances(fitted):
+    found = expected = matched = 0
+    for code, seed in RECORDINGS[:4]:
+        e = synthetic.extraction(code, seed=seed)
+        batch = fitted.primitive_spans(fitted.predict([preprocess(e)]))[0]
+        events = stream(StreamingLabeller(fitted, tooth_frame=e.tooth_frame), e,
+                        np.random.default_rng(seed))
+        live = [(ev["primitive"], ev["start"], ev["end"]) for ev in events
+                if ev["type"] == "primitive"]
+        assert len(set(live)) == len(live)  # never reported twice
+        want = {(s["primitive"], s["start"], s["end"]) for s in batch}
+        found += len(live)
+        expected += len(want)
+        matched += len(want & set(live))
+    assert expected > 0
+    assert matched / expected >= 0.9 and matched / max(found, 1) >= 0.9
+
+
+def test_a_window_is_labelled_once_its_lookahead_has_arrived(fitted):
+    e = synthetic.extraction(11, seed=5, noise=False)
+    labeller = StreamingLabeller(fitted, lookahead_s=1.0, tooth_frame=e.tooth_frame)
+    first_event_at = None
+    for i in range(len(e.t)):
+        events = labeller.push(e.t[i], e.position[i], e.quaternion[i], e.force[i], e.torque[i])
+        segments = [ev for ev in events if ev["type"] == "segment"]
+        if segments:
+            first_event_at = e.t[i] - e.t[0]
+            assert segments[0]["segment"] == 0 and len(segments) == 1
+            assert segments[0]["start"] == 0 and segments[0]["end"] == 100
+            break
+    # Window 0 ends at sample 99 (0.99 s); one second of lookahead after it.
+    assert first_event_at == pytest.approx(1.99, abs=0.011)
+
+
+def test_any_batch_size_gives_the_same_windows(fitted):
+    e = synthetic.extraction(46, seed=8)
+    results = []
+    for max_batch in (2, 300, 5000):
+        events = stream(StreamingLabeller(fitted, tooth_frame=e.tooth_frame), e,
+                        np.random.default_rng(1), max_batch)
+        results.append([ev["cluster"] for ev in events if ev["type"] == "segment"])
+    assert len(results[0]) == len(results[1]) == len(results[2])
+    assert np.mean(np.array(results[0]) == np.array(results[2])) >= 0.95
+
+
+def test_labeller_accepts_a_library_as_json(fitted):
+    e = synthetic.extraction(11, seed=9, duration_s=12)
+    from_json = StreamingLabeller(fitted.to_json(include_training=False),
+                                  tooth_frame=e.tooth_frame)
+    from_model = StreamingLabeller(fitted, tooth_frame=e.tooth_frame)
+    a = from_json.push(e.t, e.position, e.quaternion, e.force, e.torque) + from_json.end()
+    b = from_model.push(e.t, e.position, e.quaternion, e.force, e.torque) + from_model.end()
+    assert a == b and a
+    assert from_json.n_samples == len(e.t) and from_json.n_segments == len(e.t) // 100
+
+
+def test_bad_samples_raise_and_leave_the_labeller_usable(fitted):
+    e = synthetic.extraction(21, seed=4, duration_s=10)
+    labeller = StreamingLabeller(fitted, tooth_frame=e.tooth_frame)
+    labeller.push(e.t[:300], e.position[:300], e.quaternion[:300])
+    with pytest.raises(ValueError, match="does not follow"):
+        labeller.push(e.t[100:200], e.position[100:200], e.quaternion[100:200])
+    bad = e.position[300:310].copy()
+    bad[3, 0] = np.nan
+    with pytest.raises(ValueError, match="position: sample 3"):
+        labeller.push(e.t[300:310], bad, e.quaternion[300:310])
+    with pytest.raises(ValueError, match="quaternion"):
+        labeller.push(e.t[300:310], e.position[300:310], np.zeros((10, 4)))
+    assert labeller.n_samples == 300
+    labeller.push(e.t[300:], e.position[300:], e.quaternion[300:])
+    labeller.end()
+    assert labeller.n_segments == len(e.t) // 100
+    with pytest.raises(ValueError, match="ended"):
+        labeller.push(e.t[-1] + 1, e.position[-1], e.quaternion[-1])
+
+
+def test_bad_construction_is_named(fitted):
+    with pytest.raises(ValueError, match="model_or_library"):
+        StreamingLabeller(42)
+    with pytest.raises(ValueError, match="lookahead_s"):
+        StreamingLabeller(fitted, lookahead_s=-1)
+    with pytest.raises(ValueError, match="preprocessing"):
+        StreamingLabeller(fitted, preprocessing={"wobble": 1})
+    with pytest.raises(ValueError, match="channels"):
+        StreamingLabeller(fitted, preprocessing={"channels": ["fx", "fy", "fz"]})

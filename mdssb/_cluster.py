@@ -17,9 +17,10 @@ def leader_cluster(segments, m_sim: float):
 
     Parameters
     ----------
-    segments : array_like, shape (N, l_seg, D)
+    segments : array_like, shape (N, l_seg, D), or an iterable of such arrays
         Mean-centred segments in the fixed order (extractions in id order, segments in
-        time order).
+        time order). An iterable (one array per extraction, say) is consumed chunk by
+        chunk, so a large library never has to sit in memory twice.
     m_sim : float
         Similarity threshold on the MSE.
 
@@ -30,38 +31,65 @@ def leader_cluster(segments, m_sim: float):
     labels : ndarray of int, shape (N,)
         Cluster of each segment at the time it was placed.
     """
-    s = np.asarray(segments, dtype=np.float64)
-    n, shape = len(s), s.shape[1:]
-    flat = s.reshape(n, -1)
-    width = flat.shape[1] if n else 0
-    capacity = 16
-    means = np.empty((capacity, width))
-    norms = np.empty(capacity)
-    counts = np.zeros(capacity, dtype=np.int64)
-    labels = np.empty(n, dtype=np.int64)
-    sq = np.einsum("ij,ij->i", flat, flat)
-    k = 0
-    limit = m_sim * width  # compare sums of squares: saves a division per segment
-    for i in range(n):
-        x = flat[i]
-        if k:
-            d = norms[:k] + sq[i] - 2.0 * (means[:k] @ x)
-            j = int(np.argmin(d))
-            if d[j] < limit:
-                counts[j] += 1
-                means[j] += (x - means[j]) / counts[j]
-                norms[j] = means[j] @ means[j]
-                labels[i] = j
-                continue
-        if k == capacity:
-            capacity *= 2
-            means = np.resize(means, (capacity, width))
-            norms = np.resize(norms, capacity)
-            counts = np.concatenate([counts, np.zeros(capacity - k, dtype=np.int64)])
-        means[k], norms[k], counts[k] = x, sq[i], 1
-        labels[i] = k
-        k += 1
-    return means[:k].reshape((k, *shape)), counts[:k].copy(), labels
+    chunks = [segments] if isinstance(segments, np.ndarray) else segments
+    state = None
+    labels = []
+    for chunk in chunks:
+        chunk = np.asarray(chunk, dtype=np.float64)
+        if state is None:
+            state = _Leader(chunk.shape[1:], m_sim)
+        labels.append(state.add(chunk))
+    if state is None:
+        raise ValueError("segments: nothing to cluster")
+    k = state.k
+    means = state.means[:k].reshape((k, *state.shape))
+    labels = np.concatenate(labels) if labels else np.zeros(0, dtype=np.int64)
+    return means, state.counts[:k].copy(), labels
+
+
+class _Leader:
+    """Running state of the leader clustering: means, their squared norms, counts."""
+
+    def __init__(self, shape, m_sim: float):
+        self.shape = tuple(shape)
+        self.width = int(np.prod(self.shape))
+        self.limit = m_sim * self.width  # compare sums of squares: no division per segment
+        self.k = 0
+        self.means = np.empty((16, self.width))
+        self.norms = np.empty(16)
+        self.counts = np.zeros(16, dtype=np.int64)
+
+    def _grow(self):
+        capacity = 2 * len(self.means)
+        self.means = np.resize(self.means, (capacity, self.width))
+        self.norms = np.resize(self.norms, capacity)
+        self.counts = np.concatenate([self.counts, np.zeros(capacity - self.k, dtype=np.int64)])
+
+    def add(self, segments: np.ndarray) -> np.ndarray:
+        flat = segments.reshape(len(segments), -1)
+        if flat.shape[1] != self.width:
+            raise ValueError(f"segments: shape {segments.shape[1:]} differs from {self.shape}")
+        labels = np.empty(len(flat), dtype=np.int64)
+        sq = np.einsum("ij,ij->i", flat, flat)
+        means, norms, counts = self.means, self.norms, self.counts
+        for i in range(len(flat)):
+            x, k = flat[i], self.k
+            if k:
+                d = norms[:k] + sq[i] - 2.0 * (means[:k] @ x)
+                j = int(np.argmin(d))
+                if d[j] < self.limit:
+                    counts[j] += 1
+                    means[j] += (x - means[j]) / counts[j]
+                    norms[j] = means[j] @ means[j]
+                    labels[i] = j
+                    continue
+            if k == len(means):
+                self._grow()
+                means, norms, counts = self.means, self.norms, self.counts
+            means[k], norms[k], counts[k] = x, sq[i], 1
+            labels[i] = k
+            self.k += 1
+        return labels
 
 
 def consolidate(means, counts, m_sim: float, min_cluster_size: int = 3):

@@ -8,8 +8,8 @@ import numbers
 import numpy as np
 
 from . import mining
-from ._auto import choose_m_sim, cluster_segments, stability
-from ._cluster import assign
+from ._auto import choose_m_sim, stability
+from ._cluster import assign, consolidate, leader_cluster
 from ._primitive import Instance, Primitive, describe_primitive
 from ._segment import mean_centre, segment
 
@@ -19,6 +19,7 @@ _FORMAT = "mdssb.library.v1"
 
 
 def _check_features(features, n_channels: int | None = None) -> list[np.ndarray]:
+    """Check every extraction without copying it (a large library may be memory-mapped)."""
     if isinstance(features, np.ndarray) and features.ndim == 2:
         features = [features]
     if isinstance(features, np.ndarray) and features.ndim != 3:
@@ -33,20 +34,29 @@ def _check_features(features, n_channels: int | None = None) -> list[np.ndarray]
         raise ValueError("features: no extractions given")
     out = []
     for k, x in enumerate(features):
-        try:
-            x = np.asarray(x, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValueError(f"features[{k}]: must be a numeric (T, D) array") from None
+        x = np.asarray(x)
+        if x.dtype.kind not in "fiu":
+            try:
+                x = x.astype(np.float64)
+            except (TypeError, ValueError):
+                raise ValueError(f"features[{k}]: must be a numeric (T, D) array") from None
         if x.ndim != 2:
             raise ValueError(f"features[{k}]: expected shape (T, D), got {x.shape}")
-        if not np.isfinite(x).all():
-            row = int(np.argmax(~np.isfinite(x).all(axis=1)))
-            raise ValueError(f"features[{k}]: sample {row} is not finite")
+        finite = np.isfinite(x).all(axis=1)
+        if not finite.all():
+            raise ValueError(f"features[{k}]: sample {int(np.argmax(~finite))} is not finite")
         width = out[0].shape[1] if out else n_channels
         if width is not None and x.shape[1] != width:
             raise ValueError(f"features[{k}]: has {x.shape[1]} channels, expected {width}")
         out.append(x)
     return out
+
+
+# Bound on the segments the stability report re-clusters, so "auto" stays affordable on
+# a large library: whole extractions are drawn until the bound is reached.
+_STABILITY_SEGMENTS = 20_000
+# Segments the threshold search looks at (see mdssb._auto.choose_m_sim).
+_AUTO_SEGMENTS = 1500
 
 
 def _jsonable(params):
@@ -148,9 +158,6 @@ class MDSSB:
         if not hasattr(self, "clusters_"):
             raise RuntimeError("MDSSB: call fit() (or load a fitted library) first")
 
-    def _segments(self, features):
-        return [mean_centre(segment(x, self.l_seg)) for x in features]
-
     # -- fitting ----------------------------------------------------------------------
 
     def fit(self, features, channels=None, preprocessing=None) -> MDSSB:
@@ -178,31 +185,31 @@ class MDSSB:
         channels = tuple(str(c) for c in channels)
         if len(channels) != d:
             raise ValueError(f"channels: {len(channels)} names for {d} feature columns")
-        per_extraction = self._segments(features)
-        counts = [len(s) for s in per_extraction]
+        counts = [len(x) // self.l_seg for x in features]
         if sum(counts) == 0:
             longest = max(len(x) for x in features)
             raise ValueError(
                 f"features: no extraction is long enough for one segment "
                 f"(l_seg={self.l_seg} samples; the longest has {longest})"
             )
-        everything = np.concatenate(per_extraction)
         self.m_sim_search_ = self.stability_ = None
         if isinstance(self.m_sim, str):
-            self.m_sim_, self.m_sim_search_ = choose_m_sim(everything, self.min_cluster_size)
+            self.m_sim_, self.m_sim_search_ = choose_m_sim(
+                self._sample(features, counts), self.min_cluster_size
+            )
         else:
             self.m_sim_ = float(self.m_sim)
-        means, sizes, labels, distances = cluster_segments(
-            everything, self.m_sim_, self.min_cluster_size
+        # One extraction's segments at a time: the library is never copied whole.
+        means, sizes, _ = leader_cluster(self._segments(features), self.m_sim_)
+        self.clusters_, self.cluster_sizes_, _ = consolidate(
+            means, sizes, self.m_sim_, self.min_cluster_size
         )
-        self.clusters_ = means
-        self.cluster_sizes_ = sizes
         self.channels_ = channels
         self.preprocessing_ = dict(preprocessing) if preprocessing else None
         self.n_features_in_ = d
-        split = np.cumsum(counts)[:-1]
-        self.segment_labels_ = np.split(labels, split)
-        self.segment_distances_ = np.split(distances, split)
+        labelled = [assign(s, self.clusters_, self.m_sim_) for s in self._segments(features)]
+        self.segment_labels_ = [labels for labels, _ in labelled]
+        self.segment_distances_ = [distances for _, distances in labelled]
         self.n_samples_ = [len(x) for x in features]
         fragments = mining.split_sequences(self.segment_labels_)
         library = mining.mine_passes(fragments, self.q, self.n_iter).primitives
@@ -214,11 +221,40 @@ class MDSSB:
         ]
         self.sample_labels_ = self.sample_labels(self.segment_labels_, self.n_samples_)
         if self.m_sim_search_ is not None:
-            self.stability_ = stability(
-                per_extraction, self.m_sim_, self.min_cluster_size, labels,
-                self.n_bootstrap, self.random_state,
-            )
+            self.stability_ = self._stability(features, counts)
         return self
+
+    def _segments(self, features):
+        for x in features:
+            yield mean_centre(segment(np.asarray(x, dtype=np.float64), self.l_seg))
+
+    def _sample(self, features, counts) -> np.ndarray:
+        """An even stride of at most `_AUTO_SEGMENTS` segments over the fit order."""
+        total = sum(counts)
+        pick = np.unique(np.linspace(0, total - 1, min(total, _AUTO_SEGMENTS)).round())
+        starts = np.cumsum([0, *counts[:-1]])
+        out = []
+        for x, start, n in zip(features, starts, counts, strict=True):
+            local = pick[(pick >= start) & (pick < start + n)].astype(np.int64) - start
+            if len(local):
+                out.append(next(self._segments([x]))[local])
+        return np.concatenate(out)
+
+    def _stability(self, features, counts) -> dict:
+        order = np.random.default_rng(self.random_state).permutation(len(features))
+        chosen, total = [], 0
+        for k in order:
+            if counts[k] and total + counts[k] > _STABILITY_SEGMENTS and chosen:
+                break
+            chosen.append(k)
+            total += counts[k]
+        chosen = sorted(chosen)  # keep the fit order
+        per_extraction = list(self._segments([features[k] for k in chosen]))
+        labels = np.concatenate([self.segment_labels_[k] for k in chosen])
+        report = stability(per_extraction, self.m_sim_, self.min_cluster_size, labels,
+                           self.n_bootstrap, self.random_state)
+        report["n_extractions"] = len(chosen)
+        return report
 
     # -- labelling --------------------------------------------------------------------
 
@@ -267,7 +303,9 @@ class MDSSB:
     def sample_labels(self, segment_labels, n_samples) -> list[np.ndarray]:
         """Per-sample primitive ids (-1 unexplained) from segment labels."""
         self._check_fitted()
-        out = [np.full(int(n), -1, dtype=np.int64) for n in n_samples]
+        # int32: one label per sample adds up on a large library (66 M samples at 100x
+        # the study), and primitive ids stay small.
+        out = [np.full(int(n), -1, dtype=np.int32) for n in n_samples]
         for k, spans in enumerate(self.primitive_spans(segment_labels)):
             for s in spans:
                 out[k][s["start"] : s["end"]] = s["primitive"]

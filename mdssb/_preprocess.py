@@ -70,10 +70,18 @@ def slerp(t, quaternion, at) -> np.ndarray:
     q = np.asarray(quaternion, dtype=np.float64)
     if len(t) == 1:
         return np.repeat(q[:1], len(at), axis=0)
+    return _slerp(q, *_intervals(t, np.asarray(at, dtype=np.float64)))
+
+
+def _intervals(t: np.ndarray, at: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Interval ``i`` holding each time of ``at`` and the fraction ``alpha`` into it."""
+    i = np.clip(np.searchsorted(t, at, side="right") - 1, 0, len(t) - 2)
+    return i, (at - t[i]) / (t[i + 1] - t[i])
+
+
+def _slerp(q: np.ndarray, i: np.ndarray, alpha: np.ndarray) -> np.ndarray:
     rotations = _rotations(q)
     steps = (rotations[:-1].inv() * rotations[1:]).as_rotvec()
-    i = np.clip(np.searchsorted(t, at, side="right") - 1, 0, len(t) - 2)
-    alpha = (at - t[i]) / (t[i + 1] - t[i])
     return _quaternions(rotations[i] * Rotation.from_rotvec(steps[i] * alpha[:, None, None]))
 
 
@@ -89,6 +97,9 @@ class Recording:
     quaternion: np.ndarray
     force: np.ndarray | None = None
     torque: np.ndarray | None = None
+    #: Set when the orientations are still in the sensor frame but everything else is
+    #: in the tooth frame: the tooth frame's quaternion (see `to_tooth_frame`).
+    orientation_frame: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.t)
@@ -185,7 +196,7 @@ def _frame(tooth_frame) -> tuple[np.ndarray, Rotation]:
     return origin, Rotation.from_quat(q, scalar_first=True)
 
 
-def to_tooth_frame(recording: Recording, tooth_frame) -> Recording:
+def to_tooth_frame(recording: Recording, tooth_frame, orientation: bool = True) -> Recording:
     """Express a recording in the tooth's local frame (z along the long axis).
 
     Parameters
@@ -194,6 +205,12 @@ def to_tooth_frame(recording: Recording, tooth_frame) -> Recording:
         Samples in the sensor frame.
     tooth_frame : mapping
         The tooth's pose in the sensor frame: ``{"position": [3], "quaternion": [4]}``.
+    orientation : bool
+        Also compose every orientation with the frame. `preprocess` passes False: the
+        rotation since time zero only needs the frame's axes, ``rotvec(F^-1 M F) =
+        F^-1 rotvec(M)``, so rotating three numbers per sample later gives the same
+        features for a fraction of the cost. The frame is then kept in
+        ``orientation_frame``.
 
     Returns
     -------
@@ -203,7 +220,6 @@ def to_tooth_frame(recording: Recording, tooth_frame) -> Recording:
     """
     origin, frame = _frame(tooth_frame)
     inverse = frame.inv()
-    local = _one(inverse.as_quat()) * _rotations(recording.quaternion)
     force = torque = None
     if recording.force is not None:
         force = inverse.apply(recording.force)
@@ -213,12 +229,18 @@ def to_tooth_frame(recording: Recording, tooth_frame) -> Recording:
             # Moving the reference point from the sensor origin to the tooth origin.
             torque = torque - np.cross(origin, recording.force)
         torque = inverse.apply(torque)
+    if orientation:
+        quaternion = _quaternions(_one(inverse.as_quat()) * _rotations(recording.quaternion))
+        pending = None
+    else:
+        quaternion, pending = recording.quaternion, frame.as_quat(scalar_first=True)
     return replace(
         recording,
         position=inverse.apply(recording.position - origin),
-        quaternion=_quaternions(local),
+        quaternion=quaternion,
         force=force,
         torque=torque,
+        orientation_frame=pending,
     )
 
 
@@ -276,41 +298,52 @@ def resample_uniform(
     if len(t) == 1:
         return replace(recording, t=grid), first
     # Clipping absorbs the sub-microsecond overshoot the grid tolerance allows.
-    at = np.clip(grid, t[0], t[-1])
+    i, alpha = _intervals(t, np.clip(grid, t[0], t[-1]))
+    # All vector channels in one gather: one pass instead of one np.interp per column.
+    vectors = [v for v in (recording.position, recording.force, recording.torque)
+               if v is not None]
+    stacked = np.hstack(vectors)
+    stacked = stacked[i] + alpha[:, None] * (stacked[i + 1] - stacked[i])
+    position, *rest = np.hsplit(stacked, len(vectors))
+    force = rest.pop(0) if recording.force is not None else None
+    torque = rest.pop(0) if recording.torque is not None else None
+    quaternion = continuous_quaternions(_slerp(recording.quaternion, i, alpha))
+    return Recording(grid, position, quaternion, force, torque,
+                     recording.orientation_frame), first
 
-    def linear(values):
-        if values is None:
-            return None
-        return np.column_stack([np.interp(at, t, values[:, k]) for k in range(values.shape[1])])
 
-    quaternion = continuous_quaternions(slerp(t, recording.quaternion, at))
-    return Recording(
-        grid, linear(recording.position), quaternion, linear(recording.force),
-        linear(recording.torque),
-    ), first
-
-
-def rotation_features(quaternion, reference=None) -> np.ndarray:
+def rotation_features(quaternion, reference=None, frame=None) -> np.ndarray:
     """Rotation since the reference, ``R(t) R(0)^T``, as a rotation vector (rad).
 
-    In tooth-frame quaternions the vector's axes are the tooth's, so a twist about the
-    long axis shows in ``rz``.
+    In tooth-frame quaternions (or with the tooth ``frame`` given) the vector's axes are
+    the tooth's, so a twist about the long axis shows in ``rz``.
 
     Parameters
     ----------
     quaternion : array_like, shape (T, 4)
         Orientation, ``w, x, y, z``.
     reference : array_like, shape (4,), optional
-        Orientation at time zero; default the first sample.
+        Orientation at time zero, in the same frame as ``quaternion``; default the first
+        sample.
+    frame : array_like, shape (4,), optional
+        Quaternion of the frame whose axes the result is expressed in, when
+        ``quaternion`` is not yet in it.
     """
     q = np.asarray(quaternion, dtype=np.float64)
     ref = q[0] if reference is None else np.asarray(reference, dtype=np.float64)
     inverse = Rotation.from_quat(ref[None, None], scalar_first=True).inv()
-    return (_rotations(q) * inverse).as_rotvec()[:, 0]
+    vectors = (_rotations(q) * inverse).as_rotvec()[:, 0]
+    if frame is None:
+        return vectors
+    return Rotation.from_quat(np.asarray(frame, dtype=np.float64), scalar_first=True).inv().apply(
+        vectors
+    )
 
 
 def feature_matrix(recording: Recording, channels=DEFAULT_CHANNELS, reference=None) -> np.ndarray:
     """Stack the selected channels of a (resampled, tooth-frame) recording.
+
+    ``reference`` is the time-zero orientation (see `rotation_features`).
 
     Raises
     ------
@@ -320,7 +353,8 @@ def feature_matrix(recording: Recording, channels=DEFAULT_CHANNELS, reference=No
     channels = _check_channels(channels)
     blocks = {}
     if any(c[0] == "r" for c in channels):
-        blocks["r"] = rotation_features(recording.quaternion, reference)
+        blocks["r"] = rotation_features(recording.quaternion, reference,
+                                        recording.orientation_frame)
     blocks["p"] = recording.position
     blocks["f"] = recording.force
     blocks["t"] = recording.torque
@@ -437,8 +471,9 @@ def preprocess(
     savgol_window, savgol_order : int
         Savitzky-Golay window (samples) and polynomial order.
     start, reference : optional
-        Grid origin (s) and time-zero orientation (``w, x, y, z`` in the tooth frame);
-        a live labeller passes its session's so chunks match the whole recording.
+        Grid origin (s) and time-zero orientation (``w, x, y, z``, in the frame of
+        ``quaternion``); a live labeller passes its session's so chunks match the whole
+        recording.
 
     Returns
     -------
@@ -451,7 +486,7 @@ def preprocess(
     channels = _check_channels(channels)
     recording = validate_recording(t, position, quaternion, force, torque)
     if tooth_frame is not None:
-        recording = to_tooth_frame(recording, tooth_frame)
+        recording = to_tooth_frame(recording, tooth_frame, orientation=False)
     recording = replace(recording, quaternion=continuous_quaternions(recording.quaternion))
     recording, _ = resample_uniform(recording, fs, start)
     if len(recording) == 0:

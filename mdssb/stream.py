@@ -21,7 +21,7 @@ import numpy as np
 
 from ._cluster import assign
 from ._model import MDSSB
-from ._preprocess import _grid, preprocess, to_tooth_frame, validate_recording
+from ._preprocess import _frame, _grid, preprocess, validate_recording
 from ._segment import mean_centre
 
 __all__ = ["StreamingLabeller"]
@@ -80,6 +80,8 @@ class StreamingLabeller:
             raise ValueError(f"context_s: must be >= 0, got {context_s!r}")
         self.lookahead_s = float(lookahead_s)
         self.context_s = float(context_s)
+        if tooth_frame is not None:
+            _frame(tooth_frame)  # refuse a bad frame now, not at the first window
         self.tooth_frame = tooth_frame
         params = dict(getattr(self.model, "preprocessing_", None) or {})
         params.setdefault("channels", tuple(self.model.channels_))
@@ -130,8 +132,6 @@ class StreamingLabeller:
             raise ValueError(
                 f"t: {t[0]!r} does not follow the last sample ({self._parts[-1][0][-1]!r})"
             )
-        if self.tooth_frame is not None:
-            recording = to_tooth_frame(recording, self.tooth_frame)
         if self._t0 is None:
             self._t0 = float(recording.t[0])
             self._reference = recording.quaternion[0].copy()
@@ -177,7 +177,8 @@ class StreamingLabeller:
         features = preprocess(
             chunk_t, position[lo:], quaternion[lo:],
             None if force is None else force[lo:], None if torque is None else torque[lo:],
-            start=self._t0, reference=self._reference, **self.preprocessing,
+            tooth_frame=self.tooth_frame, start=self._t0, reference=self._reference,
+            **self.preprocessing,
         )
         _, offset = _grid(chunk_t, self.fs, self._t0)
         events = []

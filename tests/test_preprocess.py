@@ -159,3 +159,31 @@ def test_bad_tooth_frame_and_filter_settings():
 def test_single_sample_is_accepted():
     x = preprocess([0.0], [[0, 0, 0]], [[1, 0, 0, 0]])
     assert x.shape == (1, 3)
+
+
+def test_slerp_matches_scipy():
+    from scipy.spatial.transform import Slerp
+
+    from mdssb._preprocess import slerp
+
+    rng = np.random.default_rng(3)
+    t = np.cumsum(rng.uniform(0.005, 0.015, 200))
+    rotations = Rotation.from_rotvec(np.cumsum(rng.normal(0, 0.05, (200, 3)), axis=0))
+    at = np.sort(rng.uniform(t[0], t[-1], 500))
+    ours = Rotation.from_quat(slerp(t, rotations.as_quat(scalar_first=True), at),
+                              scalar_first=True)
+    theirs = Slerp(t, rotations)(at)
+    assert (ours.inv() * theirs).magnitude().max() < 1e-12
+
+
+def test_tooth_frame_with_or_without_composing_orientations_gives_the_same_features():
+    from mdssb._preprocess import feature_matrix
+
+    t, p, q, f, tau = recording()
+    frame = Rotation.from_euler("xyz", [10, 50, -30], degrees=True)
+    sensor_q = (frame * Rotation.from_quat(q, scalar_first=True)).as_quat(scalar_first=True)
+    tf = {"position": [0, 0, 0], "quaternion": frame.as_quat(scalar_first=True)}
+    rec = validate_recording(t, p, sensor_q)
+    full = feature_matrix(to_tooth_frame(rec, tf, orientation=True))
+    lazy = feature_matrix(to_tooth_frame(rec, tf, orientation=False))
+    np.testing.assert_allclose(full, lazy, atol=1e-12)

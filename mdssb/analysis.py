@@ -11,7 +11,7 @@ from scipy.stats import gaussian_kde
 
 from .teeth import GROUPS
 
-__all__ = ["explained_samples", "occurrence", "prevalence", "fourier_baseline"]
+__all__ = ["explained_samples", "occurrence", "prevalence", "fourier_baseline", "feedback"]
 
 
 def _groups_present(groups) -> list[str]:
@@ -246,4 +246,73 @@ def fourier_baseline(
         "peak_hz": peak,
         "peak_rad_s": [[None if p is None else 2 * np.pi * p for p in row] for row in peak],
         "n_components": count,
+    }
+
+
+_VERBS = {
+    "twist": ("twist", "twisted"),
+    "rock": ("rock", "rocked"),
+    "compound": ("combine rocking and twisting", "combined rocking and twisting"),
+}
+
+
+def feedback(explained, n_samples: int, primitives, expert_prevalence: dict, group: str,
+             tooth_name: str | None = None) -> dict:
+    """Compare a student's primitive use so far with the experts' for the same tooth group.
+
+    Parameters
+    ----------
+    explained : sequence of int
+        Samples of the student's recording each primitive explains so far.
+    n_samples : int
+        Samples recorded so far (the denominator, as in `prevalence`).
+    primitives : list of Primitive
+        The library the student is labelled with.
+    expert_prevalence : dict
+        The library's `prevalence` table.
+    group : str
+        The student's tooth group.
+    tooth_name : str, optional
+        Used in the sentences ("this upper right central incisor").
+
+    Returns
+    -------
+    dict
+        ``group``, ``primitives`` (ids), ``kinds``, ``student`` and ``experts`` (shares),
+        ``sentences`` (one per primitive) and ``summary`` (the primitive where the
+        student differs most).
+    """
+    explained = np.asarray(explained, dtype=np.float64)
+    if len(explained) != len(primitives):
+        raise ValueError(f"explained: {len(explained)} values for {len(primitives)} primitives")
+    student = explained / max(int(n_samples), 1)
+    if group in expert_prevalence["groups"]:
+        experts = np.asarray(expert_prevalence["values"][expert_prevalence["groups"].index(group)])
+    else:
+        experts = np.full(len(primitives), np.nan)
+    what = f"this {tooth_name}" if tooth_name else f"this {group}"
+    sentences = []
+    for p, s, e in zip(primitives, student, experts, strict=True):
+        verb, past = _VERBS.get(p.kind, (f"use primitive {p.id}", f"used primitive {p.id}"))
+        if p.kind == "twist":
+            verb, past = f"{verb} {what} about its long axis", f"{past}"
+        else:
+            verb = f"{verb} {what}"
+        if np.isnan(e):
+            sentences.append(f"You have {past} for {s:.0%} of the time so far "
+                             f"(no expert recordings of a {group} to compare with).")
+        else:
+            sentences.append(f"The experts {verb} for {e:.0%} of the time; "
+                             f"you have so far {past} for {s:.0%}.")
+    gaps = np.nan_to_num(np.abs(experts - student), nan=-1.0)
+    summary = sentences[int(np.argmax(gaps))] if len(sentences) else (
+        "The library has no primitives to compare with.")
+    return {
+        "group": group,
+        "primitives": [p.id for p in primitives],
+        "kinds": [p.kind for p in primitives],
+        "student": student.tolist(),
+        "experts": [None if np.isnan(e) else float(e) for e in experts],
+        "sentences": sentences,
+        "summary": summary,
     }

@@ -81,3 +81,20 @@ def test_fourier_threshold_drops_small_components():
     strict = analysis.fourier_baseline([x], ["molar"], ["rx"], threshold=0.05)
     loose = analysis.fourier_baseline([x], ["molar"], ["rx"], threshold=0.01)
     assert strict["n_components"][0][0] < loose["n_components"][0][0]
+
+
+def test_feedback_compares_the_student_with_the_experts():
+    prims = [Primitive(0, (0, 1), kind="twist"), Primitive(1, (2, 3), kind="rock")]
+    experts = {"groups": ["incisor", "molar"], "values": [[0.32, 0.05], [0.0, 0.6]]}
+    report = analysis.feedback([50, 100], 1000, prims, experts, "incisor",
+                               "upper right central incisor")
+    assert report["student"] == pytest.approx([0.05, 0.1])
+    assert report["experts"] == [0.32, 0.05]
+    assert report["sentences"][0] == (
+        "The experts twist this upper right central incisor about its long axis for 32% of "
+        "the time; you have so far twisted for 5%.")
+    assert report["summary"] == report["sentences"][0]  # the largest difference
+    unknown = analysis.feedback([0, 0], 10, prims, experts, "canine")
+    assert unknown["experts"] == [None, None] and "no expert recordings" in unknown["summary"]
+    with pytest.raises(ValueError, match="explained"):
+        analysis.feedback([1], 10, prims, experts, "incisor")

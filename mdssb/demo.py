@@ -1,0 +1,108 @@
+"""The library end to end on synthetic data: ``python -m mdssb.demo``.
+
+Generates a paper-like expert library (110 extractions following Table I), preprocesses
+it, fits MDSSB with a threshold chosen from the data, prints the primitives and the
+prevalence table with confidence intervals, writes the figures, and labels a synthetic
+student's recording live with the streaming labeller.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import numpy as np
+
+from . import MDSSB, analysis, preprocess, synthetic
+from .stream import StreamingLabeller
+from .teeth import tooth
+
+
+def _table(rows, header) -> str:
+    widths = [max(len(str(r[i])) for r in [header, *rows]) for i in range(len(header))]
+    line = "  ".join(str(h).ljust(w) for h, w in zip(header, widths, strict=True))
+    out = [line, "  ".join("-" * w for w in widths)]
+    out += ["  ".join(str(c).ljust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
+    return "\n".join(out)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m mdssb.demo", description=__doc__)
+    parser.add_argument("--extractions", type=int, default=110)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--figures", default="demo-output", help="folder for the figures")
+    args = parser.parse_args(argv)
+
+    started = time.perf_counter()
+    library = synthetic.library(args.extractions, seed=args.seed)
+    groups = [e.group for e in library]
+    print(f"Expert library: {len(library)} synthetic extractions "
+          f"({', '.join(f'{g}: {groups.count(g)}' for g in dict.fromkeys(groups))})")
+    features = [preprocess(e) for e in library]
+    model = MDSSB(m_sim="auto").fit(features, preprocessing={"channels": ["rx", "ry", "rz"]})
+    stab = model.stability_
+    print(f"Fitted in {time.perf_counter() - started:.1f} s: m_sim chosen {model.m_sim_:.5f}, "
+          f"{len(model.clusters_)} clusters, {len(model.primitives_)} primitives; "
+          f"label agreement over bootstrap resamples ARI {stab['bootstrap_ari_mean']:.2f}"
+          f" +- {stab['bootstrap_ari_std']:.2f}")
+    print()
+    print(_table(
+        [(p.id, p.kind, "-".join(map(str, p.labels)), len(p.instances),
+          f"{p.duration_s['median']:.1f} s",
+          ", ".join(f"{c} {s:.0%}" for c, s in p.energy_share.items()))
+         for p in model.primitives_],
+        ("primitive", "kind", "clusters", "instances", "median length", "energy"),
+    ))
+    print()
+    prevalence = analysis.prevalence(model.sample_labels_, groups, len(model.primitives_))
+    header = ("group", *(f"P{p.id} {p.kind}" for p in model.primitives_))
+    rows = []
+    for g, name in enumerate(prevalence["groups"]):
+        rows.append((name, *(
+            f"{prevalence['values'][g][p]:.0%} [{prevalence['ci_low'][g][p]:.0%}-"
+            f"{prevalence['ci_high'][g][p]:.0%}]" for p in range(len(model.primitives_)))))
+    print("Prevalence (share of each group's motion, 95% bootstrap CI over extractions):")
+    print(_table(rows, header))
+
+    try:
+        from . import plots
+    except ImportError as exc:
+        print(f"\nFigures skipped: {exc}")
+    else:
+        os.makedirs(args.figures, exist_ok=True)
+        for name in ("library", "prevalence", "fourier", "occurrence", "segmentation-0"):
+            fig = plots.figure(name, model, features, groups)
+            plots.save(fig, os.path.join(args.figures, f"{name}.png"))
+        print(f"\nFigures written to {os.path.abspath(args.figures)}/")
+
+    student = synthetic.student_session(11, seed=args.seed + 1)
+    print(f"\nLive: a student extracting {tooth(11).name} ({len(student.t)} samples, "
+          f"{student.t[-1] - student.t[0]:.0f} s), labelled as the samples arrive:")
+    labeller = StreamingLabeller(model, tooth_frame=student.tooth_frame)
+    events = []
+    for i in range(0, len(student.t), 10):  # 10 samples a message, as a rig sends them
+        j = i + 10
+        events += labeller.push(student.t[i:j], student.position[i:j], student.quaternion[i:j],
+                                student.force[i:j], student.torque[i:j])
+    events += labeller.end()
+    segments = [e["cluster"] for e in events if e["type"] == "segment"]
+    print("  windows:", " ".join("." if c < 0 else str(c) for c in segments))
+    for e in events:
+        if e["type"] == "primitive":
+            print(f"  {e['t_start'] - student.t[0]:5.1f}-{e['t_end'] - student.t[0]:5.1f} s  "
+                  f"primitive {e['primitive']} ({e['kind']})")
+    explained = np.zeros(len(model.primitives_))
+    for e in events:
+        if e["type"] == "primitive":
+            explained[e["primitive"]] += e["end"] - e["start"]
+    report = analysis.feedback(explained, len(segments) * model.l_seg, model.primitives_,
+                               prevalence, "incisor", tooth(11).name)
+    print("\nFeedback:")
+    for sentence in report["sentences"]:
+        print("  " + sentence)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -64,6 +64,11 @@ def occurrence(primitives, groups) -> dict:
         (shares; a row sums to 1 unless the primitive has no instances).
     """
     groups = [str(g) for g in groups]
+    needed = 1 + max((i.extraction for p in primitives for i in p.instances), default=-1)
+    if len(groups) < needed:
+        raise ValueError(
+            f"groups: {len(groups)} given, but instances refer to {needed} extractions"
+        )
     names = _groups_present(groups)
     counts = np.zeros((len(primitives), len(names)), dtype=np.int64)
     for p, primitive in enumerate(primitives):

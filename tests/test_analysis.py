@@ -98,3 +98,9 @@ def test_feedback_compares_the_student_with_the_experts():
     assert unknown["experts"] == [None, None] and "no expert recordings" in unknown["summary"]
     with pytest.raises(ValueError, match="explained"):
         analysis.feedback([1], 10, prims, experts, "incisor")
+
+
+def test_occurrence_refuses_too_few_groups():
+    prims = [Primitive(0, (0, 1), [Instance(3, 0, 200)])]
+    with pytest.raises(ValueError, match="groups"):
+        analysis.occurrence(prims, ["molar"])

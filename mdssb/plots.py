@@ -1,0 +1,1145 @@
+"""Lecture-ready figures of a fitted MDSSB model (the optional ``plots`` extra).
+
+Every function returns a :class:`matplotlib.figure.Figure` built directly, without
+pyplot and its global figure manager, so figures can be made from several threads of a
+server at once. :func:`save` writes a figure to a path or file as PNG (150 dpi) or SVG;
+:func:`render` returns the bytes.
+
+Colours are fixed functions of an id, so one primitive (or cluster, or tooth group) has
+the same colour in every figure: :func:`primitive_color`, :func:`cluster_color`,
+:func:`group_color`. Unlabelled samples and outlier segments are light grey.
+
+>>> from mdssb import MDSSB, preprocess, synthetic, plots      # doctest: +SKIP
+>>> lib = synthetic.library(40, seed=0)                        # doctest: +SKIP
+>>> features = [preprocess(e) for e in lib]                    # doctest: +SKIP
+>>> model = MDSSB(m_sim="auto").fit(features)                  # doctest: +SKIP
+>>> fig = plots.figure("library", model, features, [e.group for e in lib])  # doctest: +SKIP
+>>> plots.save(fig, "library.png")                             # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import re
+
+import numpy as np
+
+try:
+    import matplotlib
+    from matplotlib import colors as mcolors
+    from matplotlib import patheffects
+    from matplotlib.collections import LineCollection
+    from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+    from matplotlib.transforms import blended_transform_factory
+except ImportError as exc:  # pragma: no cover - exercised with matplotlib hidden
+    raise ImportError(
+        "mdssb.plots needs matplotlib, which is an optional dependency: "
+        "install it with  pip install 'mdssb[plots]'"
+    ) from exc
+
+from . import analysis
+from .teeth import GROUPS
+
+__all__ = [
+    "FIGURE_NAMES",
+    "UNLABELLED_COLOR",
+    "available_figures",
+    "cluster_color",
+    "figure",
+    "fourier_grid",
+    "group_color",
+    "occurrence_pies",
+    "prevalence_heatmap",
+    "primitive_color",
+    "primitive_library",
+    "primitive_overlay",
+    "render",
+    "save",
+    "segmentation",
+]
+
+#: Figure names served by :func:`figure`, with what each shows.
+FIGURE_NAMES = {
+    "library": "every primitive (up to max_primitives rows): per-channel and combined "
+               "overlay of its instances, mean +-1 s.d., and its occurrence pie (Fig. 14)",
+    "primitive-<id>": "one primitive: per-channel and combined overlay of its instances",
+    "occurrence": "one pie per primitive: share of its instances in each tooth group",
+    "prevalence": "tooth groups x primitives heatmap of the share of samples explained, "
+                  "with bootstrap confidence intervals (Fig. 13)",
+    "fourier": "tooth groups x channels grid of the Fourier + KDE baseline (Fig. 15)",
+    "segmentation-<index>": "one training extraction coloured by primitive (top) and by "
+                            "cluster per segment (bottom) (Figs. 10/11)",
+}
+
+#: Colour of unlabelled samples, outlier segments and unexplained time.
+UNLABELLED_COLOR = "#d3d3d3"
+
+_FORMATS = ("png", "svg")
+_PNG_DPI = 150
+
+# Font sizes (points), set explicitly on every artist: rcParams are process-global and a
+# server must not change them, so nothing here reads or writes them.
+_TITLE = 14
+_SUBTITLE = 11.5
+_LABEL = 10.5
+_TICK = 9.5
+_SMALL = 8.5
+
+# One line style per channel (the paper's convention); dash-dot before dotted because the
+# third channel, rz, carries the twist and must stay visible.
+_LINESTYLES = ("-", "--", "-.", ":")
+_CHANNEL_TITLES = {
+    "rx": "rx: about x", "ry": "ry: about y", "rz": "rz: about z (long axis)",
+    "px": "px: along x", "py": "py: along y", "pz": "pz: along z",
+    "fx": "fx", "fy": "fy", "fz": "fz", "tx": "tx", "ty": "ty", "tz": "tz",
+}
+_QUANTITY = {"r": "rotation", "p": "position", "f": "force", "t": "torque"}
+_SI_UNIT = {"r": "rad", "p": "m", "f": "N", "t": "N m"}
+
+
+# -- colours ---------------------------------------------------------------------------
+
+
+def _palette_primitives() -> tuple[str, ...]:
+    # tab10 order first (tab20's dark shades), then tab20's light shades; the grey pair is
+    # left out so no primitive can be mistaken for unlabelled time.
+    tab20 = matplotlib.colormaps["tab20"].colors
+    dark = [c for i, c in enumerate(tab20[0::2]) if i != 7]
+    light = [c for i, c in enumerate(tab20[1::2]) if i != 7]
+    return tuple(mcolors.to_hex(c) for c in dark + light)
+
+
+def _palette_clusters() -> tuple[str, ...]:
+    # tab20b and tab20c hold nine chromatic hues of four shades each (tab20c's last hue is
+    # grey and is left out). Walking hue by hue within a shade keeps neighbouring ids far
+    # apart in colour.
+    shades = list(matplotlib.colormaps["tab20b"].colors) + list(
+        matplotlib.colormaps["tab20c"].colors[:16]
+    )
+    hues = [shades[4 * h : 4 * h + 4] for h in range(9)]
+    order = [hue[s] for s in (1, 0, 2, 3) for hue in hues]
+    return tuple(mcolors.to_hex(c) for c in order)
+
+
+_PRIMITIVE_COLORS = _palette_primitives()
+_CLUSTER_COLORS = _palette_clusters()
+_GROUP_COLORS = tuple(mcolors.to_hex(c) for c in matplotlib.colormaps["Set2"].colors)
+_TRUTH_COLORS = tuple(mcolors.to_hex(c) for c in matplotlib.colormaps["Dark2"].colors)
+
+
+def _ink(color, factor: float = 0.72) -> str:
+    """A darker shade of ``color``, for text that must stay readable on white."""
+    return mcolors.to_hex(np.clip(np.array(mcolors.to_rgb(color)) * factor, 0, 1))
+
+
+def _text_color(color) -> str:
+    """``color`` darkened until text in it reads well on white (luminance <= 0.4)."""
+    rgb = np.array(mcolors.to_rgb(color))
+    luminance = float(rgb @ [0.299, 0.587, 0.114])
+    return mcolors.to_hex(rgb * min(1.0, 0.4 / luminance)) if luminance > 0 else "#000000"
+
+
+def _cycled(palette, index: int) -> str:
+    # Past the palette's end the same hues come back darker, so ids up to twice the
+    # palette length stay distinct; beyond that colours repeat (the labels tell them apart).
+    base = palette[index % len(palette)]
+    return base if (index // len(palette)) % 2 == 0 else _ink(base, 0.6)
+
+
+def primitive_color(pid: int) -> str:
+    """Colour of primitive ``pid`` in every figure (hex); light grey for ``-1``.
+
+    Ids 0-9 get tab10's colours (grey excepted), 10-17 tab20's lighter shades, 18-35
+    the same hues darker; then colours repeat.
+    """
+    pid = int(pid)
+    return UNLABELLED_COLOR if pid < 0 else _cycled(_PRIMITIVE_COLORS, pid)
+
+
+def cluster_color(cid: int) -> str:
+    """Colour of cluster ``cid`` in every figure (hex); light grey for ``-1`` (outlier).
+
+    Drawn from tab20b/tab20c, a palette apart from the primitives' (72 distinct colours).
+    """
+    cid = int(cid)
+    return UNLABELLED_COLOR if cid < 0 else _cycled(_CLUSTER_COLORS, cid)
+
+
+def group_color(group: str) -> str:
+    """Colour of a tooth group (hex): the groups of :data:`mdssb.teeth.GROUPS` in order."""
+    group = str(group)
+    if group in GROUPS:
+        return _GROUP_COLORS[GROUPS.index(group)]
+    # Other names get one of Set2's remaining colours (its last, grey, is left out).
+    spare = _GROUP_COLORS[len(GROUPS) : -1]
+    return spare[sum(map(ord, group)) % len(spare)]
+
+
+# -- saving ----------------------------------------------------------------------------
+
+
+def _format_of(path_or_file, format) -> str:
+    if format is None:
+        name = path_or_file if isinstance(path_or_file, (str, os.PathLike)) else getattr(
+            path_or_file, "name", None)
+        suffix = os.path.splitext(os.fspath(name))[1].lstrip(".").lower() if isinstance(
+            name, (str, os.PathLike)) else ""
+        format = suffix or "png"
+    format = str(format).lower()
+    if format not in _FORMATS:
+        raise ValueError(f"format: {format!r} is not supported; choose from {list(_FORMATS)}")
+    return format
+
+
+def save(fig: Figure, path_or_file, format: str | None = None) -> None:
+    """Write ``fig`` as PNG (150 dpi) or SVG.
+
+    Parameters
+    ----------
+    fig : Figure
+    path_or_file : str, path-like or binary file object
+    format : {"png", "svg"}, optional
+        Default: the path's suffix, else PNG.
+    """
+    format = _format_of(path_or_file, format)
+    options = {"dpi": _PNG_DPI} if format == "png" else {"metadata": {"Date": None}}
+    fig.savefig(path_or_file, format=format, facecolor="white", **options)
+
+
+def render(fig: Figure, format: str = "png") -> bytes:
+    """The bytes of ``fig`` as PNG (150 dpi) or SVG."""
+    buffer = io.BytesIO()
+    save(fig, buffer, format=_format_of(buffer, format))
+    return buffer.getvalue()
+
+
+# -- small helpers ---------------------------------------------------------------------
+
+
+def _new_figure(width: float, height: float) -> Figure:
+    return Figure(figsize=(width, height), layout="constrained", facecolor="white")
+
+
+def _style(ax, grid: bool = True) -> None:
+    ax.tick_params(labelsize=_TICK)
+    for side in ("top", "right"):
+        ax.spines[side].set_visible(False)
+    if grid:
+        ax.grid(True, color="0.9", linewidth=0.7)
+        ax.set_axisbelow(True)
+
+
+def _message(ax, text: str) -> None:
+    """An explanatory note in place of an empty panel."""
+    ax.set_axis_off()
+    ax.text(0.5, 0.5, text, transform=ax.transAxes, ha="center", va="center",
+            fontsize=_LABEL, color="0.35", wrap=True)
+
+
+def _empty_figure(title: str, text: str, width: float = 8.0, height: float = 3.0) -> Figure:
+    fig = _new_figure(width, height)
+    fig.suptitle(title, fontsize=_TITLE, fontweight="bold")
+    _message(fig.add_subplot(), text)
+    return fig
+
+
+def _check_unit(unit: str) -> str:
+    unit = str(unit).lower()
+    aliases = {"rad": "rad", "radian": "rad", "radians": "rad",
+               "deg": "deg", "degree": "deg", "degrees": "deg"}
+    if unit not in aliases:
+        raise ValueError(f"unit: {unit!r} is not supported; choose 'rad' or 'deg'")
+    return aliases[unit]
+
+
+def _scale(channel: str, unit: str) -> tuple[float, str]:
+    """Factor and unit label of one channel."""
+    family = channel[:1]
+    if family == "r":
+        return (180.0 / np.pi, "°") if unit == "deg" else (1.0, "rad")
+    return 1.0, _SI_UNIT.get(family, "a.u.")
+
+
+def _value_label(channels, unit: str) -> str:
+    families = {c[:1] for c in channels}
+    if len(families) == 1:
+        family = families.pop()
+        return f"{_QUANTITY.get(family, 'value')} ({_scale(channels[0], unit)[1]})"
+    return "value (see panel units)"
+
+
+def _channel_title(channel: str, unit: str, mixed: bool) -> str:
+    title = _CHANNEL_TITLES.get(channel, channel)
+    return f"{title} ({_scale(channel, unit)[1]})" if mixed else title
+
+
+def _sequence(labels) -> str:
+    return "→".join(str(int(x)) for x in labels) or "-"
+
+
+def _primitive_heading(p, n_shown: int | None = None) -> str:
+    n = len(p.instances)
+    median = p.duration_s.get("median")
+    parts = [f"Primitive {p.id}: {p.kind}", f"clusters {_sequence(p.labels)}",
+             f"{n} instance{'s' if n != 1 else ''}"]
+    if median is not None:
+        parts.append(f"median {median:.1f} s")
+    heading = "  ·  ".join(parts)
+    if n_shown is not None and n_shown < n:
+        heading += f"  (showing {n_shown})"
+    return heading
+
+
+def _fs(model) -> float:
+    return float(getattr(model, "fs", 100.0))
+
+
+def _channels(model) -> tuple[str, ...]:
+    channels = getattr(model, "channels_", None)
+    if channels is None:
+        raise ValueError("model: not fitted (no channels_); call fit() first")
+    return tuple(channels)
+
+
+def _primitives(model) -> list:
+    primitives = getattr(model, "primitives_", None)
+    if primitives is None:
+        raise ValueError("model: not fitted (no primitives_); call fit() first")
+    return list(primitives)
+
+
+def _primitive(model, primitive):
+    primitives = _primitives(model)
+    pid = primitive.id if hasattr(primitive, "instances") else primitive
+    try:
+        pid = int(pid)
+    except (TypeError, ValueError):
+        raise ValueError(f"primitive: expected an id or a Primitive, got {primitive!r}") from None
+    by_id = {p.id: p for p in primitives}
+    if pid not in by_id:
+        valid = f"0..{len(primitives) - 1}" if primitives else "none, the model has no primitives"
+        raise ValueError(f"primitive: no primitive {pid} (valid ids: {valid})")
+    return by_id[pid]
+
+
+def _check_features(features, model, needed: bool = True):
+    if features is None:
+        if needed:
+            raise ValueError("features: the extractions' features are needed for this figure")
+        return None
+    if isinstance(features, np.ndarray) and features.ndim == 2:
+        features = [features]
+    features = list(features)
+    width = len(_channels(model))
+    for k, x in enumerate(features):
+        shape = np.shape(x)
+        if len(shape) != 2 or shape[1] != width:
+            raise ValueError(f"features[{k}]: expected shape (T, {width}), got {shape}")
+    return features
+
+
+def _instance_curves(p, features, max_instances: int | None):
+    """Mean-centred instance curves, evenly thinned to ``max_instances``."""
+    if features is None:
+        return []
+    instances = list(p.instances)
+    if max_instances is not None and len(instances) > max_instances:
+        keep = np.unique(np.linspace(0, len(instances) - 1, max_instances).round().astype(int))
+        instances = [instances[i] for i in keep]
+    curves = []
+    for inst in instances:
+        if not 0 <= inst.extraction < len(features):
+            continue
+        curve = np.asarray(features[inst.extraction][inst.start : inst.end], dtype=np.float64)
+        if len(curve):
+            curves.append(curve - curve.mean(axis=0))
+    return curves
+
+
+def _centred_time(n: int, fs: float) -> np.ndarray:
+    return (np.arange(n) - (n - 1) / 2.0) / fs
+
+
+def _outlined(width: float = 4.0):
+    return [patheffects.withStroke(linewidth=width, foreground="white")]
+
+
+def _draw_overlay(axes, model, p, features, unit: str, max_instances: int | None,
+                  panel_titles: bool = True, xlabel: bool = True, ylabel: str | None = None,
+                  legend: bool = True):
+    """Per-channel panels plus a combined one for primitive ``p``; returns curves shown."""
+    channels = tuple(p.channels) or _channels(model)
+    fs = _fs(model)
+    color = primitive_color(p.id)
+    mixed = len({c[:1] for c in channels}) > 1
+    curves = _instance_curves(p, features, max_instances)
+    mean = np.asarray(p.mean_curve, dtype=np.float64)
+    spread = np.asarray(p.spread, dtype=np.float64)
+    has_mean = mean.ndim == 2 and mean.shape[0] > 0 and mean.shape[1] == len(channels)
+    alpha = float(np.clip(6.0 / max(len(curves), 1), 0.06, 0.45))
+    shares = p.energy_share or {}
+    combined = axes[len(channels)]
+    for d, channel in enumerate(channels):
+        ax = axes[d]
+        _style(ax)
+        factor = _scale(channel, unit)[0]
+        if panel_titles:
+            ax.set_title(_channel_title(channel, unit, mixed), fontsize=_LABEL)
+        if not curves and not has_mean:
+            _message(ax, "no instances")
+            continue
+        lines = [np.column_stack([_centred_time(len(c), fs), c[:, d] * factor]) for c in curves]
+        if lines:
+            ax.add_collection(LineCollection(lines, colors=color, linewidths=0.8, alpha=alpha))
+            combined.add_collection(LineCollection(
+                lines, colors=color, linewidths=0.6, alpha=alpha * 0.6,
+                linestyles=_LINESTYLES[d % len(_LINESTYLES)]))
+        if has_mean:
+            t = _centred_time(len(mean), fs)
+            m, s = mean[:, d] * factor, spread[:, d] * factor if spread.shape == mean.shape else 0
+            for target in (ax, combined):
+                target.fill_between(t, m - s, m + s, color=color, alpha=0.22, linewidth=0)
+            ax.plot(t, m, color=color, linewidth=2.6, path_effects=_outlined())
+            style = _LINESTYLES[d % len(_LINESTYLES)]
+            # An outline would show in the gaps of a dashed line as white specks.
+            combined.plot(t, m, color=color, linewidth=2.4, linestyle=style, label=channel,
+                          path_effects=_outlined() if style == "-" else None)
+        if channel in shares:
+            ax.text(0.03, 0.95, f"energy {100 * shares[channel]:.0f}%", transform=ax.transAxes,
+                    ha="left", va="top", fontsize=_SMALL, color="0.25",
+                    bbox={"boxstyle": "round,pad=0.2", "fc": "white", "ec": "none",
+                          "alpha": 0.75})
+        ax.autoscale_view()
+    _style(combined)
+    if panel_titles:
+        combined.set_title("combined", fontsize=_LABEL)
+    if not curves and not has_mean:
+        _message(combined, "no instances")
+    else:
+        combined.autoscale_view()
+        if legend:
+            combined.legend(handles=_overlay_handles(channels, color), fontsize=_SMALL,
+                            loc="upper left", bbox_to_anchor=(1.02, 1.0), frameon=False,
+                            handlelength=2.2, borderaxespad=0.0)
+    # A few unusually long instances would squash the typical one: the time axis covers
+    # 90% of the instances (and the mean curve); the rest run off the edges.
+    lengths = [len(c) for c in curves] + ([len(mean)] if has_mean else [])
+    if lengths:
+        typical = max(float(np.quantile([len(c) for c in curves], 0.9)) if curves else 0.0,
+                      float(len(mean)) if has_mean else 0.0, 2.0)
+        half = 0.54 * typical / fs
+        for ax in axes[: len(channels) + 1]:
+            ax.set_xlim(-half, half)
+    for ax in axes[: len(channels) + 1]:
+        if xlabel:
+            ax.set_xlabel("time from instance centre (s)", fontsize=_LABEL)
+    if ylabel is not None:
+        axes[0].set_ylabel(ylabel, fontsize=_LABEL)
+    return curves
+
+
+def _overlay_handles(channels, color) -> list:
+    handles = [Line2D([], [], color="0.2", linewidth=1.8,
+                      linestyle=_LINESTYLES[d % len(_LINESTYLES)], label=c)
+               for d, c in enumerate(channels)]
+    handles.append(Line2D([], [], color=color, linewidth=0.8, alpha=0.6, label="instances"))
+    handles.append(Patch(facecolor=color, alpha=0.35, label="mean ±1 s.d."))
+    return handles
+
+
+def _share_y(axes) -> None:
+    lows, highs = [], []
+    for ax in axes:
+        if ax.axison:
+            low, high = ax.get_ylim()
+            lows.append(low)
+            highs.append(high)
+    if lows:
+        for ax in axes:
+            if ax.axison:
+                ax.set_ylim(min(lows), max(highs))
+
+
+# -- 1. one primitive ------------------------------------------------------------------
+
+
+def primitive_overlay(model, primitive, features=None, *, unit: str = "rad",
+                      max_instances: int | None = 200) -> Figure:
+    """Every instance of one primitive overlaid, per channel and combined.
+
+    Parameters
+    ----------
+    model : fitted MDSSB
+    primitive : int or Primitive
+        The primitive (its id).
+    features : list of ndarray, shape (T_k, D), optional
+        The training features the instances index into; without them only the mean
+        curve and its spread are drawn.
+    unit : {"rad", "deg"}
+        Unit of rotation channels.
+    max_instances : int or None
+        Draw at most this many instances (evenly picked), to keep files small.
+
+    Returns
+    -------
+    Figure
+        ``D + 1`` axes: one per channel and a combined one, sharing the y range.
+    """
+    unit = _check_unit(unit)
+    p = _primitive(model, primitive)
+    features = _check_features(features, model, needed=False)
+    channels = tuple(p.channels) or _channels(model)
+    fig = _new_figure(3.3 * (len(channels) + 1), 3.6)
+    axes = list(fig.subplots(1, len(channels) + 1, squeeze=False)[0])
+    curves = _draw_overlay(axes, model, p, features, unit, max_instances,
+                           ylabel=_value_label(channels, unit))
+    _share_y(axes)
+    shown = len(curves) if features is not None else None
+    fig.suptitle(_primitive_heading(p, shown), fontsize=_TITLE, fontweight="bold")
+    return fig
+
+
+# -- 2./3. library and occurrence ------------------------------------------------------
+
+
+def _occurrence(model, groups):
+    primitives = _primitives(model)
+    groups = [str(g) for g in groups]
+    needed = max((i.extraction for p in primitives for i in p.instances), default=-1) + 1
+    if len(groups) < needed:
+        raise ValueError(
+            f"groups: {len(groups)} given, but the primitives index {needed} extractions"
+        )
+    return analysis.occurrence(primitives, groups)
+
+
+def _draw_pie(ax, counts, names, title: str, color: str = "black") -> None:
+    counts = np.asarray(counts, dtype=np.float64)
+    ax.set_title(title, fontsize=_LABEL, color=color, fontweight="bold")
+    if counts.sum() <= 0:
+        _message(ax, "no instances")
+        return
+    keep = counts > 0
+    total = counts.sum()
+
+    def percent(value):
+        return f"{value:.0f}%" if value >= 6 else ""
+
+    ax.pie(counts[keep], colors=[group_color(g) for g, k in zip(names, keep, strict=True) if k],
+           startangle=90, counterclock=False, autopct=percent, pctdistance=0.68,
+           textprops={"fontsize": _SMALL, "color": "0.1"},
+           wedgeprops={"edgecolor": "white", "linewidth": 1.2})
+    ax.set_xlim(-1.08, 1.08)
+    ax.set_ylim(-1.08, 1.08)
+    ax.set_aspect("equal")
+    ax.set_xlabel(f"n = {int(total)} instances", fontsize=_SMALL, color="0.3", labelpad=2)
+
+
+def _group_legend(fig, names) -> None:
+    handles = [Patch(facecolor=group_color(g), edgecolor="white", label=g) for g in names]
+    if handles:
+        fig.legend(handles=handles, loc="outside lower center", ncols=min(len(handles), 6),
+                   fontsize=_LABEL, frameon=False, title="tooth group",
+                   title_fontsize=_LABEL)
+
+
+def primitive_library(model, features=None, groups=None, *, unit: str = "rad",
+                      max_primitives: int = 8, max_instances: int | None = 150) -> Figure:
+    """The primitive library, one row per primitive, as the paper's Figure 14.
+
+    Each row: one overlay panel per channel, a combined panel, and (when ``groups`` is
+    given) a pie of the primitive's occurrence per tooth group.
+
+    Parameters
+    ----------
+    model : fitted MDSSB
+    features : list of ndarray, optional
+        Training features (for the instance overlays).
+    groups : sequence of str, optional
+        Tooth group of each training extraction (for the pies).
+    unit : {"rad", "deg"}
+    max_primitives : int
+        Rows drawn at most (the first primitives, which explain the most data).
+    max_instances : int or None
+        Instances drawn per primitive at most.
+
+    Returns
+    -------
+    Figure
+        ``rows * (D + 2)`` axes with pies, ``rows * (D + 1)`` without; a single note when
+        the model found no primitives.
+    """
+    unit = _check_unit(unit)
+    if int(max_primitives) < 1:
+        raise ValueError(f"max_primitives: must be >= 1, got {max_primitives!r}")
+    primitives = _primitives(model)
+    channels = _channels(model)
+    features = _check_features(features, model, needed=False)
+    title = "Movement primitive library"
+    if not primitives:
+        return _empty_figure(title, "The model found no movement primitives: no label "
+                             "sequence recurs often enough.\nTry a larger m_sim or more "
+                             "extractions.")
+    table = _occurrence(model, groups) if groups is not None else None
+    shown = primitives[: int(max_primitives)]
+    n_cols = len(channels) + 1 + (table is not None)
+    fig = _new_figure(2.9 * (len(channels) + 1) + (2.6 if table else 0), 2.75 * len(shown) + 1.2)
+    rows = fig.subfigures(len(shown), 1, squeeze=False)[:, 0]
+    ylabel = _value_label(channels, unit)
+    for r, (p, row) in enumerate(zip(shown, rows, strict=True)):
+        ratios = [1.0] * (len(channels) + 1) + ([0.85] if table is not None else [])
+        axes = list(row.subplots(1, n_cols, squeeze=False, width_ratios=ratios)[0])
+        overlay = axes[: len(channels) + 1]
+        _draw_overlay(overlay, model, p, features, unit, max_instances, panel_titles=r == 0,
+                      xlabel=r == len(shown) - 1, ylabel=ylabel, legend=False)
+        _share_y(overlay)
+        if table is not None:
+            index = table["primitives"].index(p.id)
+            _draw_pie(axes[-1], table["counts"][index], table["groups"],
+                      "occurrence" if r == 0 else "")
+        row.suptitle(_primitive_heading(p), fontsize=_SUBTITLE, fontweight="bold",
+                     color=_text_color(primitive_color(p.id)), x=0.01, ha="left")
+    if len(primitives) > len(shown):
+        title += f" (first {len(shown)} of {len(primitives)} primitives)"
+    fig.suptitle(title, fontsize=_TITLE + 1, fontweight="bold")
+    handles = _overlay_handles(channels, "0.45")
+    if table is not None:
+        handles += [Patch(facecolor=group_color(g), edgecolor="white", label=g)
+                    for g in table["groups"]]
+    fig.legend(handles=handles, loc="outside lower center", ncols=len(handles),
+               fontsize=_LABEL, frameon=False, handlelength=2.2, columnspacing=1.6)
+    return fig
+
+
+def occurrence_pies(model, groups, *, ncols: int | None = None,
+                    max_primitives: int = 24) -> Figure:
+    """One pie per primitive: the share of its instances in each tooth group.
+
+    Parameters
+    ----------
+    model : fitted MDSSB
+    groups : sequence of str
+        Tooth group of each training extraction.
+    ncols : int, optional
+        Pies per row; default up to 6.
+    max_primitives : int
+        Pies drawn at most (the first primitives, which explain the most data).
+
+    Returns
+    -------
+    Figure
+        One axes per primitive drawn; a single note when the model found no primitives.
+    """
+    primitives = _primitives(model)
+    title = "Occurrence: share of each primitive's instances per tooth group"
+    if groups is None:
+        raise ValueError("groups: the tooth group of each extraction is needed for the pies")
+    if int(max_primitives) < 1:
+        raise ValueError(f"max_primitives: must be >= 1, got {max_primitives!r}")
+    if not primitives:
+        return _empty_figure(title, "The model found no movement primitives.")
+    table = _occurrence(model, groups)
+    shown = primitives[: int(max_primitives)]
+    if ncols is None:
+        ncols = min(6, max(3, int(np.ceil(np.sqrt(len(shown) * 1.5)))))
+    ncols = max(1, min(int(ncols), len(shown)))
+    nrows = -(-len(shown) // ncols)
+    fig = _new_figure(max(2.6 * ncols, 7.0), 3.15 * nrows + 1.3)
+    grid = fig.subplots(nrows, ncols, squeeze=False).ravel()
+    for ax, p, counts in zip(grid, shown, table["counts"], strict=False):
+        _draw_pie(ax, counts, table["groups"], f"P{p.id}: {p.kind}",
+                  _text_color(primitive_color(p.id)))
+    for ax in grid[len(shown):]:
+        ax.remove()
+    if len(primitives) > len(shown):
+        title += f"\n(first {len(shown)} of {len(primitives)} primitives)"
+    fig.suptitle(title, fontsize=_TITLE, fontweight="bold")
+    _group_legend(fig, table["groups"])
+    return fig
+
+
+# -- 4. prevalence ---------------------------------------------------------------------
+
+
+def _percent(value: float) -> str:
+    """A share in percent: whole numbers from 10 %, one decimal below."""
+    return f"{value:.0f}" if abs(value) >= 9.95 or value == 0 else f"{value:.1f}"
+
+
+def prevalence_heatmap(prevalence_table: dict, *, kinds=None, title: str | None = None,
+                       max_primitives: int = 16) -> Figure:
+    """Tooth groups x primitives heatmap of the share of samples explained (Fig. 13).
+
+    Each cell shows the percentage and its bootstrap confidence interval, e.g.
+    ``32%`` over ``[25–40]``.
+
+    Parameters
+    ----------
+    prevalence_table : dict
+        As returned by :func:`mdssb.analysis.prevalence`.
+    kinds : sequence of str, optional
+        Kind of each primitive (``Primitive.kind``), shown under the ids.
+    title : str, optional
+    max_primitives : int
+        Columns drawn at most; the primitives after these are summed into one last
+        column (without an interval: intervals do not add up).
+
+    Returns
+    -------
+    Figure
+        The heatmap axes and its colour bar.
+    """
+    names = list(prevalence_table.get("groups", []))
+    pids = list(prevalence_table.get("primitives", []))
+    values = np.asarray(prevalence_table.get("values", []), dtype=np.float64) * 100
+    title = title or "Prevalence: share of each tooth group's samples explained"
+    if int(max_primitives) < 1:
+        raise ValueError(f"max_primitives: must be >= 1, got {max_primitives!r}")
+    if not names or not pids or values.size == 0:
+        return _empty_figure(title, "Nothing to show: the model found no movement primitives."
+                             if names else "Nothing to show: no tooth groups.")
+    values = values.reshape(len(names), len(pids))
+    low = np.asarray(prevalence_table.get("ci_low", values / 100), dtype=np.float64)
+    high = np.asarray(prevalence_table.get("ci_high", values / 100), dtype=np.float64)
+    low, high = low.reshape(values.shape) * 100, high.reshape(values.shape) * 100
+    if kinds is not None:
+        kinds = [str(k) for k in kinds]
+        if len(kinds) != len(pids):
+            raise ValueError(f"kinds: {len(kinds)} given for {len(pids)} primitives")
+    labels = [f"P{i}" + (f"\n{kinds[j]}" if kinds is not None else "")
+              for j, i in enumerate(pids)]
+    colours = [_text_color(primitive_color(i)) for i in pids]
+    keep = int(max_primitives)
+    if len(pids) > keep:
+        rest = len(pids) - keep
+        values = np.column_stack([values[:, :keep], values[:, keep:].sum(axis=1)])
+        low = np.column_stack([low[:, :keep], np.full(len(names), np.nan)])
+        high = np.column_stack([high[:, :keep], np.full(len(names), np.nan)])
+        labels = labels[:keep] + [f"P{pids[keep]}–P{pids[-1]}\n({rest} more)"]
+        colours = colours[:keep] + ["0.35"]
+    n_cols = values.shape[1]
+    fig = _new_figure(max(6.5, 1.05 * n_cols + 3.4), max(3.6, 0.9 * len(names) + 2.2))
+    ax = fig.add_subplot()
+    # The summed column is drawn neutral and kept out of the colour scale, which would
+    # otherwise be set by a sum rather than by any one primitive.
+    shown = np.ma.masked_invalid(values.copy())
+    if n_cols > keep:
+        shown[:, keep] = np.ma.masked
+    top = max(float(shown.max()) if shown.count() else 0.0, 1.0)
+    cmap = matplotlib.colormaps["Blues"].with_extremes(bad="#eeeeee")
+    image = ax.imshow(shown, cmap=cmap, vmin=0.0, vmax=top, aspect="auto")
+    size = _LABEL if n_cols <= 8 else _SMALL
+    for g in range(len(names)):
+        for p in range(n_cols):
+            v = values[g, p]
+            shade = cmap(v / top) if p < keep else (0.93, 0.93, 0.93)
+            dark = 0.299 * shade[0] + 0.587 * shade[1] + 0.114 * shade[2] < 0.5
+            text = f"{_percent(v)}%"
+            lo, hi = low[g, p], high[g, p]
+            if np.isfinite(lo) and np.isfinite(hi) and not (np.isclose(lo, v)
+                                                             and np.isclose(hi, v)):
+                text += f"\n[{_percent(lo)}–{_percent(hi)}]"
+            ax.text(p, g, text, ha="center", va="center", fontsize=size,
+                    color="white" if dark else "0.1", linespacing=1.25)
+    ax.set_xticks(range(n_cols), labels, fontsize=_TICK)
+    for tick, colour in zip(ax.get_xticklabels(), colours, strict=True):
+        tick.set_color(colour)
+        tick.set_fontweight("bold")
+    counts = prevalence_table.get("n_extractions")
+    ylabels = [f"{g}\n(n = {counts[i]})" if counts else g for i, g in enumerate(names)]
+    ax.set_yticks(range(len(names)), ylabels, fontsize=_TICK)
+    ax.tick_params(length=0)
+    for spine in ax.spines.values():
+        spine.set_visible(False)
+    ax.set_xticks(np.arange(n_cols + 1) - 0.5, minor=True)
+    ax.set_yticks(np.arange(len(names) + 1) - 0.5, minor=True)
+    ax.grid(which="minor", color="white", linewidth=2)
+    ax.tick_params(which="minor", length=0)
+    ax.set_xlabel("movement primitive", fontsize=_LABEL)
+    ax.set_ylabel("tooth group", fontsize=_LABEL)
+    bar = fig.colorbar(image, ax=ax, shrink=0.9, pad=0.02)
+    bar.set_label("samples explained (%)", fontsize=_LABEL)
+    bar.ax.tick_params(labelsize=_TICK)
+    confidence = prevalence_table.get("confidence")
+    n_boot = prevalence_table.get("n_bootstrap")
+    subtitle = "cell: % of the group's samples the primitive explains"
+    if confidence is not None and n_boot:
+        subtitle += f"  [{100 * confidence:.0f}% bootstrap CI over extractions]"
+    ax.set_title(subtitle, fontsize=_SMALL + 0.5, color="0.3")
+    fig.suptitle(title, fontsize=_TITLE, fontweight="bold")
+    return fig
+
+
+# -- 5. Fourier baseline ---------------------------------------------------------------
+
+
+def fourier_grid(fourier_table: dict, *, unit: str = "rad/s",
+                 title: str | None = None) -> Figure:
+    """Tooth groups (rows) x channels (columns) of the Fourier + KDE baseline (Fig. 15).
+
+    Parameters
+    ----------
+    fourier_table : dict
+        As returned by :func:`mdssb.analysis.fourier_baseline`.
+    unit : {"rad/s", "Hz"}
+        Frequency axis unit.
+    title : str, optional
+
+    Returns
+    -------
+    Figure
+        ``groups x channels`` axes sharing both axes.
+    """
+    key = {"rad/s": "rad_s", "hz": "hz"}.get(str(unit).lower())
+    if key is None:
+        raise ValueError(f"unit: {unit!r} is not supported; choose 'rad/s' or 'Hz'")
+    label = "rad/s" if key == "rad_s" else "Hz"
+    names = list(fourier_table.get("groups", []))
+    channels = list(fourier_table.get("channels", []))
+    title = title or "Fourier baseline: where the movement's frequencies lie"
+    if not names or not channels:
+        return _empty_figure(title, "Nothing to show: no tooth groups or channels.")
+    freq = np.asarray(fourier_table[f"frequency_{key}"], dtype=np.float64)
+    magnitude = np.asarray(fourier_table["magnitude"], dtype=np.float64)
+    peaks = fourier_table.get(f"peak_{key}")
+    fig = _new_figure(max(7.0, 3.2 * len(channels) + 1.0), 1.9 * len(names) + 1.5)
+    grid = fig.subplots(len(names), len(channels), sharex=True, sharey=True, squeeze=False)
+    top = float(np.nanmax(magnitude)) if magnitude.size else 1.0
+    for g, name in enumerate(names):
+        color = group_color(name)
+        edge = mcolors.to_hex(np.array(mcolors.to_rgb(color)) * 0.7)
+        for c, channel in enumerate(channels):
+            ax = grid[g, c]
+            _style(ax)
+            curve = magnitude[g, c]
+            ax.fill_between(freq, 0, curve, color=color, alpha=0.55, linewidth=0)
+            ax.plot(freq, curve, color=edge, linewidth=1.6)
+            peak = peaks[g][c] if peaks else None
+            if peak is not None and np.any(curve > 0):
+                strong = curve.max() >= 0.1 * top
+                ax.axvline(peak, color="0.25" if strong else "0.7", linewidth=0.9,
+                           linestyle="--")
+                ax.text(0.97, 0.9, f"peak {peak:.2f} {label}", transform=ax.transAxes,
+                        ha="right", va="top", fontsize=_SMALL, color="0.2",
+                        bbox={"boxstyle": "round,pad=0.2", "fc": "white", "ec": "none",
+                              "alpha": 0.8})
+            elif not np.any(curve > 0):
+                ax.text(0.5, 0.5, "no components", transform=ax.transAxes, ha="center",
+                        va="center", fontsize=_SMALL, color="0.4")
+            if g == 0:
+                ax.set_title(_CHANNEL_TITLES.get(channel, channel), fontsize=_LABEL)
+            if c == 0:
+                ax.set_ylabel(f"{name}\nmagnitude", fontsize=_LABEL)
+            if g == len(names) - 1:
+                ax.set_xlabel(f"frequency ({label})", fontsize=_LABEL)
+    grid[0, 0].set_xlim(freq[0] if freq.size else 0.0, freq[-1] if freq.size else 1.0)
+    grid[0, 0].set_ylim(0.0, top * 1.12 if top > 0 else 1.0)
+    fig.suptitle(title, fontsize=_TITLE, fontweight="bold")
+    fig.text(0.5, 0.005, "per extraction and channel: amplitude spectrum, components under "
+             "5% of the maximum dropped; per group: amplitude-weighted KDE over frequency",
+             ha="center", va="bottom", fontsize=_SMALL, color="0.35")
+    fig.get_layout_engine().set(rect=(0, 0.03, 1, 0.97))
+    return fig
+
+
+# -- 6. one extraction -----------------------------------------------------------------
+
+
+def _runs(labels) -> list[tuple[int, int, int]]:
+    labels = np.asarray(labels)
+    if labels.size == 0:
+        return []
+    cut = np.flatnonzero(np.diff(labels)) + 1
+    starts = np.r_[0, cut]
+    ends = np.r_[cut, labels.size]
+    return [(int(s), int(e), int(labels[s])) for s, e in zip(starts, ends, strict=True)]
+
+
+def _coloured_lines(ax, t, x, labels, color_of, channels, unit) -> None:
+    """Each channel as one line whose colour follows ``labels`` run by run."""
+    runs = _runs(labels)
+    for d, channel in enumerate(channels):
+        y = x[:, d] * _scale(channel, unit)[0]
+        pieces, colours = [], []
+        for start, end, label in runs:
+            stop = min(end + 1, len(t))  # reach the next run's first sample: no gaps
+            pieces.append(np.column_stack([t[start:stop], y[start:stop]]))
+            colours.append(color_of(label))
+        ax.add_collection(LineCollection(pieces, colors=colours, linewidths=1.7,
+                                         linestyles=_LINESTYLES[d % len(_LINESTYLES)],
+                                         capstyle="butt"))
+    ax.autoscale_view()
+
+
+def _extraction_labels(model, x, extraction: int):
+    """Segment labels, sample labels and primitive spans of one extraction."""
+    trained = (hasattr(model, "segment_labels_") and extraction < len(model.segment_labels_)
+               and int(model.n_samples_[extraction]) == len(x))
+    if trained:
+        segments = np.asarray(model.segment_labels_[extraction])
+        samples = np.asarray(model.sample_labels_[extraction])
+    else:
+        segments = np.asarray(model.predict([x])[0])
+        samples = np.asarray(model.sample_labels([segments], [len(x)])[0])
+    spans = model.primitive_spans([segments])[0]
+    return segments, samples, spans
+
+
+def _capped(handles, limit: int) -> list:
+    if len(handles) <= limit:
+        return list(handles)
+    extra = len(handles) - (limit - 1)
+    return list(handles[: limit - 1]) + [Patch(facecolor="none", edgecolor="none",
+                                               label=f"... {extra} more")]
+
+
+def _legend_right(ax, handles, title: str) -> None:
+    ncols = 1 if len(handles) <= 9 else 2
+    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=_SMALL,
+              title=title, title_fontsize=_SMALL + 0.5, frameon=False, ncols=ncols,
+              handlelength=1.8, borderaxespad=0.0)
+
+
+def segmentation(model, features, extraction: int, *, truth=None, truth_names=None,
+                 unit: str = "rad", title: str | None = None) -> Figure:
+    """One extraction by primitive (top) and by cluster per segment (bottom), Figs. 10/11.
+
+    Parameters
+    ----------
+    model : fitted MDSSB
+    features : list of ndarray, shape (T_k, D)
+        Features of the extractions; ``features[extraction]`` is drawn. A training
+        extraction uses the model's stored labels, any other is labelled with
+        :meth:`MDSSB.predict`.
+    extraction : int
+        Index into ``features``.
+    truth : array_like of int, optional
+        Ground-truth code per sample (e.g. ``synthetic.Extraction.truth``), drawn as a
+        thin strip under the panels.
+    truth_names : sequence of str, optional
+        Name of each truth code (e.g. ``synthetic.MOTIONS``).
+    unit : {"rad", "deg"}
+    title : str, optional
+
+    Returns
+    -------
+    Figure
+        Two axes (primitives, clusters), three with ``truth``.
+    """
+    unit = _check_unit(unit)
+    features = _check_features(features, model)
+    channels = _channels(model)
+    try:
+        extraction = int(extraction)
+    except (TypeError, ValueError):
+        raise ValueError(f"extraction: expected an index, got {extraction!r}") from None
+    if not 0 <= extraction < len(features):
+        raise ValueError(f"extraction: {extraction} is out of range "
+                         f"(0..{len(features) - 1})")
+    x = np.asarray(features[extraction], dtype=np.float64)
+    fs, l_seg = _fs(model), int(model.l_seg)
+    segments, samples, spans = _extraction_labels(model, x, extraction)
+    t = np.arange(len(x)) / fs
+    kinds = {p.id: p.kind for p in _primitives(model)}
+
+    heights = [3.0, 3.0] + ([0.32] if truth is not None else [])
+    fig = _new_figure(13.0, 6.6 + (0.7 if truth is not None else 0.0))
+    axes = list(fig.subplots(len(heights), 1, sharex=True, height_ratios=heights))
+    top, bottom = axes[0], axes[1]
+    ylabel = _value_label(channels, unit)
+    channel_handles = [Line2D([], [], color="0.25", linewidth=1.6,
+                              linestyle=_LINESTYLES[d % len(_LINESTYLES)], label=c)
+                       for d, c in enumerate(channels)]
+
+    # Top: primitives.
+    _style(top)
+    _coloured_lines(top, t, x, samples, primitive_color, channels, unit)
+    width = max(t[-1] if len(t) else 1.0, 1e-9)
+    on_top = blended_transform_factory(top.transData, top.transAxes)
+    for s in spans:
+        color = primitive_color(s["primitive"])
+        top.axvspan(s["start"] / fs, s["end"] / fs, facecolor=mcolors.to_rgba(color, 0.13),
+                    edgecolor=mcolors.to_rgba(color, 0.55), linewidth=0.8)
+        # Name the instance where the label fits (about 0.3 in at this size).
+        if (s["end"] - s["start"]) / fs / width >= 0.026 + 0.004 * (s["primitive"] >= 10):
+            top.text((s["start"] + s["end"]) / 2 / fs, 0.985, f"P{s['primitive']}",
+                     transform=on_top, ha="center", va="top", fontsize=_SMALL - 1,
+                     color=_text_color(color), fontweight="bold")
+    present = sorted({s["primitive"] for s in spans})
+    handles = [Patch(facecolor=primitive_color(p), label=f"P{p}: {kinds.get(p, '?')}")
+               for p in present]
+    handles = _capped(handles, 17) + [Patch(facecolor=UNLABELLED_COLOR, label="unexplained")]
+    _legend_right(top, handles + channel_handles, "primitive / channel")
+    explained = float(np.mean(samples >= 0)) if len(samples) else 0.0
+    note = f"{100 * explained:.0f}% of the samples explained"
+    if not kinds:
+        note = "the model found no primitives: every sample is unexplained"
+    top.set_title(f"movement primitives  ({note})", fontsize=_LABEL, loc="left")
+    top.set_ylabel(ylabel, fontsize=_LABEL)
+    top.margins(x=0.0, y=0.12)
+
+    # Bottom: clusters per segment.
+    _style(bottom, grid=False)
+    bottom.grid(True, axis="y", color="0.9", linewidth=0.7)
+    per_sample = np.full(len(x), -1, dtype=np.int64)
+    if len(segments):
+        per_sample[: len(segments) * l_seg] = np.repeat(segments, l_seg)
+    _coloured_lines(bottom, t, x, per_sample, cluster_color, channels, unit)
+    for n in range(len(segments) + 1):
+        bottom.axvline(n * l_seg / fs, color="0.55", linewidth=0.6, alpha=0.7, zorder=0)
+    on_bottom = blended_transform_factory(bottom.transData, bottom.transAxes)
+    # Cluster ids over the segments where they fit: the axes span about 9.5 in, an id
+    # needs about 0.07 in per digit plus a margin; staggered in two rows when tight.
+    digits = max((len(str(int(c))) for c in segments), default=1)
+    segment_in = 9.5 * l_seg / fs / width
+    need_in = 0.07 * digits + 0.06
+    if len(segments) and 2 * segment_in >= need_in:
+        stagger = segment_in < need_in
+        for n, c in enumerate(segments):
+            bottom.text((n + 0.5) * l_seg / fs, 0.985 - 0.06 * (stagger and n % 2),
+                        "-" if c < 0 else str(int(c)), transform=on_bottom, ha="center",
+                        va="top", fontsize=_SMALL - 1.5,
+                        color=_text_color(cluster_color(c)) if c >= 0 else "0.5")
+    used = sorted({int(c) for c in segments}, key=lambda c: (c < 0, c))
+    handles = [Patch(facecolor=cluster_color(c), label="outlier" if c < 0 else f"cluster {c}")
+               for c in used]
+    if len(segments) * l_seg < len(x):
+        if -1 not in used:
+            handles.append(Patch(facecolor=UNLABELLED_COLOR, label="tail (< 1 segment)"))
+    _legend_right(bottom, _capped(handles, 20), "cluster")
+    bottom.set_title(f"clusters per segment  ({l_seg} samples = {l_seg / fs:g} s each)",
+                     fontsize=_LABEL, loc="left")
+    bottom.set_ylabel(ylabel, fontsize=_LABEL)
+    bottom.margins(x=0.0, y=0.2 if len(segments) and 2 * segment_in >= need_in else 0.12)
+
+    if truth is not None:
+        strip = axes[2]
+        truth = np.asarray(truth).astype(np.int64).ravel()
+        names = list(truth_names) if truth_names is not None else None
+        chromatic = iter(_TRUTH_COLORS * 4)
+        palette = {}
+        for code in sorted({int(v) for v in truth}):
+            name = names[code] if names is not None and 0 <= code < len(names) else str(code)
+            palette[code] = (name, UNLABELLED_COLOR if name in ("rest", "none", "-1")
+                             else next(chromatic))
+        for start, end, code in _runs(truth):
+            strip.axvspan(start / fs, end / fs, facecolor=palette[code][1], linewidth=0)
+        strip.set_yticks([])
+        strip.set_ylabel("truth", fontsize=_SMALL, rotation=0, ha="right", va="center")
+        strip.tick_params(labelsize=_TICK)
+        for side in ("top", "right", "left"):
+            strip.spines[side].set_visible(False)
+        handles = [Patch(facecolor=c, label=n) for n, c in palette.values()]
+        strip.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.6),
+                     fontsize=_SMALL, frameon=False, ncols=min(len(handles), 3),
+                     title="ground truth", title_fontsize=_SMALL + 0.5, borderaxespad=0.0,
+                     handlelength=1.2, columnspacing=0.8)
+    axes[-1].set_xlabel("time (s)", fontsize=_LABEL)
+    axes[-1].set_xlim(0, width)
+    fig.suptitle(title or f"Extraction {extraction}: segmentation", fontsize=_TITLE,
+                 fontweight="bold")
+    return fig
+
+
+# -- 7. dispatcher ---------------------------------------------------------------------
+
+_PREVALENCE_ARGS = ("n_bootstrap", "confidence", "random_state")
+_FOURIER_ARGS = ("threshold", "n_grid", "max_hz")
+
+
+def available_figures(model, n_extractions: int | None = None) -> list[str]:
+    """The concrete figure names :func:`figure` accepts for ``model``."""
+    names = ["library", "occurrence", "prevalence", "fourier"]
+    names += [f"primitive-{p.id}" for p in _primitives(model)]
+    if n_extractions is None:
+        n_extractions = len(getattr(model, "n_samples_", []) or [])
+    names += [f"segmentation-{k}" for k in range(int(n_extractions))]
+    return names
+
+
+def _unknown(name, model, n_extractions) -> ValueError:
+    valid = ["library", "occurrence", "prevalence", "fourier"]
+    pids = [p.id for p in getattr(model, "primitives_", []) or []]
+    valid.append(f"primitive-<id> (id in 0..{max(pids)})" if pids
+                 else "primitive-<id> (none: the model has no primitives)")
+    valid.append(f"segmentation-<index> (index in 0..{n_extractions - 1})" if n_extractions
+                 else "segmentation-<index>")
+    return ValueError(f"figure: unknown name {name!r}; valid names: {', '.join(valid)}")
+
+
+def _need(value, what: str, name: str):
+    if value is None:
+        raise ValueError(f"figure {name!r}: needs {what}")
+    return value
+
+
+def figure(name: str, model, features=None, groups=None, **kw) -> Figure:
+    """A figure by name, as the service serves them (see :data:`FIGURE_NAMES`).
+
+    Parameters
+    ----------
+    name : str
+        ``"library"``, ``"primitive-<id>"``, ``"occurrence"``, ``"prevalence"``,
+        ``"fourier"`` or ``"segmentation-<index>"``.
+    model : fitted MDSSB
+    features : list of ndarray, optional
+        Training features (needed by ``fourier`` and ``segmentation-*``; ``library`` and
+        ``primitive-*`` draw the instances with them).
+    groups : sequence of str, optional
+        Tooth group of each training extraction (needed by ``occurrence``,
+        ``prevalence`` and ``fourier``; ``library`` draws pies with them).
+    **kw
+        Passed to the figure function. ``prevalence`` and ``fourier`` also take
+        ``table=`` (a precomputed analysis table) and the analysis options
+        (``n_bootstrap``, ``confidence``, ``random_state``; ``threshold``, ``n_grid``,
+        ``max_hz``).
+
+    Raises
+    ------
+    ValueError
+        For an unknown name (the message lists the valid ones), a primitive id or
+        extraction index out of range, or missing inputs.
+    """
+    if not isinstance(name, str):
+        raise ValueError(f"figure: name must be a string, got {name!r}")
+    n_extractions = len(features) if features is not None else len(
+        getattr(model, "n_samples_", []) or [])
+    key = name.strip().lower()
+    if key == "library":
+        return primitive_library(model, features, groups, **kw)
+    if key == "occurrence":
+        return occurrence_pies(model, _need(groups, "groups", name), **kw)
+    if key == "prevalence":
+        table = kw.pop("table", None)
+        options = {k: kw.pop(k) for k in _PREVALENCE_ARGS if k in kw}
+        primitives = _primitives(model)
+        if table is None:
+            table = analysis.prevalence(model.sample_labels_, _need(groups, "groups", name),
+                                        len(primitives), **options)
+        kw.setdefault("kinds", [p.kind for p in primitives])
+        return prevalence_heatmap(table, **kw)
+    if key == "fourier":
+        table = kw.pop("table", None)
+        options = {k: kw.pop(k) for k in _FOURIER_ARGS if k in kw}
+        if table is None:
+            table = analysis.fourier_baseline(
+                _need(features, "features", name), _need(groups, "groups", name),
+                _channels(model), fs=_fs(model), **options)
+        return fourier_grid(table, **kw)
+    match = re.fullmatch(r"primitive-(\d+)", key)
+    if match:
+        return primitive_overlay(model, int(match.group(1)), features, **kw)
+    match = re.fullmatch(r"segmentation-(\d+)", key)
+    if match:
+        index = int(match.group(1))
+        features = _need(features, "features", name)
+        if index >= len(features):
+            raise ValueError(f"figure {name!r}: extraction {index} is out of range "
+                             f"(0..{len(features) - 1})")
+        if "title" not in kw and groups is not None and index < len(groups):
+            kw["title"] = f"Extraction {index} ({groups[index]}): segmentation"
+        return segmentation(model, features, index, **kw)
+    raise _unknown(name, model, n_extractions)

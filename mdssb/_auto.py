@@ -1,23 +1,21 @@
 """Choosing the similarity threshold from the data (``m_sim="auto"``) and its stability.
 
-The study tuned ``m_sim`` by hand and names that as a limitation. The rule here:
-
-1. Take up to ``max_segments`` mean-centred segments (an even subsample keeps the
-   cost bounded) and their pairwise MSE.
-2. Try thresholds spaced evenly on a log scale between the 1st and 50th percentile of
-   those distances: below the 1st nearly every segment is its own cluster, above the
-   median one cluster swallows most motions.
-3. For each, run the same leader clustering, consolidation and re-assignment as the
-   fit, and score the labelling by its silhouette (on the MSE, outliers left out)
-   times the share of segments it labels. The silhouette rewards clusters that are
-   tight and apart; the coverage factor stops it from winning by declaring the hard
-   segments outliers.
-4. Keep the best-scoring threshold (ties: the larger one, fewer clusters).
+The study tuned ``m_sim`` by hand and names that as a limitation. The rule here has no
+free constant: ``m_sim`` is the median energy (mean square) of the mean-centred
+segments. The MSE of a segment to a still, flat shape is its own energy, so this says:
+two segments are the same movement when what differs between them is smaller than a
+typical segment's whole movement. It scales with the data (ten times the amplitude
+gives a hundred times the threshold, the same clusters), and unlike a threshold picked
+by a clustering score it does not drift with the number of recordings: the median of a
+library's segments is a stable statistic. (An earlier rule, the best silhouette times
+coverage over a grid of thresholds, proved flat over two decades of thresholds on the
+synthetic libraries, so its choice jumped between 3 and 86 clusters with the library;
+see docs/algorithm.md.)
 
 Stability is reported two ways: the adjusted Rand index between the chosen labelling
-and those at the neighbouring thresholds (x0.8 and x1.25), and between the full fit
-and fits on bootstrap resamples of the extractions (each resample's clusters label
-every original segment).
+and those at neighbouring thresholds (x0.5, x0.8, x1.25, x2), and between the fit and
+fits on bootstrap resamples of the extractions (each resample's clusters label every
+original segment).
 """
 
 from __future__ import annotations
@@ -26,9 +24,13 @@ import numpy as np
 from scipy.special import comb
 
 from ._cluster import assign, consolidate, leader_cluster
-from ._segment import pairwise_mse
 
-__all__ = ["adjusted_rand_index", "cluster_segments", "choose_m_sim", "stability"]
+__all__ = [
+    "adjusted_rand_index", "cluster_segments", "segment_energy", "choose_m_sim", "stability",
+]
+
+#: Threshold factors at which the stability report re-clusters.
+NEIGHBOURS = (0.5, 0.8, 1.25, 2.0)
 
 
 def adjusted_rand_index(a, b) -> float:
@@ -73,72 +75,42 @@ def cluster_segments(segments, m_sim: float, min_cluster_size: int):
     return means, sizes, labels, distances
 
 
-def _silhouette(distances: np.ndarray, labels: np.ndarray) -> float:
-    keep = labels >= 0
-    if keep.sum() < 3:
-        return -1.0
-    d = distances[np.ix_(keep, keep)]
-    lab = np.unique(labels[keep], return_inverse=True)[1]
-    k = lab.max() + 1
-    if k < 2:
-        return -1.0
-    onehot = np.zeros((len(lab), k))
-    onehot[np.arange(len(lab)), lab] = 1.0
-    sizes = onehot.sum(axis=0)
-    sums = d @ onehot
-    own = sums[np.arange(len(lab)), lab] / np.maximum(sizes[lab] - 1, 1)
-    other = sums / sizes
-    other[np.arange(len(lab)), lab] = np.inf
-    nearest = other.min(axis=1)
-    s = (nearest - own) / np.maximum(np.maximum(own, nearest), 1e-300)
-    s[sizes[lab] == 1] = 0.0  # the usual convention for singletons
-    return float(s.mean())
+def segment_energy(segments) -> np.ndarray:
+    """Mean square of each mean-centred segment (its MSE to a flat, still shape)."""
+    s = np.asarray(segments, dtype=np.float64)
+    return np.mean(s * s, axis=(-2, -1))
 
 
-def _subsample(n: int, limit: int) -> np.ndarray:
-    # An even stride keeps the fixed clustering order and every part of every recording.
-    if n <= limit:
-        return np.arange(n)
-    return np.unique(np.linspace(0, n - 1, limit).round().astype(np.int64))
+def choose_m_sim(energies) -> tuple[float, dict]:
+    """The median segment energy, with the quantiles reported alongside.
 
-
-def choose_m_sim(
-    segments, min_cluster_size: int = 3, n_candidates: int = 24, max_segments: int = 1500
-):
-    """Choose ``m_sim`` for mean-centred segments by the rule in this module's docstring.
+    Parameters
+    ----------
+    energies : array_like
+        `segment_energy` of every segment of the library.
 
     Returns
     -------
     m_sim : float
-    table : dict
-        ``candidates``, ``scores``, ``silhouette``, ``coverage`` and ``n_clusters``,
-        one entry per candidate threshold, for reporting.
+    report : dict
+        ``rule``, ``median_energy`` and ``energy_quantiles`` (5, 25, 50, 75, 95%).
     """
-    s = np.asarray(segments, dtype=np.float64)
-    if len(s) < 3:
-        raise ValueError("m_sim='auto': needs at least 3 segments to choose a threshold")
-    sample = s[_subsample(len(s), max_segments)]
-    d = pairwise_mse(sample)
-    upper = d[np.triu_indices(len(sample), 1)]
-    upper = upper[upper > 0]
-    if upper.size == 0:
-        raise ValueError("m_sim='auto': all segments are identical; set m_sim explicitly")
-    lo, hi = np.percentile(upper, [1, 50])
-    candidates = np.geomspace(max(lo, hi * 1e-6), hi, n_candidates)
-    table = {k: [] for k in ("candidates", "scores", "silhouette", "coverage", "n_clusters")}
-    min_size = max(1, min(min_cluster_size, len(sample) // 50))
-    for m in candidates:
-        means, _, labels, _ = cluster_segments(sample, float(m), min_size)
-        sil = _silhouette(d, labels)
-        coverage = float(np.mean(labels >= 0))
-        table["candidates"].append(float(m))
-        table["silhouette"].append(sil)
-        table["coverage"].append(coverage)
-        table["scores"].append(sil * coverage if sil > 0 else sil)
-        table["n_clusters"].append(int(len(means)))
-    scores = np.asarray(table["scores"])
-    best = int(np.flatnonzero(scores >= scores.max() - 1e-12)[-1])
-    return float(candidates[best]), table
+    e = np.asarray(energies, dtype=np.float64)
+    if e.size == 0:
+        raise ValueError("m_sim='auto': needs at least one segment")
+    m_sim = float(np.median(e))
+    if not m_sim > 0:
+        raise ValueError(
+            "m_sim='auto': more than half of the segments are perfectly flat; "
+            "set m_sim explicitly"
+        )
+    quantiles = np.percentile(e, [5, 25, 50, 75, 95])
+    return m_sim, {
+        "rule": "median segment energy",
+        "median_energy": m_sim,
+        "energy_quantiles": {f"q{q}": float(v) for q, v in zip((5, 25, 50, 75, 95), quantiles,
+                                                              strict=True)},
+    }
 
 
 def stability(
@@ -158,14 +130,15 @@ def stability(
     Returns
     -------
     dict
-        ``neighbour_ari`` ({"x0.8": .., "x1.25": ..}), ``bootstrap_ari`` (list),
-        ``bootstrap_ari_mean``, ``bootstrap_ari_std``.
+        ``neighbour_ari`` and ``neighbour_clusters`` (keyed ``"x0.5"`` .. ``"x2"``),
+        ``bootstrap_ari`` (list), ``bootstrap_ari_mean``, ``bootstrap_ari_std``.
     """
     everything = np.concatenate(segments_per_extraction)
-    out = {"neighbour_ari": {}}
-    for factor in (0.8, 1.25):
-        _, _, other, _ = cluster_segments(everything, m_sim * factor, min_cluster_size)
+    out = {"neighbour_ari": {}, "neighbour_clusters": {}}
+    for factor in NEIGHBOURS:
+        means, _, other, _ = cluster_segments(everything, m_sim * factor, min_cluster_size)
         out["neighbour_ari"][f"x{factor:g}"] = adjusted_rand_index(labels, other)
+        out["neighbour_clusters"][f"x{factor:g}"] = int(len(means))
     rng = np.random.default_rng(random_state)
     n = len(segments_per_extraction)
     scores = []

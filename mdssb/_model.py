@@ -8,7 +8,7 @@ import numbers
 import numpy as np
 
 from . import mining
-from ._auto import choose_m_sim, stability
+from ._auto import choose_m_sim, segment_energy, stability
 from ._cluster import assign, consolidate, leader_cluster
 from ._primitive import Instance, Primitive, describe_primitive
 from ._segment import mean_centre, segment
@@ -55,8 +55,6 @@ def _check_features(features, n_channels: int | None = None) -> list[np.ndarray]
 # Bound on the segments the stability report re-clusters, so "auto" stays affordable on
 # a large library: whole extractions are drawn until the bound is reached.
 _STABILITY_SEGMENTS = 20_000
-# Segments the threshold search looks at (see mdssb._auto.choose_m_sim).
-_AUTO_SEGMENTS = 1500
 
 
 def _jsonable(params):
@@ -106,7 +104,7 @@ class MDSSB:
     n_samples_ : list of int
         Length of each training extraction.
     m_sim_search_ : dict or None
-        The candidate table of ``m_sim="auto"``.
+        How ``m_sim="auto"`` chose: the rule and the segment energy quantiles.
     stability_ : dict or None
         Label agreement at neighbouring thresholds and over bootstrap resamples
         (``m_sim="auto"`` only).
@@ -195,7 +193,7 @@ class MDSSB:
         self.m_sim_search_ = self.stability_ = None
         if isinstance(self.m_sim, str):
             self.m_sim_, self.m_sim_search_ = choose_m_sim(
-                self._sample(features, counts), self.min_cluster_size
+                np.concatenate([segment_energy(s) for s in self._segments(features)])
             )
         else:
             self.m_sim_ = float(self.m_sim)
@@ -227,18 +225,6 @@ class MDSSB:
     def _segments(self, features):
         for x in features:
             yield mean_centre(segment(np.asarray(x, dtype=np.float64), self.l_seg))
-
-    def _sample(self, features, counts) -> np.ndarray:
-        """An even stride of at most `_AUTO_SEGMENTS` segments over the fit order."""
-        total = sum(counts)
-        pick = np.unique(np.linspace(0, total - 1, min(total, _AUTO_SEGMENTS)).round())
-        starts = np.cumsum([0, *counts[:-1]])
-        out = []
-        for x, start, n in zip(features, starts, counts, strict=True):
-            local = pick[(pick >= start) & (pick < start + n)].astype(np.int64) - start
-            if len(local):
-                out.append(next(self._segments([x]))[local])
-        return np.concatenate(out)
 
     def _stability(self, features, counts) -> dict:
         order = np.random.default_rng(self.random_state).permutation(len(features))

@@ -106,15 +106,36 @@ def test_segment_labels_recover_the_ground_truth(fitted, expert_library, expert_
                 assert moving.count(top) / len(moving) > 0.9
 
 
-def test_auto_threshold_is_exposed_with_its_stability(fitted):
-    search, stab = fitted.m_sim_search_, fitted.stability_
-    assert fitted.m_sim_ in search["candidates"]
-    best = int(np.argmax(search["scores"]))
-    assert search["scores"][best] == pytest.approx(max(search["scores"]))
-    assert set(stab["neighbour_ari"]) == {"x0.8", "x1.25"}
+def test_auto_threshold_is_the_median_segment_energy_with_its_stability(fitted,
+                                                                         expert_features):
+    from mdssb._segment import mean_centre, segment
+
+    energies = np.concatenate([(mean_centre(segment(x, 100)) ** 2).mean(axis=(1, 2))
+                               for x in expert_features])
+    assert fitted.m_sim_ == pytest.approx(np.median(energies))
+    assert fitted.m_sim_search_["rule"] == "median segment energy"
+    stab = fitted.stability_
+    assert set(stab["neighbour_ari"]) == {"x0.5", "x0.8", "x1.25", "x2"}
+    # Fewer clusters at a looser threshold, more at a stricter one.
+    assert stab["neighbour_clusters"]["x0.5"] > len(fitted.clusters_) > \
+        stab["neighbour_clusters"]["x2"]
     assert len(stab["bootstrap_ari"]) == 4
     assert all(-1 <= a <= 1 for a in stab["bootstrap_ari"])
     assert stab["bootstrap_ari_mean"] > 0.3
+
+
+def test_auto_threshold_follows_the_data_scale_and_not_the_library_size():
+    small = [preprocess(e) for e in synthetic.library(12, seed=1)]
+    large = [preprocess(e) for e in synthetic.library(60, seed=2)]
+    a = MDSSB(m_sim="auto", n_bootstrap=0).fit(small)
+    b = MDSSB(m_sim="auto", n_bootstrap=0).fit(large)
+    assert 0.7 < a.m_sim_ / b.m_sim_ < 1.4
+    scaled = MDSSB(m_sim="auto", n_bootstrap=0).fit([10 * x for x in small])
+    assert scaled.m_sim_ == pytest.approx(100 * a.m_sim_)
+    for x, y in zip(scaled.segment_labels_, a.segment_labels_, strict=True):
+        np.testing.assert_array_equal(x, y)
+    with pytest.raises(ValueError, match="flat"):
+        MDSSB(m_sim="auto").fit([np.zeros((500, 3))])
 
 
 def test_json_round_trip_keeps_the_library(fitted, expert_features):

@@ -27,6 +27,7 @@ __all__ = [
     "lowpass",
     "smooth",
     "preprocess",
+    "features_of",
 ]
 
 #: Every channel `preprocess` can produce: rotation vector, position, force, torque.
@@ -114,9 +115,8 @@ def _as_rows(name: str, value, width: int, n: int) -> np.ndarray:
         raise ValueError(f"{name}: expected shape ({n}, {width}), got {arr.shape}")
     if arr.shape[0] != n:
         raise ValueError(f"{name}: has {arr.shape[0]} rows but t has {n} samples")
-    bad = ~np.isfinite(arr).all(axis=1)
-    if bad.any():
-        i = int(np.argmax(bad))
+    if not np.isfinite(arr).all():
+        i = int(np.argmax(~np.isfinite(arr).all(axis=1)))
         raise ValueError(f"{name}: sample {i} is not finite ({arr[i].tolist()})")
     return arr
 
@@ -166,7 +166,7 @@ def validate_recording(t, position, quaternion, force=None, torque=None) -> Reco
         )
     position = _as_rows("position", position, 3, n)
     quaternion = _as_rows("quaternion", quaternion, 4, n)
-    norms = np.linalg.norm(quaternion, axis=1)
+    norms = np.sqrt(np.einsum("ij,ij->i", quaternion, quaternion))
     if (norms < _MIN_QUATERNION_NORM).any():
         i = int(np.argmax(norms < _MIN_QUATERNION_NORM))
         raise ValueError(
@@ -299,6 +299,14 @@ def resample_uniform(
         return replace(recording, t=grid), first
     # Clipping absorbs the sub-microsecond overshoot the grid tolerance allows.
     i, alpha = _intervals(t, np.clip(grid, t[0], t[-1]))
+    position, force, torque = _interpolate_vectors(recording, i, alpha)
+    quaternion = continuous_quaternions(_slerp(recording.quaternion, i, alpha))
+    return Recording(grid, position, quaternion, force, torque,
+                     recording.orientation_frame), first
+
+
+def _interpolate_vectors(recording: Recording, i: np.ndarray, alpha: np.ndarray):
+    """Position, force and torque linearly interpolated at the intervals ``i, alpha``."""
     # All vector channels in one gather: one pass instead of one np.interp per column.
     vectors = [v for v in (recording.position, recording.force, recording.torque)
                if v is not None]
@@ -307,9 +315,31 @@ def resample_uniform(
     position, *rest = np.hsplit(stacked, len(vectors))
     force = rest.pop(0) if recording.force is not None else None
     torque = rest.pop(0) if recording.torque is not None else None
-    quaternion = continuous_quaternions(_slerp(recording.quaternion, i, alpha))
-    return Recording(grid, position, quaternion, force, torque,
-                     recording.orientation_frame), first
+    return position, force, torque
+
+
+def _rotation_features_on_grid(quaternion, i, alpha, reference=None, frame=None) -> np.ndarray:
+    """`rotation_features` of the slerp-resampled orientations, in fewer rotation operations.
+
+    With ``M_k = R_k R_ref^-1`` and the interval's step ``u_k = rotvec(M_{k+1} M_k^-1)``,
+    the slerp ``R_k exp(a s_k)`` (``s_k`` the step in the body frame) satisfies
+    ``R_k exp(a s_k) R_ref^-1 = exp(a u_k) M_k``, so the features come straight from the
+    raw orientations: seven rotation operations per sample instead of ten.
+    """
+    q = np.asarray(quaternion, dtype=np.float64)
+    ref = q[0] if reference is None else np.asarray(reference, dtype=np.float64)
+    relative = _rotations(q) * Rotation.from_quat(ref[None, None], scalar_first=True).inv()
+    if len(q) == 1:
+        vectors = np.repeat(relative.as_rotvec()[:, 0], len(i), axis=0)
+    else:
+        steps = (relative[1:] * relative[:-1].inv()).as_rotvec()
+        moved = Rotation.from_rotvec(steps[i] * alpha[:, None, None]) * relative[i]
+        vectors = moved.as_rotvec()[:, 0]
+    if frame is None:
+        return vectors
+    return Rotation.from_quat(np.asarray(frame, dtype=np.float64), scalar_first=True).inv().apply(
+        vectors
+    )
 
 
 def rotation_features(quaternion, reference=None, frame=None) -> np.ndarray:
@@ -351,13 +381,15 @@ def feature_matrix(recording: Recording, channels=DEFAULT_CHANNELS, reference=No
         For an unknown channel, or a force/torque channel when the recording has none.
     """
     channels = _check_channels(channels)
-    blocks = {}
+    rotation = None
     if any(c[0] == "r" for c in channels):
-        blocks["r"] = rotation_features(recording.quaternion, reference,
-                                        recording.orientation_frame)
-    blocks["p"] = recording.position
-    blocks["f"] = recording.force
-    blocks["t"] = recording.torque
+        rotation = rotation_features(recording.quaternion, reference, recording.orientation_frame)
+    return _stack_channels(channels, rotation, recording.position, recording.force,
+                           recording.torque)
+
+
+def _stack_channels(channels, rotation, position, force, torque) -> np.ndarray:
+    blocks = {"r": rotation, "p": position, "f": force, "t": torque}
     columns = []
     for c in channels:
         block = blocks[c[0]]
@@ -483,15 +515,42 @@ def preprocess(
     if position is None and quaternion is None:
         t, position, quaternion, force, torque, frame = _unpack(t)
         tooth_frame = frame if tooth_frame is None else tooth_frame
-    channels = _check_channels(channels)
     recording = validate_recording(t, position, quaternion, force, torque)
+    return features_of(recording, tooth_frame=tooth_frame, channels=channels, fs=fs,
+                       cutoff=cutoff, order=order, savgol_window=savgol_window,
+                       savgol_order=savgol_order, start=start, reference=reference)
+
+
+def features_of(
+    recording: Recording, *, tooth_frame=None, channels=DEFAULT_CHANNELS, fs: float = 100.0,
+    cutoff: float = 1.0, order: int = 4, savgol_window: int = 31, savgol_order: int = 3,
+    start: float | None = None, reference=None,
+) -> np.ndarray:
+    """`preprocess` of an already validated recording (see there for the parameters)."""
+    channels = _check_channels(channels)
     if tooth_frame is not None:
         recording = to_tooth_frame(recording, tooth_frame, orientation=False)
-    recording = replace(recording, quaternion=continuous_quaternions(recording.quaternion))
-    recording, _ = resample_uniform(recording, fs, start)
-    if len(recording) == 0:
+    quaternion = continuous_quaternions(recording.quaternion)
+    if fs <= 0:
+        raise ValueError(f"fs: must be positive, got {fs!r}")
+    grid, _ = _grid(recording.t, fs, start)
+    if len(grid) == 0:
         return np.empty((0, len(channels)))
-    features = feature_matrix(recording, channels, reference)
+    # The same as resample_uniform followed by feature_matrix, without building the
+    # resampled orientations (see _rotation_features_on_grid).
+    t = recording.t
+    if len(t) == 1:
+        i, alpha = np.zeros(len(grid), dtype=np.int64), np.zeros(len(grid))
+        vectors = (recording.position, recording.force, recording.torque)
+        vectors = tuple(None if v is None else np.repeat(v, len(grid), axis=0) for v in vectors)
+    else:
+        i, alpha = _intervals(t, np.clip(grid, t[0], t[-1]))
+        vectors = _interpolate_vectors(recording, i, alpha)
+    rotation = None
+    if any(c[0] == "r" for c in channels):
+        rotation = _rotation_features_on_grid(quaternion, i, alpha, reference,
+                                              recording.orientation_frame)
+    features = _stack_channels(channels, rotation, *vectors)
     return smooth(lowpass(features, cutoff, fs, order), savgol_window, savgol_order)
 
 

@@ -21,7 +21,7 @@ import numpy as np
 
 from ._cluster import assign
 from ._model import MDSSB
-from ._preprocess import _frame, _grid, preprocess, validate_recording
+from ._preprocess import Recording, _frame, _grid, features_of, validate_recording
 from ._segment import mean_centre
 
 __all__ = ["StreamingLabeller"]
@@ -174,12 +174,12 @@ class StreamingLabeller:
         lo = int(np.searchsorted(t, first_window_t - self.context_s, side="left"))
         lo = max(lo - 1, 0)  # one sample before, so the grid point is interpolated
         chunk_t = t[lo:]
-        features = preprocess(
-            chunk_t, position[lo:], quaternion[lo:],
-            None if force is None else force[lo:], None if torque is None else torque[lo:],
-            tooth_frame=self.tooth_frame, start=self._t0, reference=self._reference,
-            **self.preprocessing,
-        )
+        chunk = Recording(chunk_t, position[lo:], quaternion[lo:],
+                          None if force is None else force[lo:],
+                          None if torque is None else torque[lo:])
+        # Samples were validated as they arrived; only the features are computed here.
+        features = features_of(chunk, tooth_frame=self.tooth_frame, start=self._t0,
+                               reference=self._reference, **self.preprocessing)
         _, offset = _grid(chunk_t, self.fs, self._t0)
         events = []
         starts = np.arange(self.n_segments, ready) * self.l_seg - offset

@@ -187,3 +187,25 @@ def test_tooth_frame_with_or_without_composing_orientations_gives_the_same_featu
     full = feature_matrix(to_tooth_frame(rec, tf, orientation=True))
     lazy = feature_matrix(to_tooth_frame(rec, tf, orientation=False))
     np.testing.assert_allclose(full, lazy, atol=1e-12)
+
+
+@pytest.mark.parametrize("with_frame", [False, True])
+def test_preprocess_equals_its_steps_one_by_one(with_frame):
+    from mdssb._preprocess import feature_matrix
+
+    t, p, q, f, tau = recording(n=900, seed=5)
+    q = (Rotation.from_rotvec(np.random.default_rng(1).normal(0, 0.3, 3))
+         * Rotation.from_quat(q, scalar_first=True)).as_quat(scalar_first=True)
+    tf = {"position": [0.01, 0.02, 0.0],
+          "quaternion": Rotation.from_euler("xz", [30, 80], degrees=True).as_quat(
+              scalar_first=True)} if with_frame else None
+    channels = ["rx", "ry", "rz", "px", "fz", "ty"]
+    rec = validate_recording(t, p, q, f, tau)
+    if tf is not None:
+        rec = to_tooth_frame(rec, tf)
+    rec = type(rec)(rec.t, rec.position, continuous_quaternions(rec.quaternion), rec.force,
+                    rec.torque)
+    resampled, _ = resample_uniform(rec)
+    steps = smooth(lowpass(feature_matrix(resampled, channels)))
+    np.testing.assert_allclose(preprocess(t, p, q, f, tau, tooth_frame=tf, channels=channels),
+                               steps, atol=1e-10)

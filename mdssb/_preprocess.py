@@ -10,7 +10,8 @@ from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import numpy as np
-from scipy.signal import butter, savgol_filter, sosfiltfilt
+from scipy.ndimage import correlate1d
+from scipy.signal import butter, savgol_coeffs, sosfiltfilt
 from scipy.spatial.transform import Rotation
 
 __all__ = [
@@ -41,6 +42,7 @@ _MIN_QUATERNION_NORM = 0.5
 # A 100 Hz rig never leaves half a second between samples on average; a median step
 # that large almost always means the clock was sent in milliseconds.
 _MAX_MEDIAN_STEP_S = 0.5
+_UNIT_CHECK_SAMPLES = 100
 
 
 def _rotations(quaternion) -> Rotation:
@@ -159,7 +161,9 @@ def validate_recording(t, position, quaternion, force=None, torque=None) -> Reco
         raise ValueError(
             f"t: must be strictly increasing; t[{i}]={t[i]!r} follows t[{i - 1}]={t[i - 1]!r}"
         )
-    if n > 1 and np.median(steps) > _MAX_MEDIAN_STEP_S:
+    # A median needs enough steps to mean anything; a short batch from a live rig may
+    # legitimately straddle a pause.
+    if n >= _UNIT_CHECK_SAMPLES and np.median(steps) > _MAX_MEDIAN_STEP_S:
         raise ValueError(
             f"t: median step is {np.median(steps):g} s; t must be in seconds "
             "(milliseconds?)"
@@ -457,8 +461,25 @@ def smooth(x, window: int = 31, polyorder: int = 3) -> np.ndarray:
     window = min(int(window), len(x) if len(x) % 2 else len(x) - 1)
     if window <= polyorder:
         return x.copy()
-    out = savgol_filter(np.ascontiguousarray(x.T), window, int(polyorder), axis=-1, mode="interp")
+    centre, edges = _savgol_plan(window, int(polyorder))
+    # Equal to savgol_filter(x, window, polyorder, axis=0, mode="interp"), with the edge
+    # fits precomputed: a live labeller smooths a short chunk every second, and refitting
+    # the edge polynomials each time cost more than the smoothing itself.
+    rows = np.ascontiguousarray(x.T)
+    out = correlate1d(rows, centre, axis=-1, mode="constant")
+    half = window // 2
+    out[:, :half] = rows[:, :window] @ edges.T
+    out[:, -half:] = (rows[:, -window:][:, ::-1] @ edges.T)[:, ::-1]
     return np.ascontiguousarray(out.T)
+
+
+@lru_cache(maxsize=32)
+def _savgol_plan(window: int, polyorder: int) -> tuple[np.ndarray, np.ndarray]:
+    half = window // 2
+    centre = savgol_coeffs(window, polyorder, use="dot")
+    # Row k: the value at position k of a polynomial fitted to the first `window` samples.
+    edges = np.stack([savgol_coeffs(window, polyorder, pos=k, use="dot") for k in range(half)])
+    return centre, edges
 
 
 def preprocess(

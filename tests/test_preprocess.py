@@ -209,3 +209,14 @@ def test_preprocess_equals_its_steps_one_by_one(with_frame):
     steps = smooth(lowpass(feature_matrix(resampled, channels)))
     np.testing.assert_allclose(preprocess(t, p, q, f, tau, tooth_frame=tf, channels=channels),
                                steps, atol=1e-10)
+
+
+@pytest.mark.parametrize(("n", "window", "order"), [(600, 31, 3), (40, 31, 3), (31, 31, 2),
+                                                    (8, 31, 3), (500, 11, 4)])
+def test_smooth_equals_scipy_savgol_interp(n, window, order):
+    from scipy.signal import savgol_filter
+
+    x = np.random.default_rng(n).normal(size=(n, 3)).cumsum(axis=0)
+    w = min(window, n if n % 2 else n - 1)
+    np.testing.assert_allclose(smooth(x, window, order),
+                               savgol_filter(x, w, order, axis=0, mode="interp"), atol=1e-10)

@@ -52,6 +52,17 @@ def _check_features(features, n_channels: int | None = None) -> list[np.ndarray]
     return out
 
 
+def _label_samples(spans, n_samples) -> list[np.ndarray]:
+    """Per-sample primitive ids from each primitive's (extraction, start, end) spans."""
+    # int32: one label per sample adds up on a large library (66 M samples at 100x the
+    # study), and primitive ids stay small.
+    out = [np.full(int(n), -1, dtype=np.int32) for n in n_samples]
+    for p, rows in enumerate(spans):
+        for extraction, start, end in rows:
+            out[extraction][start:end] = p
+    return out
+
+
 # Bound on the segments the stability report re-clusters, so "auto" stays affordable on
 # a large library: whole extractions are drawn until the bound is reached.
 _STABILITY_SEGMENTS = 20_000
@@ -217,7 +228,7 @@ class MDSSB:
                                channels, self.fs)
             for p, labels in enumerate(library)
         ]
-        self.sample_labels_ = self.sample_labels(self.segment_labels_, self.n_samples_)
+        self.sample_labels_ = _label_samples(spans, self.n_samples_)
         if self.m_sim_search_ is not None:
             self.stability_ = self._stability(features, counts)
         return self
@@ -289,13 +300,8 @@ class MDSSB:
     def sample_labels(self, segment_labels, n_samples) -> list[np.ndarray]:
         """Per-sample primitive ids (-1 unexplained) from segment labels."""
         self._check_fitted()
-        # int32: one label per sample adds up on a large library (66 M samples at 100x
-        # the study), and primitive ids stay small.
-        out = [np.full(int(n), -1, dtype=np.int32) for n in n_samples]
-        for k, spans in enumerate(self.primitive_spans(segment_labels)):
-            for s in spans:
-                out[k][s["start"] : s["end"]] = s["primitive"]
-        return out
+        return _label_samples(self._spans(segment_labels, [p.labels for p in self.primitives_]),
+                              n_samples)
 
     # -- serialisation ----------------------------------------------------------------
 

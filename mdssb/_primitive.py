@@ -128,12 +128,14 @@ def motion_kind(energy_share: dict) -> str:
     return "compound"
 
 
-def _resample(curve: np.ndarray, length: int) -> np.ndarray:
-    if len(curve) == length:
-        return curve
-    old = np.linspace(0.0, 1.0, len(curve))
-    new = np.linspace(0.0, 1.0, length)
-    return np.column_stack([np.interp(new, old, curve[:, k]) for k in range(curve.shape[1])])
+def _resample(curves: np.ndarray, length: int) -> np.ndarray:
+    """Linearly resample a stack of equal-length curves (n, L, D) to ``length`` samples."""
+    if curves.shape[1] == length:
+        return curves
+    position = np.linspace(0.0, curves.shape[1] - 1, length)
+    i = np.minimum(position.astype(np.int64), curves.shape[1] - 2)
+    w = (position - i)[None, :, None]
+    return curves[:, i] * (1 - w) + curves[:, i + 1] * w
 
 
 def describe_primitive(
@@ -155,15 +157,21 @@ def describe_primitive(
     channels = tuple(channels)
     d = len(channels)
     curves = [features[i.extraction][i.start : i.end] for i in instances]
-    curves = [c - c.mean(axis=0) for c in curves if len(c)]
+    curves = [c for c in curves if len(c)]
     if not curves:
         empty = np.empty((0, d))
         return Primitive(pid, tuple(labels), list(instances), channels, empty, empty.copy(),
                          {}, {c: 0.0 for c in channels}, "compound")
     lengths = np.array([len(c) for c in curves])
     median = int(np.median(lengths))
-    stack = np.stack([_resample(c, median) for c in curves])
-    energy = np.array([sum(float(np.sum(c[:, k] ** 2)) for c in curves) for k in range(d)])
+    # Instances span whole segments, so there are few distinct lengths: centre and
+    # resample each length's stack at once.
+    stacks = []
+    for n in np.unique(lengths):
+        group = np.stack([c for c in curves if len(c) == n]).astype(np.float64)
+        stacks.append(group - group.mean(axis=1, keepdims=True))
+    energy = sum(np.einsum("ntd,ntd->d", g, g) for g in stacks)
+    stack = np.concatenate([_resample(g, median) if median > 1 else g[:, :1] for g in stacks])
     share = energy / energy.sum() if energy.sum() > 0 else np.zeros(d)
     energy_share = {c: float(s) for c, s in zip(channels, share, strict=True)}
     seconds = lengths / fs

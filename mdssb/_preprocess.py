@@ -96,7 +96,7 @@ class Recording:
     """
 
     t: np.ndarray
-    position: np.ndarray
+    position: np.ndarray | None  # None only inside preprocessing, for unused channels
     quaternion: np.ndarray
     force: np.ndarray | None = None
     torque: np.ndarray | None = None
@@ -238,9 +238,10 @@ def to_tooth_frame(recording: Recording, tooth_frame, orientation: bool = True) 
         pending = None
     else:
         quaternion, pending = recording.quaternion, frame.as_quat(scalar_first=True)
+    position = None if recording.position is None else inverse.apply(recording.position - origin)
     return replace(
         recording,
-        position=inverse.apply(recording.position - origin),
+        position=position,
         quaternion=quaternion,
         force=force,
         torque=torque,
@@ -312,14 +313,14 @@ def resample_uniform(
 def _interpolate_vectors(recording: Recording, i: np.ndarray, alpha: np.ndarray):
     """Position, force and torque linearly interpolated at the intervals ``i, alpha``."""
     # All vector channels in one gather: one pass instead of one np.interp per column.
-    vectors = [v for v in (recording.position, recording.force, recording.torque)
-               if v is not None]
-    stacked = np.hstack(vectors)
+    fields = (recording.position, recording.force, recording.torque)
+    present = [v for v in fields if v is not None]
+    if not present:
+        return None, None, None
+    stacked = np.hstack(present)
     stacked = stacked[i] + alpha[:, None] * (stacked[i + 1] - stacked[i])
-    position, *rest = np.hsplit(stacked, len(vectors))
-    force = rest.pop(0) if recording.force is not None else None
-    torque = rest.pop(0) if recording.torque is not None else None
-    return position, force, torque
+    parts = iter(np.hsplit(stacked, len(present)))
+    return tuple(None if v is None else next(parts) for v in fields)
 
 
 def _rotation_features_on_grid(quaternion, i, alpha, reference=None, frame=None) -> np.ndarray:
@@ -549,6 +550,15 @@ def features_of(
 ) -> np.ndarray:
     """`preprocess` of an already validated recording (see there for the parameters)."""
     channels = _check_channels(channels)
+    families = {c[0] for c in channels}
+    # Only the blocks the channels use are moved and resampled (the torque's move to
+    # the tooth origin needs the force).
+    recording = replace(
+        recording,
+        position=recording.position if "p" in families else None,
+        force=recording.force if families & {"f", "t"} else None,
+        torque=recording.torque if "t" in families else None,
+    )
     if tooth_frame is not None:
         recording = to_tooth_frame(recording, tooth_frame, orientation=False)
     quaternion = continuous_quaternions(recording.quaternion)
@@ -568,7 +578,7 @@ def features_of(
         i, alpha = _intervals(t, np.clip(grid, t[0], t[-1]))
         vectors = _interpolate_vectors(recording, i, alpha)
     rotation = None
-    if any(c[0] == "r" for c in channels):
+    if "r" in families:
         rotation = _rotation_features_on_grid(quaternion, i, alpha, reference,
                                               recording.orientation_frame)
     features = _stack_channels(channels, rotation, *vectors)

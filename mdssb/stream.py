@@ -72,7 +72,7 @@ class StreamingLabeller:
     """
 
     def __init__(self, model_or_library, lookahead_s: float = 1.0, *, tooth_frame=None,
-                 preprocessing=None, context_s: float = 3.0):
+                 preprocessing=None, context_s: float = 2.0):
         self.model = _load(model_or_library)
         if not lookahead_s >= 0:
             raise ValueError(f"lookahead_s: must be >= 0, got {lookahead_s!r}")

@@ -1,0 +1,90 @@
+"""The FastAPI application: settings, storage, routers, and start-up."""
+
+from __future__ import annotations
+
+import json
+import logging
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI
+from starlette.concurrency import run_in_threadpool
+
+from . import errors, migrate
+from .db import make_engine, make_sessionmaker
+from .routers import extractions, health, teeth
+from .settings import Settings
+
+log = logging.getLogger("mdssb.service")
+
+
+class BodyLimit:
+    """Refuse bodies over ``limit`` bytes with 413, before they are read into memory."""
+
+    def __init__(self, app, limit: int):
+        self.app, self.limit = app, limit
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        declared = dict(scope.get("headers", [])).get(b"content-length")
+        if declared is not None and declared.isdigit() and int(declared) > self.limit:
+            return await self._refuse(send)
+        seen = 0
+
+        async def limited():
+            nonlocal seen
+            message = await receive()
+            if message["type"] == "http.request":
+                seen += len(message.get("body", b""))
+                if seen > self.limit:
+                    raise _TooLarge
+            return message
+
+        try:
+            await self.app(scope, limited, send)
+        except _TooLarge:
+            await self._refuse(send)
+
+    async def _refuse(self, send):
+        body = json.dumps({"type": "about:blank", "title": "Content too large", "status": 413,
+                           "detail": f"the body exceeds {self.limit} bytes",
+                           "instance": None, "errors": []}).encode()
+        await send({"type": "http.response.start", "status": 413,
+                    "headers": [(b"content-type", errors.PROBLEM.encode()),
+                                (b"content-length", str(len(body)).encode())]})
+        await send({"type": "http.response.body", "body": body})
+
+
+class _TooLarge(Exception):
+    pass
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    settings = settings or Settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        settings.data_dir.mkdir(parents=True, exist_ok=True)
+        await run_in_threadpool(migrate.upgrade, settings.url)
+        app.state.readiness["migrations"] = True
+        try:
+            yield
+        finally:
+            app.state.engine.dispose()
+
+    app = FastAPI(
+        title="MDSSB service",
+        version="0.1.0",
+        description="Movement primitives of tooth extraction: an expert library, MDSSB jobs "
+                    "over it, and live feedback for students.",
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+    app.state.engine = make_engine(settings.url)
+    app.state.sessions = make_sessionmaker(app.state.engine)
+    app.state.readiness = {"migrations": False}
+    errors.install(app)
+    for module in (health, teeth, extractions):
+        app.include_router(module.router)
+    app.add_middleware(BodyLimit, limit=settings.max_body_bytes)
+    return app

@@ -1,0 +1,67 @@
+"""The ``mdssb`` command: serve, migrate (worker, demo, import and replay follow)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+from .settings import Settings
+
+log = logging.getLogger("mdssb.service")
+
+
+def _settings(args) -> Settings:
+    overrides = {k: v for k, v in {
+        "host": getattr(args, "host", None), "port": getattr(args, "port", None),
+        "database_url": getattr(args, "database_url", None),
+        "data_dir": getattr(args, "data_dir", None), "workers": getattr(args, "workers", None),
+    }.items() if v is not None}
+    return Settings(**overrides)
+
+
+def serve(args) -> int:
+    import uvicorn
+
+    from .app import create_app
+
+    settings = _settings(args)
+    warning = settings.check_bind()
+    if warning:
+        print(f"mdssb: {warning}", file=sys.stderr, flush=True)
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port,
+                log_level=args.log_level, timeout_graceful_shutdown=10)
+    return 0
+
+
+def migrate(args) -> int:
+    from . import migrate as migrations
+
+    settings = _settings(args)
+    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    migrations.upgrade(settings.url)
+    print(f"database at revision {migrations.current(settings.url)}")
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="mdssb", description="MDSSB analysis service")
+    sub = parser.add_subparsers(dest="command", required=True)
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--database-url")
+    common.add_argument("--data-dir")
+    p = sub.add_parser("serve", parents=[common], help="run the service")
+    p.add_argument("--host")
+    p.add_argument("--port", type=int)
+    p.add_argument("--workers", type=int)
+    p.add_argument("--log-level", default="info")
+    p.set_defaults(run=serve)
+    p = sub.add_parser("migrate", parents=[common], help="bring the database up to date")
+    p.set_defaults(run=migrate)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s %(message)s")
+    return args.run(args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

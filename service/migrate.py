@@ -1,0 +1,59 @@
+"""Bring the database to the newest schema; safe when several processes start at once."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from alembic import command
+from alembic.config import Config
+from sqlalchemy import text
+
+from .db import make_engine
+
+MIGRATIONS = Path(__file__).resolve().parent.parent / "migrations"
+# Any fixed number: every MDSSB process takes the same PostgreSQL advisory lock.
+_LOCK_KEY = 0x4D445353  # "MDSS"
+
+
+def alembic_config(url: str) -> Config:
+    config = Config()
+    config.set_main_option("script_location", str(MIGRATIONS))
+    config.set_main_option("sqlalchemy.url", url.replace("%", "%%"))
+    return config
+
+
+def upgrade(url: str) -> None:
+    """Run every pending migration in one transaction.
+
+    SQLite: the transaction starts with BEGIN IMMEDIATE (see `service.db`), so a second
+    process waits for the first and then finds nothing to do. PostgreSQL: a transaction
+    advisory lock does the same.
+    """
+    engine = make_engine(url)
+    try:
+        if url.startswith("sqlite"):
+            from sqlalchemy.engine import make_url
+
+            database = make_url(url).database
+            if database and database != ":memory:":
+                Path(database).parent.mkdir(parents=True, exist_ok=True)
+        config = alembic_config(url)
+        with engine.begin() as connection:
+            if connection.dialect.name == "postgresql":
+                connection.execute(text("SELECT pg_advisory_xact_lock(:key)"), {"key": _LOCK_KEY})
+            config.attributes["connection"] = connection
+            command.upgrade(config, "head")
+    finally:
+        engine.dispose()
+
+
+def current(url: str) -> str | None:
+    """The revision the database is at (None before the first migration)."""
+    from alembic.runtime.migration import MigrationContext
+
+    engine = make_engine(url)
+    try:
+        with engine.connect() as connection:
+            return MigrationContext.configure(connection).get_current_revision()
+    finally:
+        engine.dispose()

@@ -1,0 +1,116 @@
+"""Database tables (SPEC section 3). Schemas for the API live in `service.schemas`."""
+
+from __future__ import annotations
+
+import uuid
+from datetime import UTC, datetime
+
+from sqlalchemy import (
+    JSON,
+    Boolean,
+    DateTime,
+    Float,
+    ForeignKey,
+    Index,
+    Integer,
+    LargeBinary,
+    MetaData,
+    String,
+    Text,
+    TypeDecorator,
+)
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
+
+# Named constraints make migrations reproducible across SQLite and PostgreSQL.
+NAMING_CONVENTION = {
+    "ix": "ix_%(column_0_label)s",
+    "uq": "uq_%(table_name)s_%(column_0_name)s",
+    "ck": "ck_%(table_name)s_%(constraint_name)s",
+    "fk": "fk_%(table_name)s_%(column_0_name)s_%(referred_table_name)s",
+    "pk": "pk_%(table_name)s",
+}
+
+
+def new_id() -> str:
+    return uuid.uuid4().hex
+
+
+def now() -> datetime:
+    return datetime.now(UTC)
+
+
+class UTCDateTime(TypeDecorator):
+    """A timezone-aware UTC timestamp on every backend (SQLite keeps no time zone)."""
+
+    impl = DateTime(timezone=True)
+    cache_ok = True
+
+    def process_bind_param(self, value, dialect):
+        if value is not None and value.tzinfo is None:
+            raise ValueError("timestamps must be timezone-aware")
+        return value
+
+    def process_result_value(self, value, dialect):
+        if value is not None and value.tzinfo is None:
+            return value.replace(tzinfo=UTC)
+        return value
+
+
+class Base(DeclarativeBase):
+    metadata = MetaData(naming_convention=NAMING_CONVENTION)
+
+
+class Extraction(Base):
+    """One recording's metadata; its samples are in `ExtractionSamples`."""
+
+    __tablename__ = "extractions"
+
+    id: Mapped[str] = mapped_column(String(32), primary_key=True, default=new_id)
+    tooth: Mapped[int] = mapped_column(Integer)
+    group: Mapped[str] = mapped_column(String(16), index=True)
+    jaw: Mapped[str] = mapped_column(String(8))
+    operator: Mapped[str] = mapped_column(String(200), index=True)
+    operator_level: Mapped[str] = mapped_column(String(16))
+    successful: Mapped[bool] = mapped_column(Boolean)
+    specimen: Mapped[str] = mapped_column(String(200), default="")
+    notes: Mapped[str] = mapped_column(Text, default="")
+    tooth_frame: Mapped[dict | None] = mapped_column(JSON, nullable=True)
+    n_samples: Mapped[int] = mapped_column(Integer)
+    duration_s: Mapped[float] = mapped_column(Float)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=now)
+
+    samples: Mapped[ExtractionSamples] = relationship(
+        back_populates="extraction", cascade="all, delete-orphan", passive_deletes=True,
+        lazy="raise",
+    )
+
+    __table_args__ = (Index("ix_extractions_level_successful", "operator_level", "successful"),)
+
+
+class ExtractionSamples(Base):
+    """The samples of one extraction, as little-endian float64 bytes (lossless)."""
+
+    __tablename__ = "extraction_samples"
+
+    extraction_id: Mapped[str] = mapped_column(
+        ForeignKey("extractions.id", ondelete="CASCADE"), primary_key=True)
+    t: Mapped[bytes] = mapped_column(LargeBinary)
+    position: Mapped[bytes] = mapped_column(LargeBinary)
+    quaternion: Mapped[bytes] = mapped_column(LargeBinary)
+    force: Mapped[bytes] = mapped_column(LargeBinary)
+    torque: Mapped[bytes] = mapped_column(LargeBinary)
+
+    extraction: Mapped[Extraction] = relationship(back_populates="samples")
+
+
+class IdempotentRequest(Base):
+    """The stored answer to a request sent with an ``Idempotency-Key`` header."""
+
+    __tablename__ = "idempotent_requests"
+
+    key: Mapped[str] = mapped_column(String(200), primary_key=True)
+    route: Mapped[str] = mapped_column(String(64), primary_key=True)
+    fingerprint: Mapped[str] = mapped_column(String(64))
+    status_code: Mapped[int] = mapped_column(Integer)
+    body: Mapped[str] = mapped_column(Text)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=now)

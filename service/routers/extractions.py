@@ -1,0 +1,171 @@
+"""Recordings: upload (JSON, CSV, npz), list, metadata, samples, features, delete."""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+from typing import Annotated, Literal
+
+import numpy as np
+from fastapi import APIRouter, Header, Query, Request, Response
+from fastapi.responses import JSONResponse
+from sqlalchemy.exc import IntegrityError
+
+from mdssb import CHANNELS, preprocess
+
+from .. import queries
+from ..deps import DbSession, Reader, Writer
+from ..errors import ERROR_RESPONSES, Problem, field_problem, not_found
+from ..ingest import UploadError, parse_csv, parse_json, parse_npz
+from ..schemas import ExtractionOut, FeaturesOut, Page, SamplesOut
+
+router = APIRouter(prefix="/v1/extractions", tags=["extractions"], responses=ERROR_RESPONSES)
+
+_ROUTE = "POST /v1/extractions"
+_NPZ = ("application/x-npz", "application/octet-stream", "application/npz")
+_METADATA_PARAMS = ("tooth", "operator", "operator_level", "successful", "specimen", "notes")
+
+_UPLOAD_BODY = {
+    "requestBody": {
+        "required": True,
+        "content": {
+            "application/json": {"schema": {"type": "object"}},
+            "text/csv": {"schema": {"type": "string"}},
+            "application/x-npz": {"schema": {"type": "string", "format": "binary"}},
+        },
+        "description": "SPEC 6 JSON body; or CSV (header t,px,py,pz,qw,qx,qy,qz,fx,fy,fz,"
+                       "tx,ty,tz) or an .npz of arrays, with the metadata as query parameters.",
+    }
+}
+
+
+def _parse(content_type: str, body: bytes, request: Request):
+    kind = content_type.split(";")[0].strip().lower()
+    metadata = {k: v for k, v in request.query_params.items() if k in _METADATA_PARAMS}
+    if "tooth_frame" in request.query_params:
+        try:
+            metadata["tooth_frame"] = json.loads(request.query_params["tooth_frame"])
+        except ValueError:
+            raise field_problem("tooth_frame", "must be JSON: {\"position\": [..], "
+                                "\"quaternion\": [..]}") from None
+    try:
+        if kind in ("application/json", ""):
+            return parse_json(body)
+        if kind in ("text/csv", "application/csv"):
+            return parse_csv(body, metadata)
+        if kind in _NPZ:
+            return parse_npz(body, metadata)
+    except UploadError as exc:
+        raise field_problem(exc.field, exc.detail) from None
+    raise Problem(415, "Unsupported media type",
+                  f"content-type {kind!r}: send application/json, text/csv or application/x-npz")
+
+
+@router.post("", status_code=201, response_model=ExtractionOut, openapi_extra=_UPLOAD_BODY)
+async def upload_extraction(
+    request: Request, session: DbSession, _: Writer,
+    idempotency_key: Annotated[str | None, Header(max_length=200)] = None,
+):
+    body = await request.body()
+    content_type = request.headers.get("content-type", "application/json")
+    fingerprint = hashlib.sha256(
+        content_type.encode() + b"\0" + str(request.query_params).encode() + b"\0" + body
+    ).hexdigest()
+    if idempotency_key:
+        replay = _replay(session, idempotency_key, fingerprint)
+        if replay is not None:
+            return replay
+    upload = _parse(content_type, body, request)
+    row = queries.add_extraction(session, upload)
+    out = ExtractionOut.model_validate(row).model_dump(mode="json")
+    if idempotency_key:
+        try:
+            with session.begin_nested():
+                queries.save_idempotent(session, idempotency_key, _ROUTE, fingerprint, 201,
+                                        json.dumps(out))
+        except IntegrityError:
+            # A concurrent retry with the same key won: answer what it stored.
+            session.rollback()
+            replay = _replay(session, idempotency_key, fingerprint)
+            if replay is not None:
+                return replay
+            raise
+    return JSONResponse(out, status_code=201)
+
+
+def _replay(session, key: str, fingerprint: str) -> JSONResponse | None:
+    stored = queries.find_idempotent(session, key, _ROUTE)
+    if stored is None:
+        return None
+    if stored.fingerprint != fingerprint:
+        raise Problem(409, "Conflict", "this Idempotency-Key was used for a different request",
+                      [{"field": "Idempotency-Key", "detail": "reused with another body"}])
+    return JSONResponse(json.loads(stored.body), status_code=stored.status_code,
+                        headers={"Idempotent-Replayed": "true"})
+
+
+@router.get("", response_model=Page[ExtractionOut])
+def list_extractions(
+    session: DbSession, _: Reader,
+    tooth: Annotated[int | None, Query(ge=11, le=85)] = None,
+    group: Literal["incisor", "canine", "premolar", "molar"] | None = None,
+    jaw: Literal["upper", "lower"] | None = None,
+    operator: Annotated[str | None, Query(max_length=200)] = None,
+    level: Literal["expert", "student"] | None = None,
+    successful: bool | None = None,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+    offset: Annotated[int, Query(ge=0)] = 0,
+):
+    filters = {"tooth": tooth, "group": group, "jaw": jaw, "operator": operator,
+               "operator_level": level, "successful": successful}
+    rows, total = queries.list_extractions(session, filters, limit, offset)
+    return {"items": rows, "total": total}
+
+
+def _extraction(session, extraction_id: str):
+    row = queries.get_extraction(session, extraction_id)
+    if row is None:
+        raise not_found("extraction", extraction_id)
+    return row
+
+
+@router.get("/{extraction_id}", response_model=ExtractionOut)
+def get_extraction(extraction_id: str, session: DbSession, _: Reader):
+    return _extraction(session, extraction_id)
+
+
+@router.get(
+    "/{extraction_id}/samples", response_model=SamplesOut,
+    responses={200: {"content": {"application/x-npz": {}},
+                     "description": "JSON columns, or an .npz with ?format=npz"}},
+)
+def get_samples(extraction_id: str, session: DbSession, _: Reader,
+                format: Literal["json", "npz"] = "json"):
+    _extraction(session, extraction_id)
+    arrays = queries.extraction_samples(session, extraction_id)
+    if format == "npz":
+        buffer = io.BytesIO()
+        np.savez(buffer, **arrays)
+        return Response(buffer.getvalue(), media_type="application/x-npz")
+    return {k: v.tolist() for k, v in arrays.items()}
+
+
+@router.get("/{extraction_id}/features", response_model=FeaturesOut)
+def get_features(extraction_id: str, session: DbSession, _: Reader,
+                 channels: Annotated[str, Query(max_length=200)] = "rx,ry,rz"):
+    row = _extraction(session, extraction_id)
+    names = [c.strip() for c in channels.split(",") if c.strip()]
+    unknown = [c for c in names if c not in CHANNELS]
+    if unknown or not names:
+        raise field_problem("channels", f"unknown {unknown}; choose from {list(CHANNELS)}")
+    arrays = queries.extraction_samples(session, extraction_id)
+    values = preprocess(tooth_frame=row.tooth_frame, channels=names, **arrays)
+    return {"channels": names, "fs": 100.0, "values": values.tolist()}
+
+
+@router.delete("/{extraction_id}", status_code=204, response_class=Response)
+def delete_extraction(extraction_id: str, session: DbSession, _: Writer):
+    if not queries.delete_extraction(session, extraction_id):
+        raise not_found("extraction", extraction_id)
+    return Response(status_code=204)

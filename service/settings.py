@@ -1,0 +1,88 @@
+"""Every setting of the service, read from ``MDSSB_*`` environment variables (SPEC 7)."""
+
+from __future__ import annotations
+
+import ipaddress
+from functools import cached_property
+from pathlib import Path
+
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+ROLES = ("admin", "researcher", "student")
+
+
+class Settings(BaseSettings):
+    """Service configuration.
+
+    Each field is read from the environment variable ``MDSSB_<NAME>``; `mdssb serve`
+    flags override them.
+    """
+
+    model_config = SettingsConfigDict(env_prefix="MDSSB_", extra="ignore")
+
+    data_dir: Path = Field(default=Path("./mdssb-data"),
+                           description="Folder for the default SQLite database and figures.")
+    database_url: str | None = Field(
+        default=None, description="SQLAlchemy URL; default a SQLite file under data_dir.")
+    host: str = "127.0.0.1"
+    port: int = Field(default=8000, ge=0, le=65535)
+    zenoh_mode: str = "router"
+    zenoh_listen: str = "tcp/127.0.0.1:7447"
+    zenoh_connect: str = ""
+    workers: int = Field(default=2, ge=0, le=64, description="Worker processes of the job pool.")
+    executor: str = "process"
+    tokens: str = Field(default="", description="Comma-separated role:token pairs.")
+    max_body_bytes: int = Field(default=256 * 1024 * 1024, ge=1024,
+                                description="Largest request body accepted.")
+    max_attempts: int = Field(default=3, ge=1, description="Attempts before a job fails.")
+
+    @field_validator("zenoh_mode")
+    @classmethod
+    def _mode(cls, value: str) -> str:
+        if value not in ("router", "peer", "client"):
+            raise ValueError("must be router, peer or client")
+        return value
+
+    @field_validator("tokens")
+    @classmethod
+    def _tokens(cls, value: str) -> str:
+        for pair in filter(None, (p.strip() for p in value.split(","))):
+            role, _, token = pair.partition(":")
+            if role not in ROLES or not token:
+                raise ValueError(f"{pair!r} is not role:token with a role in {ROLES}")
+        return value
+
+    @cached_property
+    def token_roles(self) -> dict[str, str]:
+        """Token -> role."""
+        out = {}
+        for pair in filter(None, (p.strip() for p in self.tokens.split(","))):
+            role, _, token = pair.partition(":")
+            out[token] = role
+        return out
+
+    @property
+    def url(self) -> str:
+        """The database URL in use."""
+        if self.database_url:
+            return self.database_url
+        return f"sqlite:///{(self.data_dir / 'mdssb.db').resolve()}"
+
+    @property
+    def loopback_only(self) -> bool:
+        try:
+            return ipaddress.ip_address(self.host).is_loopback
+        except ValueError:
+            return self.host == "localhost"
+
+    def check_bind(self) -> str | None:
+        """Refuse to serve beyond loopback without tokens; say so when open on loopback."""
+        if self.token_roles:
+            return None
+        if not self.loopback_only:
+            raise SystemExit(
+                f"refusing to bind {self.host}: no MDSSB_TOKENS configured, and without "
+                "tokens the service only serves on loopback (127.0.0.1)"
+            )
+        return "no MDSSB_TOKENS configured: serving on loopback only, without authentication"

@@ -1,0 +1,39 @@
+import pytest
+
+from mdssb import teeth
+
+
+def test_health_and_readiness(client):
+    assert client.get("/healthz").json() == {"status": "ok", "detail": None}
+    assert client.get("/readyz").status_code == 200
+
+
+def test_teeth_reference_data(client):
+    page = client.get("/v1/teeth", params={"limit": 5, "offset": 2}).json()
+    assert page["total"] == len(teeth.all_teeth())
+    assert [t["fdi"] for t in page["items"]] == [13, 14, 15, 16, 17]
+    one = client.get("/v1/teeth/21").json()
+    assert one["group"] == "incisor" and one["movement"] == "twist" and one["jaw"] == "upper"
+    assert client.get("/v1/teeth?permanent=false").json()["total"] == 20
+
+
+@pytest.mark.parametrize("code", ["19", "09", "91", "ab"])
+def test_unknown_teeth_are_problems(client, code):
+    r = client.get(f"/v1/teeth/{code}")
+    assert r.status_code == 404
+    assert r.headers["content-type"] == "application/problem+json"
+    assert r.json()["errors"][0]["field"] == "fdi"
+
+
+def test_unknown_route_and_bad_query_are_problems(client):
+    r = client.get("/v1/nothing")
+    assert r.status_code == 404 and r.headers["content-type"] == "application/problem+json"
+    r = client.get("/v1/teeth", params={"limit": 0})
+    assert r.status_code == 422 and r.json()["errors"][0]["field"] == "limit"
+
+
+def test_openapi_describes_problem_responses(client):
+    doc = client.get("/openapi.json").json()
+    assert "ProblemDetails" in doc["components"]["schemas"]
+    responses = doc["paths"]["/v1/teeth/{fdi}"]["get"]["responses"]
+    assert "404" in responses and "application/problem+json" in responses["404"]["content"]

@@ -11,7 +11,8 @@ from starlette.concurrency import run_in_threadpool
 
 from . import errors, migrate
 from .db import make_engine, make_sessionmaker
-from .routers import extractions, health, teeth
+from .jobs import Dispatcher
+from .routers import extractions, health, jobs, teeth
 from .settings import Settings
 
 log = logging.getLogger("mdssb.service")
@@ -67,9 +68,17 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         settings.data_dir.mkdir(parents=True, exist_ok=True)
         await run_in_threadpool(migrate.upgrade, settings.url)
         app.state.readiness["migrations"] = True
+        dispatcher = None
+        if settings.workers:
+            dispatcher = Dispatcher(settings.url, settings.workers, settings.max_attempts,
+                                    settings.worker_memory_mb)
+            dispatcher.start()
+        app.state.dispatcher = dispatcher
         try:
             yield
         finally:
+            if dispatcher is not None:
+                await run_in_threadpool(dispatcher.stop)
             app.state.engine.dispose()
 
     app = FastAPI(
@@ -84,7 +93,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.sessions = make_sessionmaker(app.state.engine)
     app.state.readiness = {"migrations": False}
     errors.install(app)
-    for module in (health, teeth, extractions):
+    for module in (health, teeth, extractions, jobs):
         app.include_router(module.router)
     app.add_middleware(BodyLimit, limit=settings.max_body_bytes)
     return app

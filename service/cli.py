@@ -34,6 +34,30 @@ def serve(args) -> int:
     return 0
 
 
+def worker(args) -> int:
+    """Run the job loop alone: more workers for one database."""
+    import signal
+    import threading
+
+    from . import migrate as migrations
+    from .jobs import Dispatcher
+
+    settings = _settings(args)
+    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    migrations.upgrade(settings.url)
+    dispatcher = Dispatcher(settings.url, settings.workers or 1, settings.max_attempts,
+                            settings.worker_memory_mb)
+    done = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: done.set())
+    dispatcher.start()
+    print(f"mdssb worker {dispatcher.name}: {dispatcher.slots} slots on {settings.url}",
+          flush=True)
+    done.wait()
+    dispatcher.stop()
+    return 0
+
+
 def migrate(args) -> int:
     from . import migrate as migrations
 
@@ -56,6 +80,9 @@ def main(argv=None) -> int:
     p.add_argument("--workers", type=int)
     p.add_argument("--log-level", default="info")
     p.set_defaults(run=serve)
+    p = sub.add_parser("worker", parents=[common], help="run jobs from the database")
+    p.add_argument("--workers", type=int)
+    p.set_defaults(run=worker)
     p = sub.add_parser("migrate", parents=[common], help="bring the database up to date")
     p.set_defaults(run=migrate)
     args = parser.parse_args(argv)

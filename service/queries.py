@@ -7,7 +7,7 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from .ingest import Upload, decode_array, encode_array
-from .models import Extraction, ExtractionSamples, IdempotentRequest
+from .models import Extraction, ExtractionSamples, IdempotentRequest, Job, Library
 
 EXTRACTION_FILTERS = ("tooth", "group", "jaw", "operator", "operator_level", "successful")
 
@@ -74,3 +74,64 @@ def save_idempotent(session: Session, key: str, route: str, fingerprint: str,
                     status_code: int, body: str) -> None:
     session.add(IdempotentRequest(key=key, route=route, fingerprint=fingerprint,
                                   status_code=status_code, body=body))
+
+
+# -- jobs ------------------------------------------------------------------------------
+
+
+def add_job(session: Session, params: dict, filter: dict) -> Job:
+    job = Job(params=params, filter=filter, status="queued", progress=0.0)
+    session.add(job)
+    session.flush()
+    return job
+
+
+def get_job(session: Session, job_id: str) -> Job | None:
+    return session.get(Job, job_id)
+
+
+def list_jobs(session: Session, status: str | None, limit: int, offset: int):
+    query = select(Job)
+    if status is not None:
+        query = query.where(Job.status == status)
+    total = session.scalar(select(func.count()).select_from(query.subquery()))
+    rows = session.scalars(query.order_by(Job.created_at, Job.id).limit(limit).offset(offset))
+    return rows.all(), int(total or 0)
+
+
+def matching_extraction_ids(session: Session, filter: dict) -> list[str]:
+    """Ids of the extractions a job filter selects, in fit order (oldest first)."""
+    query = select(Extraction.id)
+    for name in EXTRACTION_FILTERS:
+        value = filter.get(name)
+        if value is not None:
+            query = query.where(getattr(Extraction, name) == value)
+    if filter.get("ids") is not None:
+        query = query.where(Extraction.id.in_(filter["ids"]))
+    return list(session.scalars(query.order_by(Extraction.created_at, Extraction.id)))
+
+
+def recordings(session: Session, ids: list[str]):
+    """(id, group, tooth_frame, arrays) of each extraction, in the order of ``ids``."""
+    out = []
+    for ident in ids:
+        row = session.get(Extraction, ident)
+        if row is None:
+            continue  # deleted since the job was queued
+        out.append((ident, row.group, row.tooth_frame, extraction_samples(session, ident)))
+    return out
+
+
+# -- libraries -------------------------------------------------------------------------
+
+
+def get_library(session: Session, library_id: str) -> Library | None:
+    return session.get(Library, library_id)
+
+
+def list_libraries(session: Session, limit: int, offset: int):
+    query = select(Library)
+    total = session.scalar(select(func.count()).select_from(Library))
+    rows = session.scalars(query.order_by(Library.created_at, Library.id)
+                           .limit(limit).offset(offset))
+    return rows.all(), int(total or 0)

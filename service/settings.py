@@ -36,6 +36,8 @@ class Settings(BaseSettings):
     max_body_bytes: int = Field(default=256 * 1024 * 1024, ge=1024,
                                 description="Largest request body accepted.")
     max_attempts: int = Field(default=3, ge=1, description="Attempts before a job fails.")
+    worker_memory_mb: int = Field(default=0, ge=0,
+                                  description="Address-space limit of a job process; 0: none.")
 
     @field_validator("zenoh_mode")
     @classmethod

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 import uuid
 
 import psycopg
@@ -39,3 +40,19 @@ def settings(database_url, tmp_path_factory):
 def client(settings):
     with TestClient(create_app(settings)) as c:
         yield c
+
+
+def wait_for_job(client, job_id, states=("succeeded", "failed", "cancelled"), timeout=120):
+    """Poll a job until it reaches one of ``states``."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        job = client.get(f"/v1/jobs/{job_id}").json()
+        if job["status"] in states:
+            return job
+        time.sleep(0.1)
+    raise AssertionError(f"job {job_id} still {job['status']} after {timeout} s")
+
+
+@pytest.fixture
+def wait():
+    return wait_for_job

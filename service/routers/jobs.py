@@ -1,0 +1,114 @@
+"""MDSSB jobs: submit (202), list, progress, cancel."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from datetime import datetime
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, Header, Query
+from fastapi.responses import JSONResponse
+from pydantic import BaseModel, ConfigDict, Field
+from sqlalchemy.exc import IntegrityError
+
+from .. import queries
+from ..deps import DbSession, Reader, Writer
+from ..errors import ERROR_RESPONSES, Problem, not_found
+from ..library import JobFilter, JobParams
+
+router = APIRouter(prefix="/v1/jobs", tags=["jobs"], responses=ERROR_RESPONSES)
+
+_ROUTE = "POST /v1/jobs"
+
+
+class JobIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    params: JobParams = Field(default_factory=JobParams)
+    filter: JobFilter = Field(default_factory=JobFilter)
+
+
+class JobOut(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+    id: str
+    status: Literal["queued", "running", "succeeded", "failed", "cancelled"]
+    progress: float
+    params: dict
+    filter: dict
+    library_id: str | None
+    error: str | None
+    executor: str | None
+    worker: str | None
+    attempts: int
+    created_at: datetime
+    started_at: datetime | None
+    finished_at: datetime | None
+
+
+class JobPage(BaseModel):
+    items: list[JobOut]
+    total: int
+
+
+@router.post("", status_code=202, response_model=JobOut)
+def submit_job(job: JobIn, session: DbSession, _: Writer,
+               idempotency_key: Annotated[str | None, Header(max_length=200)] = None):
+    params = job.params.model_dump()
+    filter = job.filter.model_dump(exclude_none=True)
+    fingerprint = hashlib.sha256(json.dumps([params, filter], sort_keys=True).encode()
+                                 ).hexdigest()
+    if idempotency_key:
+        stored = queries.find_idempotent(session, idempotency_key, _ROUTE)
+        if stored is not None:
+            if stored.fingerprint != fingerprint:
+                raise Problem(409, "Conflict", "this Idempotency-Key was used for another job",
+                              [{"field": "Idempotency-Key", "detail": "reused with another body"}])
+            return JSONResponse(json.loads(stored.body), status_code=202,
+                                headers={"Idempotent-Replayed": "true"})
+    row = queries.add_job(session, params, filter)
+    out = JobOut.model_validate(row).model_dump(mode="json")
+    if idempotency_key:
+        try:
+            with session.begin_nested():
+                queries.save_idempotent(session, idempotency_key, _ROUTE, fingerprint, 202,
+                                        json.dumps(out))
+        except IntegrityError:
+            session.rollback()
+            stored = queries.find_idempotent(session, idempotency_key, _ROUTE)
+            return JSONResponse(json.loads(stored.body), status_code=202)
+    return JSONResponse(out, status_code=202)
+
+
+@router.get("", response_model=JobPage)
+def list_jobs(session: DbSession, _: Reader,
+              status: Literal["queued", "running", "succeeded", "failed", "cancelled"]
+              | None = None,
+              limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+              offset: Annotated[int, Query(ge=0)] = 0):
+    rows, total = queries.list_jobs(session, status, limit, offset)
+    return {"items": rows, "total": total}
+
+
+@router.get("/{job_id}", response_model=JobOut)
+def get_job(job_id: str, session: DbSession, _: Reader):
+    row = queries.get_job(session, job_id)
+    if row is None:
+        raise not_found("job", job_id)
+    return row
+
+
+@router.post("/{job_id}/cancel", response_model=JobOut)
+def cancel_job(job_id: str, session: DbSession, _: Writer):
+    row = queries.get_job(session, job_id)
+    if row is None:
+        raise not_found("job", job_id)
+    if row.status in ("succeeded", "failed", "cancelled"):
+        raise Problem(409, "Conflict", f"the job has already {row.status}",
+                      [{"field": "job_id", "detail": f"status is {row.status}"}])
+    if row.status == "queued":
+        row.status = "cancelled"
+    row.cancel_requested = True  # a running job is stopped by its dispatcher
+    session.flush()
+    return row

@@ -251,6 +251,13 @@ class MDSSB:
         report = stability(per_extraction, self.m_sim_, self.min_cluster_size, labels,
                            self.n_bootstrap, self.random_state)
         report["n_extractions"] = len(chosen)
+        everything = np.concatenate(self.segment_labels_)
+        labelled = everything[everything >= 0]
+        # A flat-meaned cluster can collect every quiet segment (any segment whose energy
+        # is below m_sim is that close to flat); its share tells the user how much.
+        report["largest_cluster_share"] = (
+            float(np.bincount(labelled).max() / len(everything)) if len(labelled) else 0.0)
+        report["outlier_share"] = float(np.mean(everything < 0))
         return report
 
     # -- labelling --------------------------------------------------------------------

@@ -23,7 +23,11 @@ demo: $(STAMP)
 	$(BIN)/python -m mdssb.demo
 
 bench: $(STAMP)
-	$(BIN)/python benchmarks/run_all.py
+	$(BIN)/python benchmarks/bench_library.py --scales 1 --hmm
+	$(BIN)/python benchmarks/bench_library.py --scales 1,100
+	$(BIN)/python benchmarks/bench_stream.py
+	$(BIN)/python benchmarks/bench_mining.py
+	$(BIN)/python benchmarks/validate_watch.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

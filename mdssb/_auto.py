@@ -150,6 +150,7 @@ def stability(
         relabelled, _ = assign(everything, means, m_sim)
         scores.append(adjusted_rand_index(labels, relabelled))
     out["bootstrap_ari"] = scores
-    out["bootstrap_ari_mean"] = float(np.mean(scores)) if scores else float("nan")
-    out["bootstrap_ari_std"] = float(np.std(scores)) if scores else float("nan")
+    # None, not NaN, without resamples: the report must stay valid JSON.
+    out["bootstrap_ari_mean"] = float(np.mean(scores)) if scores else None
+    out["bootstrap_ari_std"] = float(np.std(scores)) if scores else None
     return out

@@ -12,7 +12,7 @@ from starlette.concurrency import run_in_threadpool
 from . import errors, migrate
 from .db import make_engine, make_sessionmaker
 from .jobs import Dispatcher
-from .routers import extractions, health, jobs, teeth
+from .routers import extractions, health, jobs, libraries, teeth
 from .settings import Settings
 
 log = logging.getLogger("mdssb.service")
@@ -93,7 +93,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.sessions = make_sessionmaker(app.state.engine)
     app.state.readiness = {"migrations": False}
     errors.install(app)
-    for module in (health, teeth, extractions, jobs):
+    for module in (health, teeth, extractions, jobs, libraries):
         app.include_router(module.router)
     app.add_middleware(BodyLimit, limit=settings.max_body_bytes)
     return app

@@ -10,6 +10,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 # Writers wait this long for the lock rather than failing with "database is locked".
 SQLITE_BUSY_TIMEOUT_MS = 30_000
+READ_ONLY = "mdssb_read_only"
 
 
 def make_engine(url: str) -> Engine:
@@ -32,11 +33,22 @@ def make_engine(url: str) -> Engine:
         @event.listens_for(engine, "begin")
         def _begin(connection):
             # Taking the write lock up front means a transaction never has to upgrade a
-            # read lock later, the upgrade that fails under concurrency.
-            connection.exec_driver_sql("BEGIN IMMEDIATE")
+            # read lock later, the upgrade that fails under concurrency. A read-only
+            # transaction (see `read_only`) must not hold that lock: in WAL mode it reads
+            # a snapshot and never blocks a writer.
+            if connection.get_execution_options().get(READ_ONLY):
+                connection.exec_driver_sql("BEGIN")
+            else:
+                connection.exec_driver_sql("BEGIN IMMEDIATE")
 
         return engine
     return create_engine(url, pool_pre_ping=True)
+
+
+def read_only(session: Session) -> Session:
+    """Start ``session``'s transaction as a reader (no write lock on SQLite)."""
+    session.connection(execution_options={READ_ONLY: True})
+    return session
 
 
 def make_sessionmaker(engine: Engine) -> sessionmaker[Session]:

@@ -8,6 +8,7 @@ from typing import Annotated
 from fastapi import Depends, Request
 from sqlalchemy.orm import Session
 
+from .db import read_only
 from .errors import Problem
 from .settings import Settings
 
@@ -19,6 +20,8 @@ def get_settings(request: Request) -> Settings:
 def get_session(request: Request) -> Iterator[Session]:
     """A session per request, committed when the route returns, rolled back if it raises."""
     session = request.app.state.sessions()
+    if request.method in ("GET", "HEAD"):
+        read_only(session)
     try:
         yield session
         session.commit()

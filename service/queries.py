@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 from sqlalchemy import func, select
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, defer
 
 from .ingest import Upload, decode_array, encode_array
 from .models import Extraction, ExtractionSamples, IdempotentRequest, Job, Library
@@ -130,7 +130,8 @@ def get_library(session: Session, library_id: str) -> Library | None:
 
 
 def list_libraries(session: Session, limit: int, offset: int):
-    query = select(Library)
+    # The model text is megabytes per library; a listing does not need it.
+    query = select(Library).options(defer(Library.model))
     total = session.scalar(select(func.count()).select_from(Library))
     rows = session.scalars(query.order_by(Library.created_at, Library.id)
                            .limit(limit).offset(offset))

@@ -70,3 +70,111 @@ class FeaturesOut(BaseModel):
 class Health(BaseModel):
     status: str
     detail: str | None = None
+
+
+# -- libraries (SPEC 6) ----------------------------------------------------------------
+
+
+class LibrarySummary(BaseModel):
+    id: str
+    job_id: str
+    created_at: datetime
+    params: dict
+    n_extractions: int
+    n_primitives: int
+    m_sim: float
+    kinds: list[str]
+
+
+class LibraryInstance(BaseModel):
+    """One occurrence of a primitive: samples ``[start, end)`` of a training extraction."""
+
+    extraction_id: str
+    extraction_index: int
+    start: int
+    end: int
+
+
+class LibraryPrimitive(BaseModel):
+    id: int
+    labels: list[int]
+    kind: str
+    length: int
+    n_instances: int
+    duration_s: dict[str, float]
+    energy_share: dict[str, float]
+    mean_curve: list[list[float]]
+    spread: list[list[float]]
+    instances: list[LibraryInstance]
+
+
+class LibraryOut(BaseModel):
+    id: str
+    job_id: str
+    created_at: datetime
+    params: dict
+    extraction_ids: list[str]
+    groups: list[str]
+    m_sim: float
+    m_sim_search: dict | None
+    stability: dict | None
+    n_clusters: int
+    cluster_sizes: list[int]
+    channels: list[str]
+    preprocessing: dict | None
+    primitives: list[LibraryPrimitive]
+
+
+class PrevalenceTable(BaseModel):
+    """Share of each tooth group's samples each primitive explains: ``values[g][p]``."""
+
+    groups: list[str]
+    primitives: list[int]
+    values: list[list[float]]
+    ci_low: list[list[float]]
+    ci_high: list[list[float]]
+    n_extractions: list[int]
+    n_samples: list[int]
+    confidence: float
+    n_bootstrap: int
+
+
+class OccurrenceTable(BaseModel):
+    """Share of each primitive's instances in each tooth group: ``values[p][g]``."""
+
+    groups: list[str]
+    primitives: list[int]
+    counts: list[list[int]]
+    values: list[list[float]]
+
+
+class FourierTable(BaseModel):
+    """Fourier + KDE baseline per tooth group and channel: ``density[g][c][f]``."""
+
+    groups: list[str]
+    channels: list[str]
+    frequency_hz: list[float]
+    frequency_rad_s: list[float]
+    density: list[list[list[float]]]
+    magnitude: list[list[list[float]]]
+    peak_hz: list[list[float | None]]
+    peak_rad_s: list[list[float | None]]
+    n_components: list[list[int]]
+
+
+class PrimitiveSpan(BaseModel):
+    primitive: int
+    start: int
+    end: int
+
+
+class ExtractionLabels(BaseModel):
+    """Segment labels (-1: no cluster) and primitive spans (sample indices, end exclusive)."""
+
+    library_id: str
+    extraction_id: str
+    source: Literal["training", "predicted"]
+    l_seg: int
+    n_samples: int
+    segment_labels: list[int]
+    primitive_spans: list[PrimitiveSpan]

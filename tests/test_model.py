@@ -223,3 +223,14 @@ def test_fit_is_deterministic_and_init_holds_no_logic():
     assert [p.labels for p in a.primitives_] == [p.labels for p in b.primitives_]
     model = MDSSB(l_seg="nonsense")
     assert model.get_params()["l_seg"] == "nonsense"  # validated at fit, as in scikit-learn
+
+
+def test_library_json_is_strict_json_without_bootstrap_resamples():
+    features = [preprocess(e) for e in synthetic.library(6, seed=12)]
+    model = MDSSB(m_sim="auto", n_bootstrap=0).fit(features)
+
+    def refuse(token):
+        raise ValueError(f"not JSON: {token}")
+
+    data = json.loads(model.to_json(), parse_constant=refuse)
+    assert data["stability"]["bootstrap_ari_mean"] is None

@@ -19,7 +19,7 @@ import json
 import _common  # noqa: F401  (one core, path)
 import numpy as np
 
-from mdssb import MDSSB, preprocess, synthetic
+from mdssb import MDSSB, preprocess_many, synthetic
 
 PAPER_EXTRACTIONS = 110
 DURATION_S = 60.0
@@ -33,13 +33,17 @@ def teeth(n: int, seed: int) -> list[int]:
 def run(scale: int, m_sim: float | None, hmm: bool) -> dict:
     n = PAPER_EXTRACTIONS * scale
     features, prep_s = [], 0.0
-    for i, code in enumerate(teeth(n, seed=0)):
-        raw = synthetic.extraction(code, seed=i, duration_s=DURATION_S)
+    codes = teeth(n, seed=0)
+    # Raw data is made and preprocessed one study-sized batch at a time, so only the
+    # features of the whole library are held.
+    for lo in range(0, n, PAPER_EXTRACTIONS):
+        raw = [synthetic.extraction(code, seed=lo + i, duration_s=DURATION_S)
+               for i, code in enumerate(codes[lo:lo + PAPER_EXTRACTIONS])]
         with _common.Timer() as t:
-            x = preprocess(raw)
+            batch = preprocess_many(raw)
         prep_s += t.seconds
-        features.append(x.astype(np.float32))
-        del raw
+        features.extend(x.astype(np.float32) for x in batch)
+        del raw, batch
     samples = sum(len(x) for x in features)
     auto_s = None
     if m_sim is None:

@@ -4,16 +4,16 @@ A numpy/scipy implementation of multidimensional self-supervised bootstrapping: 
 preprocessed recordings into fixed-length segments, cluster them by mean-centred MSE,
 and mine the recurring label sequences as movement primitives.
 
->>> from mdssb import MDSSB, preprocess, synthetic
+>>> from mdssb import MDSSB, preprocess_many, synthetic
 >>> library = synthetic.library(20, seed=1)
->>> features = [preprocess(e) for e in library]
+>>> features = preprocess_many(library)
 >>> model = MDSSB(m_sim="auto").fit(features)
 """
 
 from . import analysis, mining, synthetic, teeth
 from ._auto import adjusted_rand_index
 from ._model import MDSSB
-from ._preprocess import CHANNELS, DEFAULT_CHANNELS, preprocess
+from ._preprocess import CHANNELS, DEFAULT_CHANNELS, preprocess, preprocess_many
 from ._primitive import Instance, Primitive
 
 __all__ = [
@@ -26,6 +26,7 @@ __all__ = [
     "analysis",
     "mining",
     "preprocess",
+    "preprocess_many",
     "synthetic",
     "teeth",
 ]

@@ -29,6 +29,7 @@ __all__ = [
     "smooth",
     "preprocess",
     "features_of",
+    "preprocess_many",
 ]
 
 #: Every channel `preprocess` can produce: rotation vector, position, force, torque.
@@ -323,28 +324,49 @@ def _interpolate_vectors(recording: Recording, i: np.ndarray, alpha: np.ndarray)
     return tuple(None if v is None else next(parts) for v in fields)
 
 
-def _rotation_features_on_grid(quaternion, i, alpha, reference=None, frame=None) -> np.ndarray:
-    """`rotation_features` of the slerp-resampled orientations, in fewer rotation operations.
+def _rotation_features_on_grid(parts) -> list[np.ndarray]:
+    """`rotation_features` of slerp-resampled orientations, in few rotation operations.
 
     With ``M_k = R_k R_ref^-1`` and the interval's step ``u_k = rotvec(M_{k+1} M_k^-1)``,
     the slerp ``R_k exp(a s_k)`` (``s_k`` the step in the body frame) satisfies
     ``R_k exp(a s_k) R_ref^-1 = exp(a u_k) M_k``, so the features come straight from the
-    raw orientations: seven rotation operations per sample instead of ten.
+    raw orientations: seven rotation operations per sample instead of ten. Every
+    recording of ``parts`` goes through the same few operations at once, because each
+    scipy rotation operation also has a fixed cost that would otherwise be paid per
+    recording.
+
+    Parameters
+    ----------
+    parts : list of (quaternion, i, alpha, reference, frame)
+        Per recording: raw orientations (T, 4), the grid's intervals and fractions, the
+        time-zero orientation (None: the first sample) and the tooth frame's quaternion
+        to express the result in (None: the quaternions' own frame).
     """
-    q = np.asarray(quaternion, dtype=np.float64)
-    ref = q[0] if reference is None else np.asarray(reference, dtype=np.float64)
-    relative = _rotations(q) * Rotation.from_quat(ref[None, None], scalar_first=True).inv()
-    if len(q) == 1:
-        vectors = np.repeat(relative.as_rotvec()[:, 0], len(i), axis=0)
-    else:
+    quaternions = [np.asarray(q, dtype=np.float64) for q, *_ in parts]
+    lengths = np.array([len(q) for q in quaternions])
+    offsets = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    references = np.stack([q[0] if ref is None else np.asarray(ref, dtype=np.float64)
+                           for q, (_, _, _, ref, _) in zip(quaternions, parts, strict=True)])
+    relative = _rotations(np.concatenate(quaternions)) * _rotations(
+        np.repeat(references, lengths, axis=0)).inv()
+    i = np.concatenate([part[1] + offset for part, offset in zip(parts, offsets, strict=True)])
+    alpha = np.concatenate([part[2] for part in parts])
+    if len(relative) > 1:
+        # Steps across two recordings' boundary are computed but never used: a
+        # recording's intervals stay inside it, and a one-sample recording has alpha 0.
         steps = (relative[1:] * relative[:-1].inv()).as_rotvec()
+        steps = np.concatenate([steps, np.zeros((1, 1, 3))])
         moved = Rotation.from_rotvec(steps[i] * alpha[:, None, None]) * relative[i]
-        vectors = moved.as_rotvec()[:, 0]
-    if frame is None:
-        return vectors
-    return Rotation.from_quat(np.asarray(frame, dtype=np.float64), scalar_first=True).inv().apply(
-        vectors
-    )
+    else:
+        moved = relative[i]
+    vectors = np.split(moved.as_rotvec()[:, 0], np.cumsum([len(p[1]) for p in parts])[:-1])
+    out = []
+    for v, (*_, frame) in zip(vectors, parts, strict=True):
+        if frame is not None:
+            v = Rotation.from_quat(np.asarray(frame, dtype=np.float64),
+                                   scalar_first=True).inv().apply(v)
+        out.append(v)
+    return out
 
 
 def rotation_features(quaternion, reference=None, frame=None) -> np.ndarray:
@@ -544,45 +566,114 @@ def preprocess(
 
 
 def features_of(
-    recording: Recording, *, tooth_frame=None, channels=DEFAULT_CHANNELS, fs: float = 100.0,
-    cutoff: float = 1.0, order: int = 4, savgol_window: int = 31, savgol_order: int = 3,
-    start: float | None = None, reference=None,
+    recording: Recording, *, tooth_frame=None, start: float | None = None, reference=None,
+    **settings,
 ) -> np.ndarray:
     """`preprocess` of an already validated recording (see there for the parameters)."""
+    return _features([recording], [tooth_frame], [start], [reference], **settings)[0]
+
+
+def preprocess_many(recordings, *, channels=DEFAULT_CHANNELS, fs: float = 100.0,
+                    cutoff: float = 1.0, order: int = 4, savgol_window: int = 31,
+                    savgol_order: int = 3) -> list[np.ndarray]:
+    """`preprocess` every recording of a library, faster than one at a time.
+
+    Parameters
+    ----------
+    recordings : sequence of objects or mappings
+        Each with ``t``, ``position``, ``quaternion`` (and optionally ``force``,
+        ``torque``, ``tooth_frame``), as `preprocess` accepts alone.
+    channels, fs, cutoff, order, savgol_window, savgol_order
+        As for `preprocess`, the same for every recording.
+
+    Returns
+    -------
+    list of ndarray
+        ``preprocess(r)`` of each recording, in order.
+
+    Raises
+    ------
+    ValueError
+        Naming the recording's index and the field, e.g. ``recordings[3]: position: ...``.
+    """
+    validated, frames = [], []
+    for k, r in enumerate(recordings):
+        t, position, quaternion, force, torque, frame = _unpack(r)
+        try:
+            validated.append(validate_recording(t, position, quaternion, force, torque))
+        except ValueError as exc:
+            raise ValueError(f"recordings[{k}]: {exc}") from None
+        frames.append(frame)
+    n = len(validated)
+    return _features(validated, frames, [None] * n, [None] * n, channels=channels, fs=fs,
+                     cutoff=cutoff, order=order, savgol_window=savgol_window,
+                     savgol_order=savgol_order)
+
+
+# Rotation operations are batched up to about this many samples: enough to spread
+# scipy's fixed cost per operation, small enough for the temporaries to stay in cache
+# (one batch of a whole library was slower than one recording at a time).
+_BATCH_SAMPLES = 50_000
+
+
+def _batches(parts):
+    group, size = [], 0
+    for part in parts:
+        if group and size + len(part[0]) > _BATCH_SAMPLES:
+            yield group
+            group, size = [], 0
+        group.append(part)
+        size += len(part[0])
+    if group:
+        yield group
+
+
+def _features(recordings, tooth_frames, starts, references, *, channels=DEFAULT_CHANNELS,
+              fs: float = 100.0, cutoff: float = 1.0, order: int = 4, savgol_window: int = 31,
+              savgol_order: int = 3) -> list[np.ndarray]:
     channels = _check_channels(channels)
-    families = {c[0] for c in channels}
-    # Only the blocks the channels use are moved and resampled (the torque's move to
-    # the tooth origin needs the force).
-    recording = replace(
-        recording,
-        position=recording.position if "p" in families else None,
-        force=recording.force if families & {"f", "t"} else None,
-        torque=recording.torque if "t" in families else None,
-    )
-    if tooth_frame is not None:
-        recording = to_tooth_frame(recording, tooth_frame, orientation=False)
-    quaternion = continuous_quaternions(recording.quaternion)
     if fs <= 0:
         raise ValueError(f"fs: must be positive, got {fs!r}")
-    grid, _ = _grid(recording.t, fs, start)
-    if len(grid) == 0:
-        return np.empty((0, len(channels)))
-    # The same as resample_uniform followed by feature_matrix, without building the
-    # resampled orientations (see _rotation_features_on_grid).
-    t = recording.t
-    if len(t) == 1:
-        i, alpha = np.zeros(len(grid), dtype=np.int64), np.zeros(len(grid))
-        vectors = (recording.position, recording.force, recording.torque)
-        vectors = tuple(None if v is None else np.repeat(v, len(grid), axis=0) for v in vectors)
-    else:
-        i, alpha = _intervals(t, np.clip(grid, t[0], t[-1]))
-        vectors = _interpolate_vectors(recording, i, alpha)
-    rotation = None
+    families = {c[0] for c in channels}
+    prepared = []
+    for recording, tooth_frame, start in zip(recordings, tooth_frames, starts, strict=True):
+        # Only the blocks the channels use are moved and resampled (the torque's move to
+        # the tooth origin needs the force).
+        recording = replace(
+            recording,
+            position=recording.position if "p" in families else None,
+            force=recording.force if families & {"f", "t"} else None,
+            torque=recording.torque if "t" in families else None,
+        )
+        if tooth_frame is not None:
+            recording = to_tooth_frame(recording, tooth_frame, orientation=False)
+        grid, _ = _grid(recording.t, fs, start)
+        # The same as resample_uniform followed by feature_matrix, without building the
+        # resampled orientations (see _rotation_features_on_grid).
+        t = recording.t
+        if len(t) == 1 or len(grid) == 0:
+            i, alpha = np.zeros(len(grid), dtype=np.int64), np.zeros(len(grid))
+            vectors = tuple(None if v is None else np.repeat(v[:1], len(grid), axis=0)
+                            for v in (recording.position, recording.force, recording.torque))
+        else:
+            i, alpha = _intervals(t, np.clip(grid, t[0], t[-1]))
+            vectors = _interpolate_vectors(recording, i, alpha)
+        prepared.append((recording, i, alpha, vectors))
+    rotations = [None] * len(prepared)
     if "r" in families:
-        rotation = _rotation_features_on_grid(quaternion, i, alpha, reference,
-                                              recording.orientation_frame)
-    features = _stack_channels(channels, rotation, *vectors)
-    return smooth(lowpass(features, cutoff, fs, order), savgol_window, savgol_order)
+        parts = [(continuous_quaternions(rec.quaternion), i, alpha, ref, rec.orientation_frame)
+                 for (rec, i, alpha, _), ref in zip(prepared, references, strict=True)]
+        rotations = []
+        for group in _batches(parts):
+            rotations.extend(_rotation_features_on_grid(group))
+    out = []
+    for (_, i, _, vectors), rotation in zip(prepared, rotations, strict=True):
+        if len(i) == 0:
+            out.append(np.empty((0, len(channels))))
+            continue
+        features = _stack_channels(channels, rotation, *vectors)
+        out.append(smooth(lowpass(features, cutoff, fs, order), savgol_window, savgol_order))
+    return out
 
 
 def _unpack(obj):

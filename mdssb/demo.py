@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-from . import MDSSB, analysis, preprocess, synthetic
+from . import MDSSB, analysis, preprocess_many, synthetic
 from .stream import StreamingLabeller
 from .teeth import tooth
 
@@ -39,7 +39,7 @@ def main(argv=None) -> int:
     groups = [e.group for e in library]
     print(f"Expert library: {len(library)} synthetic extractions "
           f"({', '.join(f'{g}: {groups.count(g)}' for g in dict.fromkeys(groups))})")
-    features = [preprocess(e) for e in library]
+    features = preprocess_many(library)
     model = MDSSB(m_sim="auto").fit(features, preprocessing={"channels": ["rx", "ry", "rz"]})
     stab = model.stability_
     print(f"Fitted in {time.perf_counter() - started:.1f} s: m_sim chosen {model.m_sim_:.5f}, "

@@ -11,7 +11,7 @@ from collections.abc import Callable
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from mdssb import CHANNELS, MDSSB, analysis, preprocess
+from mdssb import CHANNELS, MDSSB, analysis, preprocess_many
 
 DEFAULT_FILTER = {"operator_level": "expert", "successful": True}
 
@@ -81,9 +81,14 @@ def build_library(recordings, params: JobParams,
     if not recordings:
         raise ValueError("filter: no extraction matches")
     features = []
-    for k, (_, _, frame, arrays) in enumerate(recordings):
-        features.append(preprocess(tooth_frame=frame, **params.preprocessing(), **arrays))
-        progress(0.6 * (k + 1) / len(recordings))
+    # Chunks keep progress moving and memory bounded; each chunk shares the fixed cost
+    # of the rotation operations (see mdssb.preprocess_many).
+    chunk = 50
+    for lo in range(0, len(recordings), chunk):
+        part = [{**arrays, "tooth_frame": frame}
+                for _, _, frame, arrays in recordings[lo:lo + chunk]]
+        features.extend(preprocess_many(part, **params.preprocessing()))
+        progress(0.6 * min(lo + chunk, len(recordings)) / len(recordings))
     model = MDSSB(l_seg=params.l_seg, m_sim=params.m_sim, q=params.q,
                   min_cluster_size=params.min_cluster_size, n_iter=params.n_iter,
                   n_bootstrap=params.n_bootstrap)

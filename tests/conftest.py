@@ -1,6 +1,6 @@
 import pytest
 
-from mdssb import MDSSB, preprocess, synthetic
+from mdssb import MDSSB, preprocess_many, synthetic
 
 
 @pytest.fixture(scope="session")
@@ -10,7 +10,7 @@ def expert_library():
 
 @pytest.fixture(scope="session")
 def expert_features(expert_library):
-    return [preprocess(e) for e in expert_library]
+    return preprocess_many(expert_library)
 
 
 @pytest.fixture(scope="session")

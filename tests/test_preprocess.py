@@ -220,3 +220,19 @@ def test_smooth_equals_scipy_savgol_interp(n, window, order):
     w = min(window, n if n % 2 else n - 1)
     np.testing.assert_allclose(smooth(x, window, order),
                                savgol_filter(x, w, order, axis=0, mode="interp"), atol=1e-10)
+
+
+def test_preprocess_many_equals_one_at_a_time():
+    from mdssb import preprocess_many, synthetic
+
+    library = synthetic.library(5, seed=8)
+    single = [preprocess(e) for e in library]
+    t, p, q, f, tau = recording(n=1)
+    one = {"t": t, "position": p, "quaternion": q, "force": f, "torque": tau}
+    many = preprocess_many([*library, one], channels=["rx", "ry", "rz"])
+    for a, b in zip(many, [*single, preprocess(one)], strict=True):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+    bad = dict(one, position=[[np.nan, 0, 0]])
+    with pytest.raises(ValueError, match=r"recordings\[1\]: position: sample 0"):
+        preprocess_many([one, bad])
+    assert preprocess_many([]) == []

@@ -347,8 +347,11 @@ def _rotation_features_on_grid(parts) -> list[np.ndarray]:
     offsets = np.concatenate([[0], np.cumsum(lengths)[:-1]])
     references = np.stack([q[0] if ref is None else np.asarray(ref, dtype=np.float64)
                            for q, (_, _, _, ref, _) in zip(quaternions, parts, strict=True)])
-    relative = _rotations(np.concatenate(quaternions)) * _rotations(
-        np.repeat(references, lengths, axis=0)).inv()
+    if len(parts) == 1:  # one reference: broadcast it, cheaper than repeating it
+        reference = Rotation.from_quat(references[:1, None], scalar_first=True)
+    else:
+        reference = _rotations(np.repeat(references, lengths, axis=0))
+    relative = _rotations(np.concatenate(quaternions)) * reference.inv()
     i = np.concatenate([part[1] + offset for part, offset in zip(parts, offsets, strict=True)])
     alpha = np.concatenate([part[2] for part in parts])
     if len(relative) > 1:

@@ -34,7 +34,7 @@ def make_engine(url: str) -> Engine:
         def _begin(connection):
             # Taking the write lock up front means a transaction never has to upgrade a
             # read lock later, the upgrade that fails under concurrency. A read-only
-            # transaction (see `read_only`) must not hold that lock: in WAL mode it reads
+            # transaction (see `begin_read_only`) must not hold that lock: in WAL mode it reads
             # a snapshot and never blocks a writer.
             if connection.get_execution_options().get(READ_ONLY):
                 connection.exec_driver_sql("BEGIN")
@@ -45,7 +45,7 @@ def make_engine(url: str) -> Engine:
     return create_engine(url, pool_pre_ping=True)
 
 
-def read_only(session: Session) -> Session:
+def begin_read_only(session: Session) -> Session:
     """Start ``session``'s transaction as a reader (no write lock on SQLite)."""
     session.connection(execution_options={READ_ONLY: True})
     return session
@@ -56,9 +56,14 @@ def make_sessionmaker(engine: Engine) -> sessionmaker[Session]:
 
 
 @contextmanager
-def transaction(factory: sessionmaker[Session]) -> Iterator[Session]:
-    """One unit of work: committed when the block succeeds, rolled back when it raises."""
+def transaction(factory: sessionmaker[Session], read_only: bool = False) -> Iterator[Session]:
+    """One unit of work: committed when the block succeeds, rolled back when it raises.
+
+    ``read_only`` starts it as a reader (see `begin_read_only`).
+    """
     session = factory()
+    if read_only:
+        begin_read_only(session)
     try:
         yield session
         session.commit()

@@ -8,7 +8,7 @@ from typing import Annotated
 from fastapi import Depends, Request
 from sqlalchemy.orm import Session
 
-from .db import read_only
+from .db import transaction
 from .errors import Problem
 from .settings import Settings
 
@@ -19,17 +19,9 @@ def get_settings(request: Request) -> Settings:
 
 def get_session(request: Request) -> Iterator[Session]:
     """A session per request, committed when the route returns, rolled back if it raises."""
-    session = request.app.state.sessions()
-    if request.method in ("GET", "HEAD"):
-        read_only(session)
-    try:
+    with transaction(request.app.state.sessions,
+                     read_only=request.method in ("GET", "HEAD")) as session:
         yield session
-        session.commit()
-    except BaseException:
-        session.rollback()
-        raise
-    finally:
-        session.close()
 
 
 def get_role(request: Request) -> str:

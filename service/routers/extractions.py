@@ -2,19 +2,16 @@
 
 from __future__ import annotations
 
-import hashlib
 import io
 import json
 from typing import Annotated, Literal
 
 import numpy as np
 from fastapi import APIRouter, Header, Query, Request, Response
-from fastapi.responses import JSONResponse
-from sqlalchemy.exc import IntegrityError
 
 from mdssb import CHANNELS, preprocess
 
-from .. import queries
+from .. import idempotency, queries
 from ..deps import DbSession, Reader, Writer
 from ..errors import ERROR_RESPONSES, Problem, field_problem, not_found
 from ..ingest import UploadError, parse_csv, parse_json, parse_npz
@@ -69,40 +66,14 @@ async def upload_extraction(
 ):
     body = await request.body()
     content_type = request.headers.get("content-type", "application/json")
-    fingerprint = hashlib.sha256(
-        content_type.encode() + b"\0" + str(request.query_params).encode() + b"\0" + body
-    ).hexdigest()
-    if idempotency_key:
-        replay = _replay(session, idempotency_key, fingerprint)
-        if replay is not None:
-            return replay
-    upload = _parse(content_type, body, request)
-    row = queries.add_extraction(session, upload)
+    print_ = idempotency.fingerprint(content_type.encode(), str(request.query_params).encode(),
+                                     body)
+    answer = idempotency.replay(session, idempotency_key, _ROUTE, print_)
+    if answer is not None:
+        return answer
+    row = queries.add_extraction(session, _parse(content_type, body, request))
     out = ExtractionOut.model_validate(row).model_dump(mode="json")
-    if idempotency_key:
-        try:
-            with session.begin_nested():
-                queries.save_idempotent(session, idempotency_key, _ROUTE, fingerprint, 201,
-                                        json.dumps(out))
-        except IntegrityError:
-            # A concurrent retry with the same key won: answer what it stored.
-            session.rollback()
-            replay = _replay(session, idempotency_key, fingerprint)
-            if replay is not None:
-                return replay
-            raise
-    return JSONResponse(out, status_code=201)
-
-
-def _replay(session, key: str, fingerprint: str) -> JSONResponse | None:
-    stored = queries.find_idempotent(session, key, _ROUTE)
-    if stored is None:
-        return None
-    if stored.fingerprint != fingerprint:
-        raise Problem(409, "Conflict", "this Idempotency-Key was used for a different request",
-                      [{"field": "Idempotency-Key", "detail": "reused with another body"}])
-    return JSONResponse(json.loads(stored.body), status_code=stored.status_code,
-                        headers={"Idempotent-Replayed": "true"})
+    return idempotency.respond(session, idempotency_key, _ROUTE, print_, 201, out)
 
 
 @router.get("", response_model=Page[ExtractionOut])

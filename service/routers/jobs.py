@@ -2,17 +2,14 @@
 
 from __future__ import annotations
 
-import hashlib
 import json
 from datetime import datetime
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, Header, Query
-from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
-from sqlalchemy.exc import IntegrityError
 
-from .. import queries
+from .. import idempotency, queries
 from ..deps import DbSession, Reader, Writer
 from ..errors import ERROR_RESPONSES, Problem, not_found
 from ..library import JobFilter, JobParams
@@ -57,28 +54,13 @@ def submit_job(job: JobIn, session: DbSession, _: Writer,
                idempotency_key: Annotated[str | None, Header(max_length=200)] = None):
     params = job.params.model_dump()
     filter = job.filter.model_dump(exclude_none=True)
-    fingerprint = hashlib.sha256(json.dumps([params, filter], sort_keys=True).encode()
-                                 ).hexdigest()
-    if idempotency_key:
-        stored = queries.find_idempotent(session, idempotency_key, _ROUTE)
-        if stored is not None:
-            if stored.fingerprint != fingerprint:
-                raise Problem(409, "Conflict", "this Idempotency-Key was used for another job",
-                              [{"field": "Idempotency-Key", "detail": "reused with another body"}])
-            return JSONResponse(json.loads(stored.body), status_code=202,
-                                headers={"Idempotent-Replayed": "true"})
+    print_ = idempotency.fingerprint(json.dumps([params, filter], sort_keys=True).encode())
+    answer = idempotency.replay(session, idempotency_key, _ROUTE, print_)
+    if answer is not None:
+        return answer
     row = queries.add_job(session, params, filter)
     out = JobOut.model_validate(row).model_dump(mode="json")
-    if idempotency_key:
-        try:
-            with session.begin_nested():
-                queries.save_idempotent(session, idempotency_key, _ROUTE, fingerprint, 202,
-                                        json.dumps(out))
-        except IntegrityError:
-            session.rollback()
-            stored = queries.find_idempotent(session, idempotency_key, _ROUTE)
-            return JSONResponse(json.loads(stored.body), status_code=202)
-    return JSONResponse(out, status_code=202)
+    return idempotency.respond(session, idempotency_key, _ROUTE, print_, 202, out)
 
 
 @router.get("", response_model=JobPage)

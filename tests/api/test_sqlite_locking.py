@@ -6,7 +6,7 @@ import time
 from sqlalchemy import text
 
 from service import migrate
-from service.db import make_engine, make_sessionmaker, read_only, transaction
+from service.db import begin_read_only, make_engine, make_sessionmaker, transaction
 from service.models import Job
 
 
@@ -14,7 +14,7 @@ def test_a_long_read_does_not_block_a_write(tmp_path):
     url = f"sqlite:///{tmp_path / 'lock.db'}"
     migrate.upgrade(url)
     sessions = make_sessionmaker(make_engine(url))
-    reader = read_only(sessions())
+    reader = begin_read_only(sessions())
     reader.execute(text("SELECT count(*) FROM jobs")).scalar()  # the read is open
     started = time.monotonic()
     with transaction(sessions) as writer:

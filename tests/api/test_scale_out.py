@@ -1,0 +1,66 @@
+"""More than one process on one database: concurrent migrations, two mdssb workers."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+import pytest
+from sqlalchemy import func, select
+
+from mdssb import synthetic
+from service import migrate
+from service.db import make_engine, make_sessionmaker, transaction
+from service.models import Job, Library
+
+
+def test_two_processes_migrating_at_once_both_succeed(database_url):
+    command = [sys.executable, "-m", "service.cli", "migrate", "--database-url", database_url]
+    runs = [subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+            for _ in range(2)]
+    outputs = [r.communicate(timeout=120) for r in runs]
+    assert [r.returncode for r in runs] == [0, 0], outputs
+    assert migrate.current(database_url) is not None
+
+
+@pytest.mark.timeout(300)
+def test_two_workers_claim_every_job_exactly_once(database_url, tmp_path, client):
+    # `client` (conftest) has migrated this database and serves the uploads.
+    for e in synthetic.library(4, seed=31):
+        body = e.to_dict()
+        body["operator"] = "scale-out"
+        assert client.post("/v1/extractions", json=body).status_code == 201
+    sessions = make_sessionmaker(make_engine(database_url))
+    with transaction(sessions) as session:
+        jobs = [Job(params={"n_bootstrap": 0}, filter={"operator": "scale-out"})
+                for _ in range(6)]
+        session.add_all(jobs)
+        session.flush()
+        ids = [j.id for j in jobs]
+    workers = [subprocess.Popen(
+        [sys.executable, "-m", "service.cli", "worker", "--database-url", database_url,
+         "--data-dir", str(tmp_path), "--workers", "1"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for _ in range(2)]
+    try:
+        deadline = time.monotonic() + 240
+        while time.monotonic() < deadline:
+            with transaction(sessions) as session:
+                states = session.scalars(select(Job.status).where(Job.id.in_(ids))).all()
+            if all(s == "succeeded" for s in states):
+                break
+            time.sleep(0.5)
+    finally:
+        for w in workers:
+            w.terminate()
+        for w in workers:
+            w.wait(timeout=30)
+    with transaction(sessions) as session:
+        rows = session.scalars(select(Job).where(Job.id.in_(ids))).all()
+        assert [r.status for r in rows] == ["succeeded"] * 6, [(r.status, r.error) for r in rows]
+        assert all(r.attempts == 1 for r in rows)
+        libraries = session.scalar(select(func.count()).select_from(Library).where(
+            Library.job_id.in_(ids)))
+        assert libraries == 6
+        # Both workers took part (their names differ by process id).
+        assert len({r.worker.split(":")[1] for r in rows}) == 2

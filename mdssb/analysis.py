@@ -254,6 +254,10 @@ def fourier_baseline(
     }
 
 
+# A primitive explaining less than this share, for the experts and for the student, is
+# left out of the sentences (its numbers stay in the report).
+_MENTION = 0.01
+
 _VERBS = {
     "twist": ("twist", "twisted"),
     "rock": ("rock", "rocked"),
@@ -284,8 +288,8 @@ def feedback(explained, n_samples: int, primitives, expert_prevalence: dict, gro
     -------
     dict
         ``group``, ``primitives`` (ids), ``kinds``, ``student`` and ``experts`` (shares),
-        ``sentences`` (one per primitive) and ``summary`` (the primitive where the
-        student differs most).
+        ``sentences`` (one per primitive the experts or the student use for at least 1%
+        of the time) and ``summary`` (the one where the student differs most).
     """
     explained = np.asarray(explained, dtype=np.float64)
     if len(explained) != len(primitives):
@@ -298,6 +302,8 @@ def feedback(explained, n_samples: int, primitives, expert_prevalence: dict, gro
     what = f"this {tooth_name}" if tooth_name else f"this {group}"
     sentences = []
     for p, s, e in zip(primitives, student, experts, strict=True):
+        if s < _MENTION and not (e >= _MENTION):
+            continue  # neither the experts nor the student use it: nothing to say
         verb, past = _VERBS.get(p.kind, (f"use primitive {p.id}", f"used primitive {p.id}"))
         if p.kind == "twist":
             verb, past = f"{verb} {what} about its long axis", f"{past}"
@@ -309,9 +315,13 @@ def feedback(explained, n_samples: int, primitives, expert_prevalence: dict, gro
         else:
             sentences.append(f"The experts {verb} for {e:.0%} of the time; "
                              f"you have so far {past} for {s:.0%}.")
-    gaps = np.nan_to_num(np.abs(experts - student), nan=-1.0)
-    summary = sentences[int(np.argmax(gaps))] if len(sentences) else (
-        "The library has no primitives to compare with.")
+    mentioned = [k for k, (s, e) in enumerate(zip(student, experts, strict=True))
+                 if s >= _MENTION or e >= _MENTION]
+    if mentioned:
+        gaps = np.nan_to_num(np.abs(experts - student), nan=-1.0)
+        summary = sentences[mentioned.index(max(mentioned, key=lambda k: gaps[k]))]
+    else:
+        summary = "Neither you nor the experts have used a primitive of the library yet."
     return {
         "group": group,
         "primitives": [p.id for p in primitives],

@@ -8,43 +8,54 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from annotated_types import Interval
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
 from mdssb import CHANNELS, MDSSB, analysis, preprocess_many
 
 DEFAULT_FILTER = {"operator_level": "expert", "successful": True}
 
+def _integral(value):
+    # JSON Schema counts 165.0 as an integer; strings and booleans are not numbers.
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    return value
+
+
+#: An integer as JSON Schema has it, with strict validation otherwise.
+Integer = Annotated[int, BeforeValidator(_integral)]
+
+Channel = Literal["rx", "ry", "rz", "px", "py", "pz", "fx", "fy", "fz", "tx", "ty", "tz"]
+
 
 class JobParams(BaseModel):
     """MDSSB and preprocessing parameters of a job (SPEC 4), validated at submission."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
 
-    l_seg: int = Field(default=100, ge=2, le=10_000)
-    m_sim: float | str = Field(default="auto", description='a positive number or "auto"')
+    l_seg: Integer = Field(default=100, ge=2, le=10_000)
+    m_sim: Annotated[float, Field(gt=0, allow_inf_nan=False)] | Literal["auto"] = Field(
+        default="auto", description='a positive number or "auto"')
     q: float = Field(default=0.5, ge=0.0, le=1.0)
-    min_cluster_size: int = Field(default=3, ge=1)
-    n_iter: int = Field(default=1, ge=1, le=10)
-    channels: list[str] = Field(default_factory=lambda: ["rx", "ry", "rz"], min_length=1)
+    min_cluster_size: Integer = Field(default=3, ge=1)
+    n_iter: Integer = Field(default=1, ge=1, le=10)
+    channels: list[Channel] = Field(default_factory=lambda: ["rx", "ry", "rz"], min_length=1,
+                                    max_length=len(CHANNELS),
+                                    json_schema_extra={"uniqueItems": True})
     cutoff: float = Field(default=1.0, gt=0.0, lt=50.0)
-    order: int = Field(default=4, ge=1, le=10)
-    savgol_window: int = Field(default=31, ge=1, le=1001)
-    savgol_order: int = Field(default=3, ge=0, le=10)
-    n_bootstrap: int = Field(default=10, ge=0, le=200)
+    order: Integer = Field(default=4, ge=1, le=10)
+    # Bounds that keep the order below the window whatever is chosen (a window under
+    # 0.11 s smooths nothing after the 1 Hz low-pass anyway).
+    savgol_window: Integer = Field(default=31, ge=11, le=1001)
+    savgol_order: Integer = Field(default=3, ge=0, le=10)
+    n_bootstrap: Integer = Field(default=10, ge=0, le=200)
 
     @model_validator(mode="after")
     def _check(self):
-        if isinstance(self.m_sim, str) and self.m_sim != "auto":
-            raise ValueError('m_sim: must be a positive number or "auto"')
-        if not isinstance(self.m_sim, str) and not self.m_sim > 0:
-            raise ValueError("m_sim: must be positive")
-        unknown = [c for c in self.channels if c not in CHANNELS]
-        if unknown or len(set(self.channels)) != len(self.channels):
-            raise ValueError(f"channels: unknown or repeated {unknown or self.channels}; "
-                             f"choose from {list(CHANNELS)}")
-        if self.savgol_order >= self.savgol_window:
-            raise ValueError("savgol_order: must be below savgol_window")
+        if len(set(self.channels)) != len(self.channels):
+            raise ValueError(f"channels: {self.channels} names a channel twice")
         return self
 
     def preprocessing(self) -> dict:
@@ -55,14 +66,14 @@ class JobParams(BaseModel):
 class JobFilter(BaseModel):
     """Which extractions a job uses; the default is the successful expert extractions."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
 
-    operator_level: str | None = "expert"
+    operator_level: Literal["expert", "student"] | None = "expert"
     successful: bool | None = True
-    tooth: int | None = None
-    group: str | None = None
-    jaw: str | None = None
-    operator: str | None = None
+    tooth: Annotated[int, Interval(ge=11, le=85), BeforeValidator(_integral)] | None = None
+    group: Literal["incisor", "canine", "premolar", "molar"] | None = None
+    jaw: Literal["upper", "lower"] | None = None
+    operator: Annotated[str, Field(max_length=200)] | None = None
     ids: list[str] | None = Field(default=None, max_length=100_000)
 
 

@@ -23,11 +23,47 @@ _ROUTE = "POST /v1/extractions"
 _NPZ = ("application/x-npz", "application/octet-stream", "application/npz")
 _METADATA_PARAMS = ("tooth", "operator", "operator_level", "successful", "specimen", "notes")
 
+def _rows(width: int, name: str) -> dict:
+    return {"type": "array", "minItems": 1, "description": name, "items": {
+        "type": "array", "minItems": width, "maxItems": width, "items": {"type": "number"}}}
+
+
+# The JSON body as OpenAPI describes it. What JSON Schema cannot say is checked on
+# arrival (service.ingest): equal lengths, strictly increasing t, unit quaternions.
+_JSON_BODY = {
+    "type": "object",
+    "required": ["tooth", "operator", "operator_level", "successful", "samples"],
+    "additionalProperties": False,
+    "properties": {
+        "tooth": {"type": "integer", "minimum": 11, "maximum": 85, "description": "FDI code"},
+        "operator": {"type": "string", "minLength": 1, "maxLength": 200},
+        "operator_level": {"enum": ["expert", "student"]},
+        "successful": {"type": "boolean"},
+        "specimen": {"type": "string", "maxLength": 200},
+        "notes": {"type": "string", "maxLength": 10000},
+        "tooth_frame": {"type": ["object", "null"], "properties": {
+            "position": {"type": "array", "items": {"type": "number"}, "minItems": 3,
+                         "maxItems": 3},
+            "quaternion": {"type": "array", "items": {"type": "number"}, "minItems": 4,
+                           "maxItems": 4}}, "required": ["position", "quaternion"]},
+        "samples": {
+            "type": "object", "additionalProperties": False,
+            "required": ["t", "position", "quaternion", "force", "torque"],
+            "properties": {
+                "t": {"type": "array", "minItems": 1, "items": {"type": "number"},
+                      "description": "seconds, strictly increasing"},
+                "position": _rows(3, "metres"), "quaternion": _rows(4, "w, x, y, z"),
+                "force": _rows(3, "newtons"), "torque": _rows(3, "newton metres"),
+            },
+        },
+    },
+}
+
 _UPLOAD_BODY = {
     "requestBody": {
         "required": True,
         "content": {
-            "application/json": {"schema": {"type": "object"}},
+            "application/json": {"schema": _JSON_BODY},
             "text/csv": {"schema": {"type": "string"}},
             "application/x-npz": {"schema": {"type": "string", "format": "binary"}},
         },
@@ -86,7 +122,7 @@ def list_extractions(
     level: Literal["expert", "student"] | None = None,
     successful: bool | None = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-    offset: Annotated[int, Query(ge=0)] = 0,
+    offset: Annotated[int, Query(ge=0, le=1_000_000_000)] = 0,
 ):
     filters = {"tooth": tooth, "group": group, "jaw": jaw, "operator": operator,
                "operator_level": level, "successful": successful}

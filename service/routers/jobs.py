@@ -20,7 +20,7 @@ _ROUTE = "POST /v1/jobs"
 
 
 class JobIn(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
 
     params: JobParams = Field(default_factory=JobParams)
     filter: JobFilter = Field(default_factory=JobFilter)
@@ -68,7 +68,7 @@ def list_jobs(session: DbSession, _: Reader,
               status: Literal["queued", "running", "succeeded", "failed", "cancelled"]
               | None = None,
               limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-              offset: Annotated[int, Query(ge=0)] = 0):
+              offset: Annotated[int, Query(ge=0, le=1_000_000_000)] = 0):
     rows, total = queries.list_jobs(session, status, limit, offset)
     return {"items": rows, "total": total}
 

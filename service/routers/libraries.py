@@ -120,7 +120,7 @@ def _features(model: MDSSB, tooth_frame, arrays) -> np.ndarray:
 @router.get("", response_model=Page[LibrarySummary])
 def list_libraries(session: DbSession, _: Reader,
                    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-                   offset: Annotated[int, Query(ge=0)] = 0):
+                   offset: Annotated[int, Query(ge=0, le=1_000_000_000)] = 0):
     rows, total = queries.list_libraries(session, limit, offset)
     return {"items": [_summary(row) for row in rows], "total": total}
 

@@ -16,7 +16,7 @@ router = APIRouter(prefix="/v1/teeth", tags=["teeth"], responses=ERROR_RESPONSES
 @router.get("", response_model=Page[ToothOut])
 def list_teeth(_: Reader, permanent: bool | None = None,
                limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-               offset: Annotated[int, Query(ge=0)] = 0):
+               offset: Annotated[int, Query(ge=0, le=1_000_000_000)] = 0):
     rows = teeth.all_teeth(permanent)
     return {"items": [t.to_dict() for t in rows[offset: offset + limit]], "total": len(rows)}
 

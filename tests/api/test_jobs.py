@@ -107,3 +107,12 @@ def test_job_idempotency_and_unknown_ids(wait, pool):
     assert other.status_code == 409
     assert pool.get("/v1/jobs/nope").status_code == 404
     assert pool.post("/v1/jobs/nope/cancel").status_code == 404
+
+
+def test_the_channel_names_of_the_api_are_the_librarys():
+    from typing import get_args
+
+    from mdssb import CHANNELS
+    from service.library import Channel
+
+    assert list(get_args(Channel)) == list(CHANNELS)

@@ -1,0 +1,47 @@
+"""The OpenAPI document is the contract: schemathesis checks every operation against it.
+
+All of schemathesis's phases (examples, coverage, fuzzing) and checks run, with one
+exception: for POST /v1/extractions the "schema-valid request accepted" check is left
+out, because what JSON Schema cannot say (arrays of equal length, strictly increasing
+t, unit quaternions) is checked on arrival and refused with a 422 naming the field.
+"""
+
+import shutil
+import tempfile
+from pathlib import Path
+
+import pytest
+import schemathesis
+from fastapi.testclient import TestClient
+from hypothesis import HealthCheck, settings
+from schemathesis.specs.openapi.checks import positive_data_acceptance
+
+from service.app import create_app
+from service.settings import Settings
+
+# The schema is read when the module is collected, so the app exists from then on; the
+# fixture below runs its lifespan (migrations) around the tests and removes its folder.
+_FOLDER = Path(tempfile.mkdtemp(prefix="mdssb-contract-"))
+app = create_app(Settings(data_dir=_FOLDER, workers=0, max_body_bytes=2_000_000))
+schema = schemathesis.openapi.from_asgi("/openapi.json", app)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def running_app():
+    with TestClient(app):
+        yield
+    shutil.rmtree(_FOLDER, ignore_errors=True)
+
+
+def test_every_phase_is_enabled():
+    phases = schema.config.phases
+    assert phases.examples.enabled and phases.coverage.enabled and phases.fuzzing.enabled
+
+
+@schema.parametrize()
+@settings(max_examples=25, deadline=None, suppress_health_check=list(HealthCheck))
+def test_every_operation_keeps_its_contract(case):
+    excluded = []
+    if (case.method, case.path) == ("POST", "/v1/extractions"):
+        excluded = [positive_data_acceptance]
+    case.call_and_validate(excluded_checks=excluded)

@@ -15,7 +15,7 @@ from collections.abc import Callable
 from typing import Annotated, Literal
 
 import numpy as np
-from fastapi import APIRouter, Query, Response
+from fastapi import APIRouter, Path, Query, Response
 
 from mdssb import MDSSB, preprocess
 
@@ -236,12 +236,15 @@ _FIGURE_RESPONSES = {
 
 @router.get("/{library_id}/figures/{name}", response_class=Response,
             responses=_FIGURE_RESPONSES)
-def get_figure(library_id: str, name: str, session: DbSession, _: Reader,
+def get_figure(library_id: str,
+               name: Annotated[str, Path(max_length=64,
+                                         pattern=r"^[a-z]+(-[0-9]+)?(\.(png|svg))?$")],
+               session: DbSession, _: Reader,
                format: Literal["png", "svg"] | None = None):
     """A figure of the library by name: ``library``, ``primitive-<id>``, ``occurrence``,
     ``prevalence``, ``fourier`` or ``segmentation-<index>`` (index into the library's
     ``extraction_ids``), with an optional ``.png``/``.svg`` suffix or ``?format=``
-    (default PNG)."""
+    (default PNG; the suffix decides when both are given)."""
     stem, dot, suffix = name.rpartition(".")
     if not dot:
         stem, suffix = name, None
@@ -249,8 +252,7 @@ def get_figure(library_id: str, name: str, session: DbSession, _: Reader,
         raise field_problem("name", f"unknown format suffix {suffix!r}; use .png or .svg")
     else:
         suffix = suffix.lower()
-        if format is not None and format != suffix:
-            raise field_problem("format", f"{format!r} conflicts with the name's .{suffix}")
+    # A suffix in the name decides over ?format= (both are allowed by the contract).
     fmt = suffix or format or "png"
     try:
         from mdssb import plots

@@ -39,7 +39,9 @@ def test_every_phase_is_enabled():
 
 
 @schema.parametrize()
-@settings(max_examples=25, deadline=None, suppress_health_check=list(HealthCheck))
+# Derandomised: the same cases on every run, so a red CI is a real change, not luck.
+@settings(max_examples=25, deadline=None, derandomize=True,
+          suppress_health_check=list(HealthCheck))
 def test_every_operation_keeps_its_contract(case):
     excluded = []
     if (case.method, case.path) == ("POST", "/v1/extractions"):

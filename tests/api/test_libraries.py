@@ -239,7 +239,9 @@ def test_figure_names_and_formats(client, built):
     _is_problem(client.get(f"{base}/primitive-{n}.svg"), 404, "name")
     _is_problem(client.get(f"{base}/prevalence.jpg"), 422, "name")
     _is_problem(client.get(f"{base}/prevalence", params={"format": "gif"}), 422, "format")
-    _is_problem(client.get(f"{base}/prevalence.png", params={"format": "svg"}), 422, "format")
+    # The name's suffix decides over ?format=.
+    both = client.get(f"{base}/prevalence.png", params={"format": "svg"})
+    assert both.status_code == 200 and both.headers["content-type"].startswith("image/png")
     _is_problem(client.get("/v1/libraries/nope/figures/prevalence.png"), 404, "library_id")
 
 

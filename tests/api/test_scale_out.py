@@ -15,8 +15,9 @@ from service.db import make_engine, make_sessionmaker, transaction
 from service.models import Job, Library
 
 
-def test_two_processes_migrating_at_once_both_succeed(database_url):
-    command = [sys.executable, "-m", "service.cli", "migrate", "--database-url", database_url]
+def test_two_processes_migrating_at_once_both_succeed(database_url, tmp_path):
+    command = [sys.executable, "-m", "service.cli", "migrate", "--database-url", database_url,
+               "--data-dir", str(tmp_path)]
     runs = [subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
             for _ in range(2)]
     outputs = [r.communicate(timeout=120) for r in runs]

@@ -8,6 +8,7 @@ from typing import Annotated, Literal
 
 import numpy as np
 from fastapi import APIRouter, Header, Query, Request, Response
+from starlette.concurrency import run_in_threadpool
 
 from mdssb import CHANNELS, preprocess
 
@@ -101,6 +102,12 @@ async def upload_extraction(
     idempotency_key: Annotated[str | None, Header(max_length=200)] = None,
 ):
     body = await request.body()
+    # Parsing and storing take tens of milliseconds per recording: off the event loop,
+    # so other requests are served meanwhile.
+    return await run_in_threadpool(_store, request, session, idempotency_key, body)
+
+
+def _store(request: Request, session, idempotency_key: str | None, body: bytes):
     content_type = request.headers.get("content-type", "application/json")
     print_ = idempotency.fingerprint(content_type.encode(), str(request.query_params).encode(),
                                      body)

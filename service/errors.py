@@ -43,7 +43,15 @@ class Problem(Exception):
 
 
 def not_found(kind: str, ident) -> Problem:
-    return Problem(404, "Not found", f"no {kind} with id {ident!r}")
+    detail = f"no {kind} with id {ident!r}"
+    return Problem(404, "Not found", detail, [{"field": f"{kind}_id", "detail": detail}])
+
+
+def found(row, kind: str, ident):
+    """``row``, or a 404 naming ``<kind>_id`` when it is None."""
+    if row is None:
+        raise not_found(kind, ident)
+    return row
 
 
 def field_problem(field: str, detail: str, status: int = 422) -> Problem:

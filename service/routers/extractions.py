@@ -14,7 +14,7 @@ from mdssb import CHANNELS, preprocess
 
 from .. import idempotency, queries
 from ..deps import DbSession, Reader, Writer
-from ..errors import ERROR_RESPONSES, Problem, field_problem, not_found
+from ..errors import ERROR_RESPONSES, Problem, field_problem, found, not_found
 from ..ingest import UploadError, parse_csv, parse_json, parse_npz
 from ..schemas import ExtractionOut, FeaturesOut, Page, SamplesOut
 
@@ -138,10 +138,7 @@ def list_extractions(
 
 
 def _extraction(session, extraction_id: str):
-    row = queries.get_extraction(session, extraction_id)
-    if row is None:
-        raise not_found("extraction", extraction_id)
-    return row
+    return found(queries.get_extraction(session, extraction_id), "extraction", extraction_id)
 
 
 @router.get("/{extraction_id}", response_model=ExtractionOut)

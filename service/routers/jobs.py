@@ -11,7 +11,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from .. import idempotency, queries
 from ..deps import DbSession, Reader, Writer
-from ..errors import ERROR_RESPONSES, Problem, not_found
+from ..errors import ERROR_RESPONSES, Problem, found
 from ..library import JobFilter, JobParams
 
 router = APIRouter(prefix="/v1/jobs", tags=["jobs"], responses=ERROR_RESPONSES)
@@ -75,17 +75,12 @@ def list_jobs(session: DbSession, _: Reader,
 
 @router.get("/{job_id}", response_model=JobOut)
 def get_job(job_id: str, session: DbSession, _: Reader):
-    row = queries.get_job(session, job_id)
-    if row is None:
-        raise not_found("job", job_id)
-    return row
+    return found(queries.get_job(session, job_id), "job", job_id)
 
 
 @router.post("/{job_id}/cancel", response_model=JobOut)
 def cancel_job(job_id: str, session: DbSession, _: Writer):
-    row = queries.get_job(session, job_id)
-    if row is None:
-        raise not_found("job", job_id)
+    row = found(queries.get_job(session, job_id), "job", job_id)
     if row.status in ("succeeded", "failed", "cancelled"):
         raise Problem(409, "Conflict", f"the job has already {row.status}",
                       [{"field": "job_id", "detail": f"status is {row.status}"}])

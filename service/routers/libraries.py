@@ -21,7 +21,7 @@ from mdssb import MDSSB, preprocess
 
 from .. import queries
 from ..deps import DbSession, Reader
-from ..errors import ERROR_RESPONSES, Problem, field_problem
+from ..errors import ERROR_RESPONSES, Problem, field_problem, found, not_found
 from ..schemas import (
     ExtractionLabels,
     FourierTable,
@@ -71,18 +71,15 @@ _SUMMARIES = _LRU(4096)
 
 
 def _library(session, library_id: str):
-    row = queries.get_library(session, library_id)
-    if row is None:
-        raise _not_found("library_id", f"no library with id {library_id!r}")
-    return row
+    return found(queries.get_library(session, library_id), "library", library_id)
 
 
 def _model(row) -> MDSSB:
     return _MODELS.get(row.id, lambda: MDSSB.from_dict(json.loads(row.model)))
 
 
-def _not_found(field: str, detail: str) -> Problem:
-    return Problem(404, "Not found", detail, [{"field": field, "detail": detail}])
+def _unknown_figure(detail: str) -> Problem:
+    return Problem(404, "Not found", detail, [{"field": "name", "detail": detail}])
 
 
 def _finite(value):
@@ -193,7 +190,7 @@ def get_labels(library_id: str, extraction_id: str, session: DbSession, _: Reade
     else:
         extraction = queries.get_extraction(session, extraction_id)
         if extraction is None:
-            raise _not_found("extraction_id", f"no extraction with id {extraction_id!r}")
+            raise not_found("extraction", extraction_id)
         arrays = queries.extraction_samples(session, extraction_id)
         _end_reading(session)
         try:
@@ -264,7 +261,7 @@ def get_figure(library_id: str,
     key = stem.strip().lower()
     valid = plots.available_figures(model, n_extractions=len(row.extraction_ids))
     if key not in valid:
-        raise _not_found("name", f"no figure {stem!r}; valid names: "
+        raise _unknown_figure(f"no figure {stem!r}; valid names: "
                                  f"{_describe_names(valid, len(row.extraction_ids))}")
     kw: dict = {}
     if key == "prevalence":

@@ -62,6 +62,14 @@ def adjusted_rand_index(a, b) -> float:
 def cluster_segments(segments, m_sim: float, min_cluster_size: int):
     """Leader clustering, consolidation and re-assignment: the fit's clustering stage.
 
+    Parameters
+    ----------
+    segments : ndarray, shape (N, l_seg, D), or callable
+        Mean-centred segments, or a callable returning a fresh iterable of such arrays
+        (one per extraction, in fit order): it is read twice, so a large library never
+        has to sit in memory whole.
+    m_sim, min_cluster_size : as for `MDSSB`.
+
     Returns
     -------
     means : ndarray, shape (K, l_seg, D)
@@ -69,9 +77,12 @@ def cluster_segments(segments, m_sim: float, min_cluster_size: int):
         Members of each cluster before re-assignment.
     labels, distances : ndarray, shape (N,)
     """
-    means, counts, _ = leader_cluster(segments, m_sim)
+    chunks = segments if callable(segments) else (lambda: [segments])
+    means, counts, _ = leader_cluster(chunks(), m_sim)
     means, sizes, _ = consolidate(means, counts, m_sim, min_cluster_size)
-    labels, distances = assign(segments, means, m_sim)
+    assigned = [assign(chunk, means, m_sim) for chunk in chunks()]
+    labels = np.concatenate([a for a, _ in assigned])
+    distances = np.concatenate([d for _, d in assigned])
     return means, sizes, labels, distances
 
 

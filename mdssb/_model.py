@@ -8,8 +8,8 @@ import numbers
 import numpy as np
 
 from . import mining
-from ._auto import choose_m_sim, segment_energy, stability
-from ._cluster import assign, consolidate, leader_cluster
+from ._auto import choose_m_sim, cluster_segments, segment_energy, stability
+from ._cluster import assign
 from ._primitive import Instance, Primitive, describe_primitive
 from ._segment import mean_centre, segment
 
@@ -209,16 +209,15 @@ class MDSSB:
         else:
             self.m_sim_ = float(self.m_sim)
         # One extraction's segments at a time: the library is never copied whole.
-        means, sizes, _ = leader_cluster(self._segments(features), self.m_sim_)
-        self.clusters_, self.cluster_sizes_, _ = consolidate(
-            means, sizes, self.m_sim_, self.min_cluster_size
+        self.clusters_, self.cluster_sizes_, labels, distances = cluster_segments(
+            lambda: self._segments(features), self.m_sim_, self.min_cluster_size
         )
         self.channels_ = channels
         self.preprocessing_ = dict(preprocessing) if preprocessing else None
         self.n_features_in_ = d
-        labelled = [assign(s, self.clusters_, self.m_sim_) for s in self._segments(features)]
-        self.segment_labels_ = [labels for labels, _ in labelled]
-        self.segment_distances_ = [distances for _, distances in labelled]
+        split = np.cumsum(counts)[:-1]
+        self.segment_labels_ = np.split(labels, split)
+        self.segment_distances_ = np.split(distances, split)
         self.n_samples_ = [len(x) for x in features]
         fragments = mining.split_sequences(self.segment_labels_)
         library = mining.mine_passes(fragments, self.q, self.n_iter).primitives

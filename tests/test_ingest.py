@@ -7,6 +7,8 @@ import pickle
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from mdssb import preprocess, synthetic
 from service import ingest
@@ -36,12 +38,16 @@ def full(extraction):
     return extraction.to_dict()
 
 
-@pytest.fixture
-def small(full):
+def small_copy(full):
     """A 200-sample copy of the body, cheap to break in the bad-input cases."""
     body = copy.deepcopy({k: v for k, v in full.items() if k != "samples"})
     body["samples"] = {k: copy.deepcopy(v[:200]) for k, v in full["samples"].items()}
     return body
+
+
+@pytest.fixture
+def small(full):
+    return small_copy(full)
 
 
 def bits(a) -> bytes:
@@ -362,6 +368,178 @@ def test_too_many_samples(small, monkeypatch):
         assert error.field == "samples.t" and "150" in error.detail, call
     monkeypatch.setattr(ingest, "MAX_SAMPLES", 200)
     assert parse_json(json.dumps(small)).n_samples == 200
+
+
+# ----------------------------------------------------------------------- the JSON fast path
+
+
+def detailed(body):
+    """``parse_json`` by Python's json alone: the path that gives every error."""
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(ingest, "_fast_json", lambda body: None)
+        return parse_json(body)
+
+
+def detailed_error(body) -> UploadError:
+    return field_of(detailed, body)
+
+
+def assert_same_upload(got, want):
+    assert got.metadata() == want.metadata()
+    assert_same_arrays(got, want)
+
+
+def _text(body: dict, values: dict[str, str]) -> str:
+    """``body`` as JSON with each placeholder string replaced by raw JSON text."""
+    text = json.dumps(body)
+    for placeholder, raw in values.items():
+        text = text.replace(json.dumps(placeholder), raw)
+    return text
+
+
+def test_the_fast_path_reads_a_paper_scale_body_as_the_detailed_path_does(full):
+    body = json.dumps(full).encode()
+    fast = ingest._fast_json(body)
+    assert fast is not None
+    assert_same_upload(fast, detailed(body))
+
+
+def _integers(body):
+    body["samples"]["t"] = [1000 + i / 100 for i in range(200)]
+    body["samples"]["t"][0] = 1000
+    body["samples"]["position"][0] = [0, -0, 2**70]
+    body["samples"]["force"][1] = [-0.0, 0.0, -3]
+    return json.dumps(body)
+
+
+def _spellings(body):
+    body["samples"]["position"][2] = ["<a>", "<b>", "<c>"]
+    body["samples"]["force"][3] = ["<d>", "<e>", "<f>"]
+    return _text(body, {"<a>": "1E-3", "<b>": "-0.100000000000000000000000001",
+                        "<c>": "12345678901234567890123e-25", "<d>": "5e-324",
+                        "<e>": "-1.7976931348623157e308", "<f>": "2.2250738585072011e-308"})
+
+
+def _no_optional_keys(body):
+    for key in ("specimen", "notes", "tooth_frame"):
+        del body[key]
+    return json.dumps(body)
+
+
+def _null_optional_keys(body):
+    return json.dumps({**body, "specimen": None, "notes": None, "tooth_frame": None})
+
+
+def _escaped_key(body):
+    return json.dumps(body).replace('"tooth":', '"t\\u006foth":', 1)
+
+
+def _off_unit_quaternions(body):
+    body["samples"]["quaternion"][:10] = [[2 * v for v in q] for q in
+                                          body["samples"]["quaternion"][:10]]
+    return json.dumps(body)
+
+
+# name: (body as text, whether the fast path takes it)
+VALID_JSON = {
+    "integers, -0 and -0.0": (_integers, True),
+    "other spellings of numbers": (_spellings, True),
+    "indented, keys sorted": (lambda b: json.dumps(b, indent=2, sort_keys=True), True),
+    "no optional keys": (_no_optional_keys, True),
+    "optional keys null": (_null_optional_keys, True),
+    "colons, quotes and non-ASCII in notes": (
+        lambda b: json.dumps({**b, "notes": 'left: "loose"\nZahnärztin: ü'}), True),
+    "an escaped key": (_escaped_key, True),
+    "quaternions off unit": (_off_unit_quaternions, True),
+    # Valid, but beyond what the fast path can vouch for: the detailed path reads them.
+    "an escaped colon": (lambda b: json.dumps({**b, "notes": "<n>"}).replace(
+        '"<n>"', '"a\\u003A b"'), False),
+    "UTF-8 byte order mark": (lambda b: "\ufeff" + json.dumps(b), False),
+    "UTF-16": (lambda b: json.dumps(b).encode("utf-16"), False),
+}
+
+
+@pytest.mark.parametrize("case", VALID_JSON)
+def test_both_paths_store_the_same_bits(small, case):
+    make, fast_path = VALID_JSON[case]
+    body = make(small)
+    body = body.encode("utf-8") if isinstance(body, str) else body
+    assert (ingest._fast_json(body) is not None) == fast_path
+    want = detailed(body)
+    assert_same_upload(parse_json(body), want)
+    if isinstance(body, bytes) and not body.startswith(b"\xef\xbb\xbf") and fast_path:
+        assert_same_upload(parse_json(body.decode()), want)  # str bodies too
+
+
+@settings(max_examples=60, deadline=None)
+@given(values=st.lists(st.floats(allow_nan=False, allow_infinity=False), min_size=1,
+                       max_size=30),
+       spelling=st.sampled_from([repr, "{:.17e}".format, "{:.30e}".format, "{:.25g}".format]))
+def test_any_finite_number_is_read_to_the_same_bits(full, values, spelling):
+    small = small_copy(full)
+    rows = small["samples"]["torque"]
+    placeholders = {}
+    for k, value in enumerate(values):
+        rows[k // 3][k % 3] = f"<{k}>"
+        placeholders[f"<{k}>"] = spelling(value)
+    body = _text(small, placeholders).encode()
+    fast = ingest._fast_json(body)
+    assert fast is not None
+    assert_same_upload(fast, detailed(body))
+
+
+def _bad_json_bodies(small):
+    for name, (change, _, _) in BAD_JSON.items():
+        body = copy.deepcopy(small)
+        change(body)
+        yield name, json.dumps(body).encode()
+
+
+def test_the_fast_path_takes_no_bad_body_and_every_error_is_the_detailed_paths(small):
+    bodies = [*_bad_json_bodies(small), ("1e400", json.dumps(small).replace(
+        str(small["samples"]["force"][3][0]), "1e400", 1).encode())]
+    for name, body in bodies:
+        assert ingest._fast_json(body) is None, name
+        got, want = field_of(parse_json, body), detailed_error(body)
+        assert (got.field, got.detail) == (want.field, want.detail), name
+
+
+def _twice(text, where, key, value):
+    """``text`` with ``"key": value`` inserted again right after ``where``."""
+    assert where in text
+    return text.replace(where, f'{where} "{key}": {value},', 1)
+
+
+REPEATED_KEYS = {
+    # name: (body text from the small body, the field named)
+    "top level, same value": (
+        lambda s, text: _twice(text, "{", "tooth", "21"), "tooth"),
+    "optional key": (lambda s, text: _twice(text, "{", "notes", '"x"'), "notes"),
+    "spelled with an escape": (
+        lambda s, text: _twice(text, "{", "t\\u006foth", "21"), "tooth"),
+    "in samples": (
+        lambda s, text: _twice(text, '"samples": {', "t", json.dumps(s["samples"]["t"])),
+        "samples.t"),
+    "in the tooth frame": (
+        lambda s, text: _twice(text, '"tooth_frame": {', "position", "[0, 0, 0]"),
+        "tooth_frame.position"),
+    "dropped value with colons": (
+        lambda s, text: _twice(text, "{", "specimen", '"a:b:c"'), "specimen"),
+    # One colon too few in the text (escaped) would make up for the repeat's extra one.
+    "hidden by an escaped colon": (
+        lambda s, text: _twice(text.replace(json.dumps(s["notes"]), '"x\\u003ay"'), "{",
+                               "specimen", '"jaw-01"'), "specimen"),
+}
+
+
+@pytest.mark.parametrize("case", REPEATED_KEYS)
+def test_a_repeated_key_is_refused_naming_it_on_both_paths(small, case):
+    make, field = REPEATED_KEYS[case]
+    body = make(small, json.dumps(small)).encode()
+    assert ingest._fast_json(body) is None
+    error = field_of(parse_json, body)
+    assert error.field == field and "more than once" in error.detail
+    assert error.to_dict() == detailed_error(body).to_dict()
 
 
 # ------------------------------------------------------------------------ bad CSV and npz

@@ -109,8 +109,10 @@ async def upload_extraction(
 
 def _store(request: Request, session, idempotency_key: str | None, body: bytes):
     content_type = request.headers.get("content-type", "application/json")
-    print_ = idempotency.fingerprint(content_type.encode(), str(request.query_params).encode(),
-                                     body)
+    # Only a keyed request is ever compared; hashing a 2 MB body costs milliseconds.
+    print_ = idempotency.fingerprint(
+        content_type.encode(), str(request.query_params).encode(), body,
+    ) if idempotency_key else ""
     answer = idempotency.replay(session, idempotency_key, _ROUTE, print_)
     if answer is not None:
         return answer

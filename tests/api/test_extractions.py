@@ -178,6 +178,20 @@ def test_bad_input_is_refused_and_nothing_is_stored(client, recording, case):
     assert count(client) == before
 
 
+def test_a_repeated_key_is_refused_naming_it(client, recording):
+    # The fast JSON parser keeps the last of repeated keys; the service must not.
+    before = count(client)
+    text = json.dumps(body_of(recording))
+    for doubled, field in ((text.replace("{", '{"tooth": 21, ', 1), "tooth"),
+                           (text.replace('"samples": {', '"samples": {"t": [0.0], ', 1),
+                            "samples.t")):
+        r = client.post("/v1/extractions", content=doubled,
+                        headers={"content-type": "application/json"})
+        assert r.status_code == 422 and r.headers["content-type"] == "application/problem+json"
+        assert r.json()["errors"] == [{"field": field, "detail": "key given more than once"}]
+    assert count(client) == before
+
+
 def test_oversized_body_unknown_id_and_content_type(client, settings):
     before = count(client)
     r = client.post("/v1/extractions", content=b"x" * (settings.max_body_bytes + 1),

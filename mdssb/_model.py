@@ -298,7 +298,8 @@ class MDSSB:
         per_extraction: list[list[dict]] = [[] for _ in segment_labels]
         for p, spans in enumerate(self._spans(segment_labels, library)):
             for extraction, start, end in spans:
-                per_extraction[extraction].append({"primitive": p, "start": start, "end": end})
+                per_extraction[extraction].append({"primitive": p, "start": int(start),
+                                                   "end": int(end)})
         for spans in per_extraction:
             spans.sort(key=lambda s: s["start"])
         return per_extraction

@@ -669,13 +669,19 @@ def _features(recordings, tooth_frames, starts, references, *, channels=DEFAULT_
         rotations = []
         for group in _batches(parts):
             rotations.extend(_rotation_features_on_grid(group))
-    out = []
-    for (_, i, _, vectors), rotation in zip(prepared, rotations, strict=True):
-        if len(i) == 0:
-            out.append(np.empty((0, len(channels))))
-            continue
-        features = _stack_channels(channels, rotation, *vectors)
-        out.append(smooth(lowpass(features, cutoff, fs, order), savgol_window, savgol_order))
+    out: list[np.ndarray] = [np.empty((0, len(channels)))] * len(prepared)
+    same_length: dict[int, list[tuple[int, np.ndarray]]] = {}
+    for k, ((_, i, _, vectors), rotation) in enumerate(zip(prepared, rotations, strict=True)):
+        if len(i):
+            same_length.setdefault(len(i), []).append(
+                (k, _stack_channels(channels, rotation, *vectors)))
+    for members in same_length.values():
+        # Both filters work column by column, so recordings of one length are filtered
+        # side by side in one call: the same numbers, the fixed cost paid once.
+        block = np.concatenate([features for _, features in members], axis=1)
+        block = smooth(lowpass(block, cutoff, fs, order), savgol_window, savgol_order)
+        for (k, _), part in zip(members, np.split(block, len(members), axis=1), strict=True):
+            out[k] = np.ascontiguousarray(part)
     return out
 
 

@@ -21,7 +21,7 @@ import numpy as np
 
 from ._cluster import assign
 from ._model import MDSSB
-from ._preprocess import Recording, _frame, _grid, features_of, validate_recording
+from ._preprocess import Recording, _features, _frame, _grid, features_of, validate_recording
 from ._segment import mean_centre
 
 __all__ = ["StreamingLabeller"]
@@ -111,8 +111,17 @@ class StreamingLabeller:
 
     # -- input ------------------------------------------------------------------------
 
-    def push(self, t, position, quaternion, force=None, torque=None) -> list[dict]:
+    def push(self, t, position, quaternion, force=None, torque=None, *,
+             label: bool = True) -> list[dict]:
         """Add samples (one or many rows) and return the events they complete.
+
+        Parameters
+        ----------
+        t, position, quaternion, force, torque : array_like
+            One sample or rows of samples, as for :func:`mdssb.preprocess`.
+        label : bool, default True
+            False only stores the samples; :meth:`label_many` then labels several
+            labellers' ready windows at once.
 
         Raises
         ------
@@ -138,7 +147,45 @@ class StreamingLabeller:
         self._parts.append((recording.t, recording.position, recording.quaternion,
                             recording.force, recording.torque))
         self.n_samples += len(t)
-        return self._label(final=False)
+        return self._label(final=False) if label else []
+
+    def label(self) -> list[dict]:
+        """Label what is ready of samples pushed with ``label=False``."""
+        return self._label(final=False) if self._parts and not self._ended else []
+
+    @staticmethod
+    def label_many(labellers) -> list[list[dict]]:
+        """Label the ready windows of several labellers in one go.
+
+        The same events as each labeller's own :meth:`push` would give, but the
+        rotation maths of all of them runs as one batch, which spreads scipy's fixed
+        cost per operation (most of the cost of one window) over all of them.
+
+        Returns
+        -------
+        list of list of dict
+            The events of each labeller, in the order given.
+        """
+        first = {}
+        for k, labeller in enumerate(labellers):
+            first.setdefault(id(labeller), k)  # a labeller listed twice is labelled once
+        plans = [labeller._plan(final=False)
+                 if labeller._parts and not labeller._ended and first[id(labeller)] == k
+                 else None for k, labeller in enumerate(labellers)]
+        groups: dict[str, list[int]] = {}
+        for k, (labeller, plan) in enumerate(zip(labellers, plans, strict=True)):
+            if plan is not None:
+                key = json.dumps(labeller.preprocessing, sort_keys=True, default=list)
+                groups.setdefault(key, []).append(k)
+        features: dict[int, np.ndarray] = {}
+        for members in groups.values():
+            chosen = [labellers[k] for k in members]
+            computed = _features([plans[k][1] for k in members],
+                                 [lb.tooth_frame for lb in chosen], [lb._t0 for lb in chosen],
+                                 [lb._reference for lb in chosen], **chosen[0].preprocessing)
+            features.update(zip(members, computed, strict=True))
+        return [labeller._apply(plans[k], features[k], final=False) if k in features else []
+                for k, labeller in enumerate(labellers)]
 
     def end(self) -> list[dict]:
         """Label what is left (no lookahead needed: nothing more will come)."""
@@ -147,6 +194,18 @@ class StreamingLabeller:
         events = self._label(final=True) if self._parts else []
         self._ended = True
         return events
+
+    @property
+    def ready_at(self) -> float | None:
+        """The sample time from which the next window can be labelled.
+
+        A caller receiving many small batches can hold them until a sample reaches
+        this time and push them at once: the events are the same, the fixed cost of
+        a push is paid once. None before the first sample.
+        """
+        if self._t0 is None:
+            return None
+        return self._window_end_time(self.n_segments) + self.lookahead_s
 
     # -- work -------------------------------------------------------------------------
 
@@ -163,24 +222,35 @@ class StreamingLabeller:
         return self._parts[0]
 
     def _label(self, final: bool) -> list[dict]:
+        plan = self._plan(final)
+        if plan is None:
+            return self._primitive_events(final) if final else []
+        # Samples were validated as they arrived; only the features are computed here.
+        chunk = plan[1]
+        features = features_of(chunk, tooth_frame=self.tooth_frame, start=self._t0,
+                               reference=self._reference, **self.preprocessing)
+        return self._apply(plan, features, final)
+
+    def _plan(self, final: bool):
+        """(windows ready, the chunk to compute features of), or None when none is ready."""
         last_t = self._parts[-1][0][-1]
         ready = self.n_segments
         while last_t >= self._window_end_time(ready) + (0.0 if final else self.lookahead_s):
             ready += 1
         if ready == self.n_segments:
-            return self._primitive_events(final) if final else []
+            return None
         t, position, quaternion, force, torque = self._buffer()
         first_window_t = self._t0 + self.n_segments * self.l_seg / self.fs
         lo = int(np.searchsorted(t, first_window_t - self.context_s, side="left"))
         lo = max(lo - 1, 0)  # one sample before, so the grid point is interpolated
-        chunk_t = t[lo:]
-        chunk = Recording(chunk_t, position[lo:], quaternion[lo:],
+        chunk = Recording(t[lo:], position[lo:], quaternion[lo:],
                           None if force is None else force[lo:],
                           None if torque is None else torque[lo:])
-        # Samples were validated as they arrived; only the features are computed here.
-        features = features_of(chunk, tooth_frame=self.tooth_frame, start=self._t0,
-                               reference=self._reference, **self.preprocessing)
-        _, offset = _grid(chunk_t, self.fs, self._t0)
+        return ready, chunk
+
+    def _apply(self, plan, features: np.ndarray, final: bool) -> list[dict]:
+        ready, chunk = plan
+        _, offset = _grid(chunk.t, self.fs, self._t0)
         events = []
         starts = np.arange(self.n_segments, ready) * self.l_seg - offset
         windows = np.stack([features[s : s + self.l_seg] for s in starts])
@@ -197,7 +267,7 @@ class StreamingLabeller:
             self.segment_labels.append(int(label))
         self.n_segments = ready
         events.extend(self._primitive_events(final))
-        self._trim(t)
+        self._trim(self._parts[0][0])
         return events
 
     def _assign(self, windows):
@@ -242,7 +312,7 @@ class StreamingLabeller:
         # Windows before the newest reported instance, or too far back to begin an
         # instance that is still open, can never start one again.
         runs_start = self._run_starts(labels[:closed])
-        stale = runs_start[-self._longest] if len(runs_start) >= self._longest else 0
+        stale = int(runs_start[-self._longest]) if len(runs_start) >= self._longest else 0
         self._settled += max(newest_end, stale if not final else len(labels))
         return events
 

@@ -236,3 +236,19 @@ def test_preprocess_many_equals_one_at_a_time():
     with pytest.raises(ValueError, match=r"recordings\[1\]: position: sample 0"):
         preprocess_many([one, bad])
     assert preprocess_many([]) == []
+
+
+def test_recordings_of_one_length_are_filtered_together_to_the_same_numbers():
+    from mdssb import preprocess_many, synthetic
+
+    # Three recordings of the same length (filtered side by side) and one longer one.
+    same = [synthetic.extraction(code, seed=s, duration_s=20.0) for code, s in
+            ((11, 1), (16, 2), (33, 3))]
+    other = synthetic.extraction(21, seed=4, duration_s=30.0)
+    channels = ["rx", "ry", "rz", "fx", "tz"]
+    many = preprocess_many([*same, other], channels=channels)
+    assert len({len(f) for f in many[:3]}) == 1 and len(many[3]) != len(many[0])
+    for e, features in zip([*same, other], many, strict=True):
+        alone = preprocess(e, channels=channels)
+        assert features.flags.c_contiguous and features.shape == alone.shape
+        np.testing.assert_array_equal(features, alone)

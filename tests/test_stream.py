@@ -1,3 +1,5 @@
+import json
+
 import numpy as np
 import pytest
 
@@ -117,3 +119,50 @@ def test_bad_construction_is_named(fitted):
         StreamingLabeller(fitted, preprocessing={"wobble": 1})
     with pytest.raises(ValueError, match="channels"):
         StreamingLabeller(fitted, preprocessing={"channels": ["fx", "fy", "fz"]})
+
+
+def test_events_are_plain_json(fitted):
+    # Events go over the wire as JSON as they are; numpy scalars would not encode.
+    e = synthetic.extraction(11, seed=101)
+    labeller = StreamingLabeller(fitted, tooth_frame=e.tooth_frame)
+    events = stream(labeller, e, np.random.default_rng(0))
+    assert any(ev["type"] == "primitive" for ev in events)
+    assert json.loads(json.dumps(events)) == events
+    spans = fitted.primitive_spans(fitted.predict([preprocess(e)]))[0]
+    assert json.loads(json.dumps(spans)) == spans
+
+
+def test_holding_batches_until_ready_at_gives_the_same_events(fitted):
+    e = synthetic.extraction(16, seed=102)
+    eager = StreamingLabeller(fitted, tooth_frame=e.tooth_frame)
+    held = StreamingLabeller(fitted, tooth_frame=e.tooth_frame)
+    assert held.ready_at is None
+    a, b, waiting, pushes = [], [], [], 0
+    for i in range(0, len(e.t), 7):
+        rows = [x[i:i + 7] for x in (e.t, e.position, e.quaternion, e.force, e.torque)]
+        a += eager.push(*rows)
+        waiting.append(rows)
+        if held.ready_at is None or rows[0][-1] >= held.ready_at:
+            b += held.push(*(np.concatenate(column) for column in zip(*waiting, strict=True)))
+            waiting, pushes = [], pushes + 1
+    if waiting:
+        b += held.push(*(np.concatenate(column) for column in zip(*waiting, strict=True)))
+    assert b + held.end() == a + eager.end()
+    assert pushes <= held.n_segments + 2  # about one push per window
+
+
+def test_label_many_gives_each_labeller_its_own_events(fitted):
+    recordings = [synthetic.extraction(code, seed=seed) for code, seed in RECORDINGS[:4]]
+    alone = [StreamingLabeller(fitted, tooth_frame=e.tooth_frame) for e in recordings]
+    together = [StreamingLabeller(fitted, tooth_frame=e.tooth_frame) for e in recordings]
+    a, b = [[] for _ in recordings], [[] for _ in recordings]
+    for i in range(0, max(len(e.t) for e in recordings), 250):
+        for k, e in enumerate(recordings):
+            rows = [x[i:i + 250] for x in (e.t, e.position, e.quaternion, e.force, e.torque)]
+            a[k] += alone[k].push(*rows)
+            assert together[k].push(*rows, label=False) == []
+        for k, events in enumerate(StreamingLabeller.label_many(together)):
+            b[k] += events
+    assert [x + lb.end() for x, lb in zip(a, alone, strict=True)] == \
+        [x + lb.end() for x, lb in zip(b, together, strict=True)]
+    assert all(lb.n_segments >= 10 for lb in together)

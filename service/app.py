@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
 from contextlib import asynccontextmanager
@@ -12,7 +13,8 @@ from starlette.concurrency import run_in_threadpool
 from . import errors, migrate
 from .db import make_engine, make_sessionmaker
 from .jobs import Dispatcher
-from .routers import extractions, health, jobs, libraries, teeth
+from .live import LiveBridge
+from .routers import extractions, health, jobs, libraries, live, sessions, teeth
 from .settings import Settings
 
 log = logging.getLogger("mdssb.service")
@@ -68,15 +70,24 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         settings.data_dir.mkdir(parents=True, exist_ok=True)
         await run_in_threadpool(migrate.upgrade, settings.url)
         app.state.readiness["migrations"] = True
+        bridge = LiveBridge(settings, app.state.sessions)
+        await run_in_threadpool(bridge.start)
+        app.state.live = bridge
         dispatcher = None
-        if settings.workers:
-            dispatcher = Dispatcher(settings.url, settings.workers, settings.max_attempts,
-                                    settings.worker_memory_mb)
-            dispatcher.start()
-        app.state.dispatcher = dispatcher
-        try:
+        try:  # from here on, a failure must still close the Zenoh session
+            app.state.readiness["zenoh"] = True
+            if settings.workers:
+                dispatcher = Dispatcher(settings.url, settings.workers, settings.max_attempts,
+                                        settings.worker_memory_mb)
+                dispatcher.start()
+            app.state.dispatcher = dispatcher
+            # What start-up made (modules, the app, caches) lives as long as the process:
+            # kept out of the cyclic collector, later collections stay short.
+            gc.freeze()
             yield
         finally:
+            app.state.readiness["zenoh"] = False
+            await run_in_threadpool(bridge.stop)
             if dispatcher is not None:
                 await run_in_threadpool(dispatcher.stop)
             app.state.engine.dispose()
@@ -91,9 +102,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.engine = make_engine(settings.url)
     app.state.sessions = make_sessionmaker(app.state.engine)
-    app.state.readiness = {"migrations": False}
+    app.state.readiness = {"migrations": False, "zenoh": False}
+    app.state.live = None
     errors.install(app)
-    for module in (health, teeth, extractions, jobs, libraries):
+    for module in (health, teeth, extractions, jobs, libraries, sessions, live):
         app.include_router(module.router)
     app.add_middleware(BodyLimit, limit=settings.max_body_bytes)
     return app

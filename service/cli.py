@@ -11,12 +11,14 @@ from .settings import Settings
 log = logging.getLogger("mdssb.service")
 
 
+_FLAGS = ("host", "port", "database_url", "data_dir", "workers", "zenoh_mode", "zenoh_listen",
+          "zenoh_connect")
+
+
 def _settings(args) -> Settings:
-    overrides = {k: v for k, v in {
-        "host": getattr(args, "host", None), "port": getattr(args, "port", None),
-        "database_url": getattr(args, "database_url", None),
-        "data_dir": getattr(args, "data_dir", None), "workers": getattr(args, "workers", None),
-    }.items() if v is not None}
+    """Settings from the environment, with the command's flags taking precedence."""
+    overrides = {name: getattr(args, name) for name in _FLAGS
+                 if getattr(args, name, None) is not None}
     return Settings(**overrides)
 
 
@@ -79,6 +81,9 @@ def main(argv=None) -> int:
     p.add_argument("--port", type=int)
     p.add_argument("--workers", type=int)
     p.add_argument("--log-level", default="info")
+    p.add_argument("--zenoh-mode", choices=("router", "peer", "client"))
+    p.add_argument("--zenoh-listen", help="comma-separated endpoints, e.g. tcp/127.0.0.1:7447")
+    p.add_argument("--zenoh-connect", help="comma-separated endpoints")
     p.set_defaults(run=serve)
     p = sub.add_parser("worker", parents=[common], help="run jobs from the database")
     p.add_argument("--workers", type=int)

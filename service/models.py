@@ -7,6 +7,7 @@ from datetime import UTC, datetime
 
 from sqlalchemy import (
     JSON,
+    BigInteger,
     Boolean,
     DateTime,
     Float,
@@ -157,3 +158,48 @@ class Library(Base):
     occurrence: Mapped[dict] = mapped_column(JSON)
     fourier: Mapped[dict] = mapped_column(JSON)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=now)
+
+
+SESSION_STATES = ("active", "ended")
+
+
+class LiveSession(Base):
+    """A student's live session (SPEC 5); its samples are in `LiveSessionChunk`."""
+
+    __tablename__ = "live_sessions"
+
+    id: Mapped[str] = mapped_column(String(32), primary_key=True, default=new_id)
+    library_id: Mapped[str] = mapped_column(ForeignKey("libraries.id"), index=True)
+    tooth: Mapped[int] = mapped_column(Integer)
+    group: Mapped[str] = mapped_column(String(16))
+    student: Mapped[str] = mapped_column(String(200), index=True)
+    tooth_frame: Mapped[dict | None] = mapped_column(JSON, nullable=True)
+    lookahead_s: Mapped[float] = mapped_column(Float)
+    state: Mapped[str] = mapped_column(String(16), default="active", index=True)
+    #: sha256 of the session-scoped token; the token itself is shown once.
+    token_hash: Mapped[str] = mapped_column(String(64), unique=True)
+    #: sha256 of the student token that started it (None: a teacher's or open service).
+    owner_hash: Mapped[str | None] = mapped_column(String(64), nullable=True, index=True)
+    last_seq: Mapped[int | None] = mapped_column(BigInteger, nullable=True)
+    counts: Mapped[dict] = mapped_column(JSON, default=dict)
+    #: Labels, primitives and feedback, written when the session ends.
+    summary: Mapped[dict | None] = mapped_column(JSON, nullable=True)
+    events: Mapped[list | None] = mapped_column(JSON, nullable=True)
+    extraction_id: Mapped[str | None] = mapped_column(String(32), nullable=True)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=now)
+    ended_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
+
+
+class LiveSessionChunk(Base):
+    """Samples of a live session as stored in one batch: ``mdssb.sample.v1`` rows."""
+
+    __tablename__ = "live_session_chunks"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    session_id: Mapped[str] = mapped_column(
+        ForeignKey("live_sessions.id", ondelete="CASCADE"), index=True)
+    first_seq: Mapped[int] = mapped_column(BigInteger)
+    last_seq: Mapped[int] = mapped_column(BigInteger)
+    n_rows: Mapped[int] = mapped_column(Integer)
+    #: little-endian float64, 15 per row (seq, t, position, quaternion, force, torque)
+    rows: Mapped[bytes] = mapped_column(LargeBinary)

@@ -7,7 +7,16 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session, defer
 
 from .ingest import Upload, decode_array, encode_array
-from .models import Extraction, ExtractionSamples, IdempotentRequest, Job, Library
+from .models import (
+    Extraction,
+    ExtractionSamples,
+    IdempotentRequest,
+    Job,
+    Library,
+    LiveSession,
+    LiveSessionChunk,
+)
+from .wire import ROW_WIDTH
 
 EXTRACTION_FILTERS = ("tooth", "group", "jaw", "operator", "operator_level", "successful")
 
@@ -136,3 +145,42 @@ def list_libraries(session: Session, limit: int, offset: int):
     rows = session.scalars(query.order_by(Library.created_at, Library.id)
                            .limit(limit).offset(offset))
     return rows.all(), int(total or 0)
+
+
+# -- live sessions -----------------------------------------------------------------------
+
+
+def add_live_session(session: Session, **fields) -> LiveSession:
+    row = LiveSession(**fields)
+    session.add(row)
+    session.flush()
+    return row
+
+
+def get_live_session(session: Session, session_id: str) -> LiveSession | None:
+    return session.get(LiveSession, session_id)
+
+
+def live_session_by_token(session: Session, token_hash: str) -> str | None:
+    """The id of the session a session-scoped token (by its hash) belongs to."""
+    return session.scalar(select(LiveSession.id).where(LiveSession.token_hash == token_hash))
+
+
+def list_live_sessions(session: Session, filters: dict, limit: int, offset: int):
+    # The event log can be long; a listing does not need it.
+    query = select(LiveSession).options(defer(LiveSession.events), defer(LiveSession.summary))
+    for name in ("state", "student", "library_id", "tooth", "owner_hash"):
+        value = filters.get(name)
+        if value is not None:
+            query = query.where(getattr(LiveSession, name) == value)
+    total = session.scalar(select(func.count()).select_from(query.subquery()))
+    rows = session.scalars(query.order_by(LiveSession.created_at, LiveSession.id)
+                           .limit(limit).offset(offset))
+    return rows.all(), int(total or 0)
+
+
+def live_session_rows(session: Session, session_id: str) -> np.ndarray:
+    """Every stored sample row of a live session (n, 15), in storage order."""
+    chunks = session.scalars(select(LiveSessionChunk.rows).where(
+        LiveSessionChunk.session_id == session_id).order_by(LiveSessionChunk.id)).all()
+    return decode_array(b"".join(chunks), ROW_WIDTH)

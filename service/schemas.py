@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Generic, Literal, TypeVar
+from typing import Annotated, Generic, Literal, TypeVar
 
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, Field
 
 T = TypeVar("T")
 
@@ -33,6 +33,18 @@ class ToothOut(BaseModel):
 class ToothFrame(BaseModel):
     position: list[float]
     quaternion: list[float]
+
+
+_Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class ToothFrameIn(BaseModel):
+    """The tooth's pose in the sensor frame: metres, and a w, x, y, z quaternion."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    position: list[_Finite] = Field(min_length=3, max_length=3)
+    quaternion: list[_Finite] = Field(min_length=4, max_length=4)
 
 
 class ExtractionOut(BaseModel):

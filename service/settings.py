@@ -27,9 +27,12 @@ class Settings(BaseSettings):
         default=None, description="SQLAlchemy URL; default a SQLite file under data_dir.")
     host: str = "127.0.0.1"
     port: int = Field(default=8000, ge=0, le=65535)
-    zenoh_mode: str = "router"
-    zenoh_listen: str = "tcp/127.0.0.1:7447"
-    zenoh_connect: str = ""
+    zenoh_mode: str = Field(default="router", description="router, peer or client.")
+    zenoh_listen: str = Field(
+        default="tcp/127.0.0.1:7447",
+        description="Comma-separated Zenoh listen endpoints; port 0 picks a free port.")
+    zenoh_connect: str = Field(default="", description="Comma-separated endpoints to connect to.")
+    zenoh_multicast: bool = Field(default=False, description="Zenoh multicast scouting.")
     workers: int = Field(default=2, ge=0, le=64, description="Worker processes of the job pool.")
     executor: str = "process"
     tokens: str = Field(default="", description="Comma-separated role:token pairs.")

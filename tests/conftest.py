@@ -1,6 +1,14 @@
+import os
+
 import pytest
 
 from mdssb import MDSSB, preprocess_many, synthetic
+
+# Every service a test starts (in process or as a child) listens for Zenoh on a free
+# loopback port, never on Zenoh's default one.
+os.environ["MDSSB_ZENOH_LISTEN"] = "tcp/127.0.0.1:0"
+os.environ["MDSSB_ZENOH_CONNECT"] = ""
+os.environ["MDSSB_ZENOH_MULTICAST"] = "false"
 
 
 @pytest.fixture(scope="session")

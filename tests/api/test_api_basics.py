@@ -1,11 +1,33 @@
+import socket
+
 import pytest
+from fastapi.testclient import TestClient
 
 from mdssb import teeth
+from service.app import create_app
 
 
 def test_health_and_readiness(client):
     assert client.get("/healthz").json() == {"status": "ok", "detail": None}
     assert client.get("/readyz").status_code == 200
+    # Ready means migrated and the Zenoh session open, listening where it says.
+    assert client.app.state.readiness == {"migrations": True, "zenoh": True}
+    assert client.app.state.live.is_open
+    live = client.get("/v1/live").json()
+    assert live["mode"] == "router" and live["endpoints"][0].startswith("tcp/127.0.0.1:")
+
+
+def test_a_zenoh_port_in_use_stops_start_up_with_a_clear_error(settings):
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        app = create_app(settings.model_copy(update={
+            "zenoh_listen": f"tcp/127.0.0.1:{port}"}))
+        with pytest.raises(RuntimeError, match="MDSSB_ZENOH_LISTEN.*could not open"):
+            with TestClient(app):
+                pass
+    assert app.state.readiness["zenoh"] is False
 
 
 def test_teeth_reference_data(client):

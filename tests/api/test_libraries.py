@@ -7,9 +7,10 @@ import json
 
 import numpy as np
 import pytest
+from support import insert_library, upload
 
 from mdssb import synthetic
-from service import models, queries
+from service import queries
 from service.db import transaction
 from service.library import JobFilter, JobParams, build_library
 
@@ -24,37 +25,17 @@ def _uploads() -> tuple[list, list[str]]:
     return recordings, [json.dumps(e.to_dict()) for e in recordings]
 
 
-def _upload(client, text: str) -> dict:
-    r = client.post("/v1/extractions", content=text,
-                    headers={"content-type": "application/json"})
-    assert r.status_code == 201, r.text
-    return r.json()
-
-
-def _insert_library(client, fields: dict, params: JobParams, filter: dict) -> str:
-    with transaction(client.app.state.sessions) as session:
-        job = models.Job(status="succeeded", progress=1.0, params=params.model_dump(),
-                         filter=filter, attempts=1)
-        session.add(job)
-        session.flush()
-        row = models.Library(job_id=job.id, **fields)
-        session.add(row)
-        session.flush()
-        job.library_id = row.id
-        return row.id
-
-
 @pytest.fixture(scope="module")
 def built(client):
     """12 uploaded expert extractions and a library of them, stored like a finished job."""
     recordings, bodies = _uploads()
-    ids = [_upload(client, body)["id"] for body in bodies]
+    ids = [upload(client, body)["id"] for body in bodies]
     params, filter = JobParams(n_bootstrap=2), JobFilter().model_dump()
     with transaction(client.app.state.sessions) as session:
         chosen = queries.matching_extraction_ids(session, filter)
         fields = build_library(queries.recordings(session, chosen), params)
     assert chosen == ids
-    library_id = _insert_library(client, fields, params, filter)
+    library_id = insert_library(client, fields, params, filter)
     job_id = client.get(f"/v1/libraries/{library_id}").json()["job_id"]
     return {"id": library_id, "job_id": job_id, "fields": fields, "recordings": recordings,
             "extraction_ids": ids, "model": json.loads(fields["model"])}
@@ -74,7 +55,7 @@ def test_list_and_pagination(client, built):
     model = json.loads(fields["model"])
     model["stability"]["bootstrap_ari_mean"] = float("nan")
     fields["model"] = json.dumps(model)
-    second = _insert_library(client, fields, JobParams(n_bootstrap=0), {})
+    second = insert_library(client, fields, JobParams(n_bootstrap=0), {})
     built["second"] = second
 
     page = client.get("/v1/libraries").json()
@@ -190,7 +171,7 @@ def test_labels_of_new_extractions_are_predicted(client, built):
     n_clusters = len(built["model"]["clusters"])
     assert all(-1 <= label < n_clusters for label in out["segment_labels"])
     # A copy of a training extraction, stored anew, is labelled as the fit labelled it.
-    copy = _upload(client, _uploads()[1][3])
+    copy = upload(client, _uploads()[1][3])
     again = client.get(f"{base}/{copy['id']}/labels").json()
     trained = client.get(f"{base}/{built['extraction_ids'][3]}/labels").json()
     assert again["source"] == "predicted" and trained["source"] == "training"

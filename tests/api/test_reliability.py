@@ -2,55 +2,20 @@
 
 from __future__ import annotations
 
-import os
-import signal
-import socket
-import subprocess
-import sys
 import time
 
 import httpx
 import pytest
+from support import free_port, kill_all, start_service
 
 from mdssb import synthetic
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def start(data_dir, port) -> subprocess.Popen:
-    # A session of its own, so one killpg reaches the service and its job processes.
-    process = subprocess.Popen(
-        [sys.executable, "-m", "service.cli", "serve", "--host", "127.0.0.1", "--port",
-         str(port), "--data-dir", str(data_dir), "--workers", "2", "--log-level", "warning"],
-        start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-        env={**os.environ, "MDSSB_TOKENS": ""},
-    )
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        try:
-            if httpx.get(f"http://127.0.0.1:{port}/readyz", timeout=1).status_code == 200:
-                return process
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.2)
-    process.kill()
-    raise AssertionError("the service did not become ready")
-
-
-def kill_all(process: subprocess.Popen) -> None:
-    os.killpg(process.pid, signal.SIGKILL)
-    process.wait(timeout=10)
 
 
 @pytest.mark.timeout(300)
 def test_sigkill_with_jobs_running_then_restart_finishes_every_job_once(tmp_path):
     port = free_port()
     base = f"http://127.0.0.1:{port}"
-    service = start(tmp_path, port)
+    service = start_service(tmp_path, port)
     try:
         uploads = [e.to_dict() for e in synthetic.library(6, seed=21)]
         ids = [httpx.post(f"{base}/v1/extractions", json=b, timeout=30).json()["id"]
@@ -67,7 +32,7 @@ def test_sigkill_with_jobs_running_then_restart_finishes_every_job_once(tmp_path
     finally:
         kill_all(service)
 
-    service = start(tmp_path, port)
+    service = start_service(tmp_path, port)
     try:
         deadline = time.monotonic() + 240
         while time.monotonic() < deadline:

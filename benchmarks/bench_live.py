@@ -1,0 +1,229 @@
+"""N concurrent live sessions at 100 Hz against the real service, rigs in another process.
+
+    .venv/bin/python benchmarks/bench_live.py --sessions 200 --duration 60
+    .venv/bin/python benchmarks/bench_live.py --sessions 50,100,200,300 --duration 60
+
+Starts `mdssb serve` (SQLite in a temporary folder, Zenoh router on a free loopback
+port), stores a library from 40 synthetic expert extractions through a real job, and
+for each N starts N sessions over REST. One rig process (`--rig`, plain eclipse-zenoh
+in client mode) then streams a synthetic recording into every session in real time,
+5 samples a message (every 50 ms, each sent once its last sample is due), the
+sessions' starts spread over one second, and records when each label event arrives. After
+the run the sessions are ended and their stored counts compared with what was sent.
+
+Reported per N: samples sent and stored (lost = sent - stored), the label delay (from
+the window's last sample leaving the rig to its segment event arriving; the
+look-ahead of 1 s is part of it by design) as p50/p99/max, the CPU seconds of the
+service process per second of wall time, and where the service's live threads spent
+their time (GET /v1/live).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+
+import httpx
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+
+from mdssb import synthetic  # noqa: E402
+from service.replay import Rig, rows_of  # noqa: E402
+
+LOOKAHEAD_S = 1.0
+BATCH = 5
+TEETH = (11, 21, 13, 33, 24, 45, 16, 36)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def cpu_seconds(pid: int) -> float:
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+# -- the rig process ----------------------------------------------------------------------
+
+
+def rig_main(args) -> None:
+    """Stream every session in real time from one process; write what arrived."""
+    sessions = json.loads(args.sessions_json)
+    recordings = [rows_of(synthetic.extraction(tooth, seed=100 + i, duration_s=args.duration))
+                  for i, tooth in enumerate(TEETH)]
+    rig = Rig(args.endpoint)
+    try:
+        rows = {}
+        for i, s in enumerate(sessions):
+            rig.listen(s)
+            rig.publisher(s)
+            rows[s] = recordings[i % len(recordings)]
+        n = len(next(iter(rows.values())))
+        sent_at = {s: np.zeros(n) for s in sessions}
+        sent = {s: 0 for s in sessions}
+        # Students do not start within the same millisecond: starts spread over 1 s.
+        start = {s: time.time() + 0.5 + k / len(sessions) for k, s in enumerate(sessions)}
+        position = {s: 0 for s in sessions}
+        while any(position[s] < n for s in sessions):
+            now = time.time()
+            for s in sessions:
+                i = position[s]
+                # A message leaves once its last sample has been measured, as on a rig.
+                while i < n and start[s] + (min(i + BATCH, n) - 1) / 100.0 <= now:
+                    part = rows[s][i:i + BATCH]
+                    rig.send(s, np.ascontiguousarray(part, dtype="<f8").tobytes())
+                    sent_at[s][i:i + BATCH] = time.time()
+                    sent[s] += len(part)
+                    i += len(part)
+                position[s] = i
+            time.sleep(max(0.0, 0.005 - (time.time() - now)))
+        end_due = max(start.values()) + n / 100.0
+        behind = time.time() - end_due
+        time.sleep(LOOKAHEAD_S + 1.0)
+        delays, segments = [], 0
+        for s in sessions:
+            t = rows[s][:, 1]
+            for arrived, e in rig.events(s):
+                if e["type"] != "segment":
+                    continue
+                segments += 1
+                last = int(np.searchsorted(t, e["t_end"] - 1e-9)) - 1
+                delays.append(arrived - sent_at[s][last])
+        result = {"sent": sent, "delays": delays, "segments": segments,
+                  "rig_behind_s": behind,
+                  "feedback_per_session_s": sum(len(rig.events(s, "feedback"))
+                                                for s in sessions) / len(sessions)
+                  / args.duration}
+    finally:
+        rig.close()
+    with open(args.out, "w") as f:
+        json.dump(result, f)
+
+
+# -- the orchestration --------------------------------------------------------------------
+
+
+def serve(folder: str, port: int, zenoh_port: int) -> subprocess.Popen:
+    process = subprocess.Popen(
+        [sys.executable, "-m", "service.cli", "serve", "--port", str(port), "--data-dir",
+         folder, "--workers", "1", "--log-level", "warning",
+         "--zenoh-listen", f"tcp/127.0.0.1:{zenoh_port}"],
+        start_new_session=True, env={**os.environ, "MDSSB_TOKENS": ""})
+    for _ in range(300):
+        try:
+            if httpx.get(f"http://127.0.0.1:{port}/readyz").status_code == 200:
+                return process
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.1)
+    raise SystemExit("the service did not start")
+
+
+def build_library(client: httpx.Client) -> str:
+    ids = [client.post("/v1/extractions", json=e.to_dict()).json()["id"]
+           for e in synthetic.library(40, seed=0)]
+    job = client.post("/v1/jobs", json={"params": {"n_bootstrap": 0},
+                                        "filter": {"ids": ids}}).json()
+    while (state := client.get(f"/v1/jobs/{job['id']}").json())["status"] != "succeeded":
+        if state["status"] in ("failed", "cancelled"):
+            raise SystemExit(f"library job {state['status']}: {state['error']}")
+        time.sleep(0.2)
+    return state["library_id"]
+
+
+def run(client, service, endpoint, library_id, n: int, duration: float) -> dict:
+    sessions = [client.post("/v1/sessions", json={
+        "library_id": library_id, "tooth": TEETH[i % len(TEETH)], "student": f"bench-{i}",
+        "lookahead_s": LOOKAHEAD_S}).json()["id"] for i in range(n)]
+    busy_before = client.get("/v1/live").json()["busy"]  # also resets lag_s
+    with tempfile.NamedTemporaryFile(suffix=".json") as out:
+        rig = subprocess.Popen([sys.executable, __file__, "--rig", "--endpoint", endpoint,
+                                "--sessions-json", json.dumps(sessions), "--duration",
+                                str(duration), "--out", out.name])
+        # The service's CPU while the rig streams (its start-up, generating the
+        # recordings, is not the service's).
+        time.sleep(2.0)
+        cpu0, wall0 = cpu_seconds(service.pid), time.time()
+        samples = []
+        stop = threading.Event()
+
+        def sample_cpu():
+            while not stop.wait(5.0):
+                samples.append(cpu_seconds(service.pid))
+
+        sampler = threading.Thread(target=sample_cpu, daemon=True)
+        sampler.start()
+        rig.wait(timeout=duration + 300)
+        stop.set()
+        cpu1, wall1 = cpu_seconds(service.pid), time.time()
+        result = json.load(open(out.name))
+    after = client.get("/v1/live").json()
+    busy_after = after["busy"]
+    stored = {}
+    for s in sessions:
+        state = client.post(f"/v1/sessions/{s}/end").json()
+        stored[s] = state["counts"]["stored"]
+    sent = sum(result["sent"].values())
+    delays = np.asarray(result["delays"])
+    wall = wall1 - wall0
+    return {
+        "sessions": n, "duration_s": duration,
+        "samples_sent": sent, "samples_stored": sum(stored.values()),
+        "samples_lost": sent - sum(stored.values()),
+        "segment_events": result["segments"],
+        "label_delay_p50_s": round(float(np.percentile(delays, 50)), 3),
+        "label_delay_p99_s": round(float(np.percentile(delays, 99)), 3),
+        "label_delay_max_s": round(float(delays.max()), 3),
+        "target_p99_s": LOOKAHEAD_S + 0.1,
+        "rig_behind_s": round(result["rig_behind_s"], 3),
+        "feedback_per_session_s": round(result["feedback_per_session_s"], 2),
+        "service_cpu_per_s": round((cpu1 - cpu0) / wall, 2),
+        "service_cpu_per_5s": np.round(np.diff(samples), 2).tolist(),
+        "service_max_queue_lag_s": after["lag_s"],
+        "service_busy_s_per_s": {k: round((busy_after[k] - busy_before[k]) / wall, 3)
+                                 for k in busy_after},
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--sessions", default="200", help="comma-separated N to run")
+    parser.add_argument("--duration", type=float, default=60.0)
+    parser.add_argument("--rig", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--endpoint", help=argparse.SUPPRESS)
+    parser.add_argument("--sessions-json", help=argparse.SUPPRESS)
+    parser.add_argument("--out", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.rig:
+        rig_main(args)
+        return
+    port, zenoh_port = free_port(), free_port()
+    endpoint = f"tcp/127.0.0.1:{zenoh_port}"
+    with tempfile.TemporaryDirectory() as folder:
+        service = serve(folder, port, zenoh_port)
+        try:
+            with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=120) as client:
+                library_id = build_library(client)
+                for n in (int(x) for x in args.sessions.split(",")):
+                    print(json.dumps(run(client, service, endpoint, library_id, n,
+                                         args.duration)), flush=True)
+        finally:
+            os.killpg(service.pid, signal.SIGTERM)
+            service.wait(timeout=30)
+
+
+if __name__ == "__main__":
+    main()

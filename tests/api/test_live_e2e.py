@@ -115,11 +115,13 @@ def test_a_real_time_rig_gets_every_window_labelled_within_the_lookahead(service
     delays = []
     for arrived, e in segments:
         last = int(np.searchsorted(t, e["t_end"] - 1e-9)) - 1
-        if t[-1] - e["t_end"] > LOOKAHEAD_S:
+        # The sample that completes the look-ahead (the labeller's own rule).
+        trigger = int(np.searchsorted(t, e["t_end"] - 0.01 + LOOKAHEAD_S - 1e-9))
+        if trigger < len(t):
+            assert arrived >= sent[trigger], "a label came before its look-ahead was sent"
             delays.append(arrived - sent[last])
     assert len(delays) >= 10
     assert max(delays) <= LOOKAHEAD_S + DELAY_MARGIN_S, max(delays)
-    assert min(delays) >= LOOKAHEAD_S - 0.1  # labels do wait for the look-ahead
 
 
 @pytest.mark.timeout(300)
@@ -140,13 +142,17 @@ def test_a_restart_mid_session_then_a_resend_gives_a_complete_recording(service)
     rig = Rig(service.endpoint)
     try:
         rig.stream(session["id"], rows[:700], batch=10, speed=0)
-        time.sleep(0.7)  # most of it stored; the newest may not be
+        deadline = time.monotonic() + 30
+        while service.get(f"/v1/sessions/{session['id']}").json()["last_seq"] != 699:
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        time.sleep(1.5)  # a storage pass (once a second) has run since
+        rig.stream(session["id"], rows[700:750], batch=10, speed=0)  # may not be stored
         kill_all(service.process)
-        rig.stream(session["id"], rows[700:800], batch=10, speed=0)  # lost: nobody listens
+        rig.stream(session["id"], rows[750:800], batch=10, speed=0)  # lost: nobody listens
         service.start()
         state = service.get(f"/v1/sessions/{session['id']}").json()
-        assert state["state"] == "active" and state["last_seq"] is not None
-        assert 0 < state["last_seq"] < 800
+        assert state["state"] == "active" and 699 <= state["last_seq"] < 750
         # The rig's client session reconnects by itself; it resends from last_seq.
         deadline = time.monotonic() + 30
         while not rig.publisher(session["id"]).matching_status.matching:

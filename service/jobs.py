@@ -1,26 +1,39 @@
 """The durable job pool: the jobs table is the queue, each job runs in its own process.
 
 A dispatcher (a thread in the service, or the whole of ``mdssb worker``) claims queued
-jobs, starts one spawned process per job up to ``MDSSB_WORKERS``, heartbeats them,
-stops a process when its job is cancelled, and re-queues the job when its process
-dies (up to ``max_attempts``). A process writes its library and marks the job done in
-one transaction that only succeeds while the job is still its own, so a re-run after a
-crash can neither leave half a library nor a second one.
+jobs, runs each in a spawned process of its own, up to ``MDSSB_WORKERS`` at a time,
+heartbeats them, stops a process when its job is cancelled, and re-queues the job when
+its process dies (up to ``max_attempts``). A process writes its library and marks the
+job done in one transaction that only succeeds while the job is still its own, so a
+re-run after a crash can neither leave half a library nor a second one.
+
+Starting a process costs more than a second of imports (numpy, scipy, SQLAlchemy,
+mdssb), so the dispatcher keeps a *spare* per free slot: a process spawned ahead of
+time that has done its imports and waits on a pipe for the one job it will run. A
+claimed job goes to a spare and the slot's next spare starts once the job is over.
+A spare holds no job: it exits at end of file on its pipe (the dispatcher stopped or
+died) and costs no attempt when it is lost.
 """
 
 from __future__ import annotations
 
+import ctypes
 import logging
 import multiprocessing
+import multiprocessing.util
 import os
 import socket
 import threading
 import time
 import traceback
 import uuid
+from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
+from multiprocessing.connection import Connection
+from multiprocessing.process import BaseProcess
 
-from sqlalchemy import select, text, update
+from sqlalchemy import Engine, select, text, update
+from sqlalchemy.orm import configure_mappers
 
 from . import queries
 from .db import make_engine, make_sessionmaker, transaction
@@ -33,7 +46,13 @@ log = logging.getLogger("mdssb.jobs")
 LEASE = timedelta(seconds=30)
 _POLL_S = 0.2
 _HEARTBEAT_S = 2.0
+#: After a spare died without a job, wait this long before starting spares again, so a
+#: broken installation does not spawn processes in a loop (jobs still get cold ones).
+_SPARE_BACKOFF_S = 10.0
 _HOST = socket.gethostname()
+#: glibc's ``mallopt`` parameters (malloc.h) and its largest mmap threshold (64-bit).
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+_MMAP_THRESHOLD_MAX = 32 * 1024 * 1024
 
 
 def _now() -> datetime:
@@ -59,8 +78,42 @@ def _owner_gone(worker: str | None) -> bool:
     return host == _HOST and pid.isdigit() and not _pid_alive(int(pid))
 
 
+def _end(process: BaseProcess) -> None:
+    """Stop a child process and wait for it: SIGTERM, then SIGKILL if it lingers."""
+    process.terminate()
+    process.join(timeout=5)
+    if process.is_alive():
+        process.kill()
+        process.join()
+
+
+@dataclass
+class _Spare:
+    """A job process that is starting or waiting for its job, and the pipe to send it."""
+
+    process: BaseProcess
+    assignments: Connection
+
+
+def _close_pipes(spares: list[_Spare]) -> None:
+    for spare in spares:
+        spare.assignments.close()
+
+
 class Dispatcher:
-    """Claims and runs jobs; one per service process or ``mdssb worker``."""
+    """Claims and runs jobs; one per service process or ``mdssb worker``.
+
+    Parameters
+    ----------
+    url : str
+        Database URL, the same the API uses.
+    slots : int
+        Jobs run at the same time, each in its own process.
+    max_attempts : int
+        Process deaths a job survives before it fails with the reason.
+    worker_memory_mb : int
+        Address-space limit of a job process (0: none), set when it receives its job.
+    """
 
     def __init__(self, url: str, slots: int, max_attempts: int = 3,
                  worker_memory_mb: int = 0):
@@ -69,11 +122,19 @@ class Dispatcher:
         self.engine = make_engine(url)
         self.sessions = make_sessionmaker(self.engine)
         self.name = f"{_HOST}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
-        self.running: dict[str, tuple[multiprocessing.Process, str]] = {}
+        self.running: dict[str, tuple[BaseProcess, str]] = {}
+        #: Processes importing or waiting for a job, oldest (likeliest ready) first.
+        self.spares: list[_Spare] = []
         self._stop = threading.Event()
+        self._wake = threading.Event()
         self._thread: threading.Thread | None = None
         self._context = multiprocessing.get_context("spawn")
         self._last_heartbeat = 0.0
+        self._spares_after = 0.0
+        # At interpreter exit multiprocessing joins every non-daemon child; spares wait
+        # for a job forever unless their pipe closes, so a dispatcher that was never
+        # stopped would hang the exit. Closing the pipes first lets them leave.
+        multiprocessing.util.Finalize(self, _close_pipes, args=(self.spares,), exitpriority=10)
 
     # -- life cycle ---------------------------------------------------------------------
 
@@ -83,13 +144,13 @@ class Dispatcher:
         self._thread.start()
 
     def stop(self) -> None:
-        """Stop claiming, stop the running processes and put their jobs back in the queue."""
+        """Stop claiming, stop every process and put the running jobs back in the queue."""
         self._stop.set()
+        self._wake.set()
         if self._thread is not None:
             self._thread.join(timeout=10)
         for job_id, (process, token) in list(self.running.items()):
-            process.terminate()
-            process.join(timeout=5)
+            _end(process)
             with transaction(self.sessions) as session:
                 # A shutdown is not the job's fault: the attempt is given back.
                 session.execute(update(Job).where(Job.id == job_id, Job.worker == token,
@@ -97,7 +158,15 @@ class Dispatcher:
                                 .values(status="queued", worker=None,
                                         attempts=Job.attempts - 1))
         self.running.clear()
+        for spare in self.spares:
+            spare.assignments.close()
+            _end(spare.process)
+        self.spares.clear()
         self.engine.dispose()
+
+    def wake(self) -> None:
+        """Look for queued jobs now instead of at the next poll (one was just submitted)."""
+        self._wake.set()
 
     def loop(self) -> None:
         while not self._stop.is_set():
@@ -105,7 +174,8 @@ class Dispatcher:
                 self.tick()
             except Exception:  # the loop must outlive a database hiccup
                 log.exception("dispatcher tick failed")
-            self._stop.wait(_POLL_S)
+            self._wake.wait(_POLL_S)
+            self._wake.clear()
 
     def tick(self) -> None:
         self.reap()
@@ -116,30 +186,86 @@ class Dispatcher:
         while len(self.running) < self.slots and not self._stop.is_set():
             if not self.claim():
                 break
+        self.replenish()
 
     # -- steps --------------------------------------------------------------------------
 
     def claim(self) -> bool:
+        # The process comes first: if it cannot be started, no job is left claimed.
+        spare = self._take_spare()
+        if spare is None:
+            if not self._any_queued():
+                return False
+            spare = self._spawn()  # a cold start, as slow as a job's start used to be
         token = f"{self.name}:{uuid.uuid4().hex[:8]}"
+        job_id = self._take_job(token)
+        if job_id is None:
+            self.spares.insert(0, spare)
+            return False
+        try:
+            spare.assignments.send((job_id, token))
+        except OSError:
+            # It died in the instant since it was taken; reap() sees it and retries.
+            log.warning("job %s: its process (pid %s) was gone", job_id, spare.process.pid)
+        spare.assignments.close()
+        spare.process.name = f"mdssb-job-{job_id[:8]}"
+        self.running[job_id] = (spare.process, token)
+        log.info("job %s claimed by %s (pid %s)", job_id, token, spare.process.pid)
+        return True
+
+    def _take_job(self, token: str) -> str | None:
+        """Mark the oldest queued job running under ``token``; its id, or None."""
         with transaction(self.sessions) as session:
             query = select(Job.id).where(Job.status == "queued").order_by(Job.created_at,
                                                                           Job.id).limit(1)
             if session.bind.dialect.name == "postgresql":
                 query = query.with_for_update(skip_locked=True)
             job_id = session.scalar(query)
-            if job_id is None:
-                return False
-            now = _now()
-            session.execute(update(Job).where(Job.id == job_id, Job.status == "queued").values(
-                status="running", worker=token, executor="process",
-                attempts=Job.attempts + 1, started_at=now, heartbeat_at=now, error=None))
+            if job_id is not None:
+                now = _now()
+                session.execute(update(Job).where(Job.id == job_id, Job.status == "queued")
+                                .values(status="running", worker=token, executor="process",
+                                        attempts=Job.attempts + 1, started_at=now,
+                                        heartbeat_at=now, error=None))
+            return job_id
+
+    def replenish(self) -> None:
+        """Drop spares that died without a job; start one for every free slot."""
+        for spare in [s for s in self.spares if not s.process.is_alive()]:
+            self._drop(spare)
+        while (len(self.spares) < self.slots - len(self.running) and not self._stop.is_set()
+               and time.monotonic() >= self._spares_after):
+            self.spares.append(self._spawn())
+
+    def _take_spare(self) -> _Spare | None:
+        """The oldest live spare, if any."""
+        while self.spares:
+            spare = self.spares.pop(0)
+            if spare.process.is_alive():
+                return spare
+            self._drop(spare)
+        return None
+
+    def _any_queued(self) -> bool:
+        query = select(Job.id).where(Job.status == "queued").limit(1)
+        with transaction(self.sessions, read_only=True) as session:
+            return session.scalar(query) is not None
+
+    def _spawn(self) -> _Spare:
+        receiver, sender = self._context.Pipe(duplex=False)
         process = self._context.Process(
-            target=run_job, args=(self.url, job_id, token, os.getpid(), self.worker_memory_mb),
-            name=f"mdssb-job-{job_id[:8]}", daemon=False)
+            target=_spare_main, args=(receiver, self.url, os.getpid(), self.worker_memory_mb),
+            name="mdssb-spare", daemon=False)
         process.start()
-        self.running[job_id] = (process, token)
-        log.info("job %s claimed by %s (pid %s)", job_id, token, process.pid)
-        return True
+        receiver.close()  # the child has its own copy
+        return _Spare(process, sender)
+
+    def _drop(self, spare: _Spare) -> None:
+        spare.process.join()
+        spare.assignments.close()
+        log.warning("a spare job process (pid %s) exited with code %s before it had a job",
+                    spare.process.pid, spare.process.exitcode)
+        self._spares_after = time.monotonic() + _SPARE_BACKOFF_S
 
     def reap(self) -> None:
         for job_id, (process, token) in list(self.running.items()):
@@ -175,11 +301,7 @@ class Dispatcher:
                 Job.id.in_(list(self.running)), Job.cancel_requested.is_(True))))
         for job_id in wanted:
             process, token = self.running.pop(job_id)
-            process.terminate()
-            process.join(timeout=5)
-            if process.is_alive():
-                process.kill()
-                process.join()
+            _end(process)
             with transaction(self.sessions) as session:
                 session.execute(update(Job).where(Job.id == job_id, Job.worker == token,
                                                   Job.status == "running")
@@ -212,18 +334,50 @@ class Dispatcher:
 # -- the job process ----------------------------------------------------------------------
 
 
-def run_job(url: str, job_id: str, token: str, parent_pid: int, memory_mb: int = 0) -> None:
-    """Entry point of a spawned job process: compute, then write the library atomically."""
+def _spare_main(assignments: Connection, url: str, parent_pid: int, memory_mb: int) -> None:
+    """Entry point of a spawned job process: get ready, wait for one job, run it, exit.
+
+    Parameters
+    ----------
+    assignments : Connection
+        Receives ``(job_id, token)``, once; end of file means there will be no job.
+    url : str
+        The database.
+    parent_pid : int
+        The dispatcher's process; this one exits when that one is gone.
+    memory_mb : int
+        Address-space limit for the job (0: none).
+    """
+    # Importing this module (to unpickle the target) did the heavy imports; the engine
+    # imports the database driver too, and mapper configuration is done once here.
+    _watch_parent(parent_pid)
+    _keep_freed_memory()
+    engine = make_engine(url)
+    configure_mappers()
+    try:
+        job_id, token = assignments.recv()
+    except EOFError:
+        engine.dispose()
+        return
+    finally:
+        assignments.close()
     if memory_mb:
+        # Only now: the limit is the job's, and the imports count in it as they always
+        # did (a spare that hit it while waiting would die with no job to blame).
         import resource
 
         limit = memory_mb * 1024 * 1024
         resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
-    _watch_parent(parent_pid)
-    engine = make_engine(url)
+    run_job(engine, job_id, token, memory_mb)
+
+
+def run_job(engine: Engine, job_id: str, token: str, memory_mb: int = 0) -> None:
+    """Compute a claimed job, then write its library atomically (in the job's process)."""
     sessions = make_sessionmaker(engine)
     try:
-        with transaction(sessions) as session:
+        # A reader: on SQLite a writer's lock held while the samples are read would
+        # stall every upload and progress write for as long.
+        with transaction(sessions, read_only=True) as session:
             job = session.get(Job, job_id)
             if job is None or job.worker != token or job.status != "running":
                 return
@@ -279,6 +433,27 @@ def _finish(sessions, job_id: str, token: str, status: str, error: str) -> None:
         session.execute(update(Job).where(Job.id == job_id, Job.worker == token,
                                           Job.status == "running")
                         .values(status=status, error=error[:10_000], finished_at=_now()))
+
+
+def _keep_freed_memory() -> None:
+    """Have glibc's malloc keep freed memory for reuse instead of handing it back.
+
+    By default glibc maps each large block afresh and unmaps it when freed, and trims
+    the heap, so numpy's many short-lived arrays fault their pages in again and again
+    until its adaptive threshold has grown, which a long-lived process reaches and a
+    fresh one does not. A job process lives for one job and gives everything back when it
+    exits: keeping freed memory took a third of the page faults and about 0.4 s off a
+    paper-scale job, for 2 % more peak memory. Without glibc (no ``mallopt``), nothing
+    changes.
+    """
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return
+    mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
+    # Both together: setting either one alone turns the adaptive threshold off.
+    mallopt(_M_MMAP_THRESHOLD, _MMAP_THRESHOLD_MAX)
+    mallopt(_M_TRIM_THRESHOLD, -1)
 
 
 def _watch_parent(parent_pid: int) -> None:

@@ -43,15 +43,21 @@ def get_extraction(session: Session, extraction_id: str) -> Extraction | None:
     return session.get(Extraction, extraction_id)
 
 
+#: The sample arrays of an extraction and the values in each of their rows.
+_SAMPLE_WIDTHS = {"t": 1, "position": 3, "quaternion": 4, "force": 3, "torque": 3}
+_SAMPLE_COLUMNS = [getattr(ExtractionSamples, name) for name in _SAMPLE_WIDTHS]
+
+
+def _decode_samples(blobs) -> dict[str, np.ndarray]:
+    return {name: decode_array(blob, width)
+            for (name, width), blob in zip(_SAMPLE_WIDTHS.items(), blobs, strict=True)}
+
+
 def extraction_samples(session: Session, extraction_id: str) -> dict[str, np.ndarray] | None:
     row = session.get(ExtractionSamples, extraction_id)
     if row is None:
         return None
-    return {
-        "t": decode_array(row.t, 1), "position": decode_array(row.position, 3),
-        "quaternion": decode_array(row.quaternion, 4), "force": decode_array(row.force, 3),
-        "torque": decode_array(row.torque, 3),
-    }
+    return _decode_samples(getattr(row, name) for name in _SAMPLE_WIDTHS)
 
 
 def list_extractions(session: Session, filters: dict, limit: int, offset: int):
@@ -120,15 +126,23 @@ def matching_extraction_ids(session: Session, filter: dict) -> list[str]:
     return list(session.scalars(query.order_by(Extraction.created_at, Extraction.id)))
 
 
-def recordings(session: Session, ids: list[str]):
-    """(id, group, tooth_frame, arrays) of each extraction, in the order of ``ids``."""
-    out = []
-    for ident in ids:
-        row = session.get(Extraction, ident)
-        if row is None:
-            continue  # deleted since the job was queued
-        out.append((ident, row.group, row.tooth_frame, extraction_samples(session, ident)))
-    return out
+def recordings(session: Session, ids: list[str], batch: int = 50):
+    """(id, group, tooth_frame, arrays) of each extraction, in the order of ``ids``.
+
+    Ids no longer stored (deleted since a job was queued) are left out. One query reads
+    ``batch`` extractions with their samples, not two ORM loads each: a job reads
+    hundreds. The batch bounds the sample bytes in flight, since a client-side cursor
+    (psycopg's) holds a whole result in memory.
+    """
+    found = {}
+    for lo in range(0, len(ids), batch):
+        query = (select(Extraction.id, Extraction.group, Extraction.tooth_frame,
+                        *_SAMPLE_COLUMNS)
+                 .join(ExtractionSamples, ExtractionSamples.extraction_id == Extraction.id)
+                 .where(Extraction.id.in_(ids[lo:lo + batch])))
+        for ident, group, frame, *blobs in session.execute(query):
+            found[ident] = (ident, group, frame, _decode_samples(blobs))
+    return [found[ident] for ident in ids if ident in found]
 
 
 # -- libraries -------------------------------------------------------------------------

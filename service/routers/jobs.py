@@ -6,7 +6,7 @@ import json
 from datetime import datetime
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Header, Query
+from fastapi import APIRouter, BackgroundTasks, Header, Query, Request
 from pydantic import BaseModel, ConfigDict, Field
 
 from .. import idempotency, queries
@@ -50,8 +50,14 @@ class JobPage(BaseModel):
 
 
 @router.post("", status_code=202, response_model=JobOut)
-def submit_job(job: JobIn, session: DbSession, _: Writer,
+def submit_job(job: JobIn, session: DbSession, _: Writer, request: Request,
+               background: BackgroundTasks,
                idempotency_key: Annotated[str | None, Header(max_length=200)] = None):
+    dispatcher = getattr(request.app.state, "dispatcher", None)
+    if dispatcher is not None:
+        # Background tasks run after the response, so after the job row is committed:
+        # this service's dispatcher starts it now instead of at its next poll.
+        background.add_task(dispatcher.wake)
     params = job.params.model_dump()
     filter = job.filter.model_dump(exclude_none=True)
     print_ = idempotency.fingerprint(json.dumps([params, filter], sort_keys=True).encode())

@@ -88,3 +88,14 @@ def kill_all(process: subprocess.Popen) -> None:
     """SIGKILL the service and everything it started."""
     os.killpg(process.pid, signal.SIGKILL)
     process.wait(timeout=10)
+
+
+def wait_until(condition, what: str = "the condition", timeout: float = 120.0):
+    """Poll ``condition`` until it returns something true; that value."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = condition()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"not within {timeout} s: {what}")

@@ -13,11 +13,11 @@ import random
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from support import wait_until
 
 from mdssb import synthetic
 from service import queries
@@ -27,17 +27,6 @@ from service.models import Extraction, Job, Library
 
 SHORT, LONG = "processes-short", "processes-long"
 ROOT = Path(__file__).resolve().parents[2]
-
-
-def wait_until(condition, what: str, timeout: float = 120.0):
-    """Poll ``condition`` until it returns something true; that value."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = condition()
-        if value:
-            return value
-        time.sleep(0.05)
-    raise AssertionError(f"not within {timeout} s: {what}")
 
 
 @pytest.fixture(scope="module")

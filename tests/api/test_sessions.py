@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import json
-import time
 import uuid
 
 import numpy as np
 import pytest
-from support import expert_library
+from support import expert_library, wait_until
 
 from mdssb import synthetic
 from service.replay import Rig, rows_of
@@ -34,16 +33,6 @@ def start(client, library_id, tooth=11, **extra) -> dict:
                                           "student": "student-a", **extra})
     assert r.status_code == 201, r.text
     return r.json()
-
-
-def wait_until(predicate, timeout=30.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.05)
-    raise AssertionError("timed out")
 
 
 def windows_of(e, l_seg=100, fs=100.0) -> int:

@@ -21,7 +21,10 @@ def test_two_processes_migrating_at_once_both_succeed(database_url, tmp_path):
     runs = [subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
             for _ in range(2)]
     outputs = [r.communicate(timeout=120) for r in runs]
-    assert [r.returncode for r in runs] == [0, 0], outputs
+    # The whole of each failing process's stderr: the statement that failed is at its end.
+    failures = "\n\n".join(err.decode(errors="replace")[-4000:]
+                            for r, (_, err) in zip(runs, outputs, strict=True) if r.returncode)
+    assert [r.returncode for r in runs] == [0, 0], failures
     assert migrate.current(database_url) is not None
 
 

@@ -14,7 +14,6 @@ import io
 import json
 import os
 import signal
-import socket
 import statistics
 import subprocess
 import sys
@@ -37,16 +36,10 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from mdssb import MDSSB, preprocess_many, synthetic  # noqa: E402
 from service.library import JobParams, build_library  # noqa: E402
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
+from service.live import free_port  # noqa: E402
 
 # Not a fixed port: on a shared machine two runs would otherwise talk to one service.
-PORT = _free_port()
+PORT = free_port()
 ROUNDS = 5
 #: After a job the service starts the process for the next one (1-2 s of imports); a
 #: user reading a result leaves it that time, and the direct runs should not share the

@@ -24,7 +24,6 @@ import argparse
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -37,17 +36,12 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from mdssb import synthetic  # noqa: E402
+from service.live import free_port  # noqa: E402
 from service.replay import Rig, rows_of  # noqa: E402
 
 LOOKAHEAD_S = 1.0
 BATCH = 5
 TEETH = (11, 21, 13, 33, 24, 45, 16, 36)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def cpu_seconds(pid: int) -> float:

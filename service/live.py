@@ -62,7 +62,8 @@ def keys(session_id: str) -> dict[str, str]:
             "feedback_key": f"{base}/feedback"}
 
 
-def _free_port(host: str) -> int:
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port nobody listens on at the moment (for port 0 in endpoints, and tests)."""
     with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:
         s.bind((host, 0))
         return s.getsockname()[1]
@@ -79,7 +80,7 @@ def resolve_endpoints(endpoints: str) -> list[str]:
         protocol, _, address = endpoint.partition("/")
         host, _, port = address.rpartition(":")
         if protocol in ("tcp", "udp") and port == "0":
-            endpoint = f"{protocol}/{host}:{_free_port(host.strip('[]'))}"
+            endpoint = f"{protocol}/{host}:{free_port(host.strip('[]'))}"
         out.append(endpoint)
     return out
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -48,12 +47,6 @@ def expert_library(client, n: int = 24, seed: int = 3, headers: dict | None = No
     with transaction(client.app.state.sessions) as session:
         fields = build_library(queries.recordings(session, ids), params)
     return insert_library(client, fields, params, filter)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def start_service(data_dir, port: int, *, workers: int = 2, zenoh_port: int | None = None,

@@ -12,9 +12,10 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
-from support import free_port, kill_all, start_service
+from support import kill_all, start_service
 
 from mdssb import synthetic
+from service.live import free_port
 from service.replay import Rig, rows_of
 
 RIG = Path(__file__).with_name("rig.py")

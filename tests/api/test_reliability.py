@@ -6,9 +6,10 @@ import time
 
 import httpx
 import pytest
-from support import free_port, kill_all, start_service
+from support import kill_all, start_service
 
 from mdssb import synthetic
+from service.live import free_port
 
 
 @pytest.mark.timeout(300)

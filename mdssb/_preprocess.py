@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 from functools import lru_cache
+from typing import NamedTuple
 
 import numpy as np
 from scipy.ndimage import correlate1d
@@ -184,7 +185,18 @@ def validate_recording(t, position, quaternion, force=None, torque=None) -> Reco
     return Recording(t, position, quaternion, force, torque)
 
 
-def _frame(tooth_frame) -> tuple[np.ndarray, Rotation]:
+class _ToothFrame(NamedTuple):
+    """A checked tooth frame: its origin and orientation in the sensor frame."""
+
+    origin: np.ndarray
+    rotation: Rotation
+
+
+def _frame(tooth_frame) -> _ToothFrame:
+    """Check and read a tooth frame; an already read one is returned as it is, so a
+    caller labelling window after window reads its frame once."""
+    if isinstance(tooth_frame, _ToothFrame):
+        return tooth_frame
     try:
         origin = np.asarray(tooth_frame["position"], dtype=np.float64)
         q = np.asarray(tooth_frame["quaternion"], dtype=np.float64)
@@ -198,7 +210,7 @@ def _frame(tooth_frame) -> tuple[np.ndarray, Rotation]:
         raise ValueError("tooth_frame.quaternion: expected 4 finite numbers (w, x, y, z)")
     if np.linalg.norm(q) < _MIN_QUATERNION_NORM:
         raise ValueError("tooth_frame.quaternion: norm below 0.5, not a rotation")
-    return origin, Rotation.from_quat(q, scalar_first=True)
+    return _ToothFrame(origin, Rotation.from_quat(q, scalar_first=True))
 
 
 def to_tooth_frame(recording: Recording, tooth_frame, orientation: bool = True) -> Recording:
@@ -634,6 +646,27 @@ def _batches(parts):
 def _features(recordings, tooth_frames, starts, references, *, channels=DEFAULT_CHANNELS,
               fs: float = 100.0, cutoff: float = 1.0, order: int = 4, savgol_window: int = 31,
               savgol_order: int = 3) -> list[np.ndarray]:
+    """Validated recordings to filtered features: `_grid_features`, then `_filtered`."""
+    grids = _grid_features(recordings, tooth_frames, starts, references, channels=channels,
+                           fs=fs)
+    return _filtered([features for _, features in grids], fs=fs, cutoff=cutoff, order=order,
+                     savgol_window=savgol_window, savgol_order=savgol_order)
+
+
+def _grid_features(recordings, tooth_frames, starts, references, *,
+                   channels=DEFAULT_CHANNELS, fs: float = 100.0) -> list[tuple[int, np.ndarray]]:
+    """The selected channels on the uniform grid, before any filtering.
+
+    Each grid point depends only on the two raw samples around it, so a caller that
+    receives samples bit by bit (`mdssb.stream`) can keep what it computed and only
+    compute the grid points that new samples reach.
+
+    Returns
+    -------
+    list of (int, ndarray)
+        Per recording: the grid index of its first row (relative to ``start``) and the
+        unfiltered features, shape (n_grid, n_channels).
+    """
     channels = _check_channels(channels)
     if fs <= 0:
         raise ValueError(f"fs: must be positive, got {fs!r}")
@@ -650,7 +683,7 @@ def _features(recordings, tooth_frames, starts, references, *, channels=DEFAULT_
         )
         if tooth_frame is not None:
             recording = to_tooth_frame(recording, tooth_frame, orientation=False)
-        grid, _ = _grid(recording.t, fs, start)
+        grid, first = _grid(recording.t, fs, start)
         # The same as resample_uniform followed by feature_matrix, without building the
         # resampled orientations (see _rotation_features_on_grid).
         t = recording.t
@@ -661,26 +694,33 @@ def _features(recordings, tooth_frames, starts, references, *, channels=DEFAULT_
         else:
             i, alpha = _intervals(t, np.clip(grid, t[0], t[-1]))
             vectors = _interpolate_vectors(recording, i, alpha)
-        prepared.append((recording, i, alpha, vectors))
+        prepared.append((recording, first, i, alpha, vectors))
     rotations = [None] * len(prepared)
     if "r" in families:
         parts = [(continuous_quaternions(rec.quaternion), i, alpha, ref, rec.orientation_frame)
-                 for (rec, i, alpha, _), ref in zip(prepared, references, strict=True)]
+                 for (rec, _, i, alpha, _), ref in zip(prepared, references, strict=True)]
         rotations = []
         for group in _batches(parts):
             rotations.extend(_rotation_features_on_grid(group))
-    out: list[np.ndarray] = [np.empty((0, len(channels)))] * len(prepared)
-    same_length: dict[int, list[tuple[int, np.ndarray]]] = {}
-    for k, ((_, i, _, vectors), rotation) in enumerate(zip(prepared, rotations, strict=True)):
-        if len(i):
-            same_length.setdefault(len(i), []).append(
-                (k, _stack_channels(channels, rotation, *vectors)))
+    return [(first, _stack_channels(channels, rotation, *vectors) if len(i)
+             else np.empty((0, len(channels))))
+            for (_, first, i, _, vectors), rotation in zip(prepared, rotations, strict=True)]
+
+
+def _filtered(blocks, *, fs: float = 100.0, cutoff: float = 1.0, order: int = 4,
+              savgol_window: int = 31, savgol_order: int = 3) -> list[np.ndarray]:
+    """`lowpass` then `smooth` of each (n, D) block; empty blocks stay empty."""
+    out = list(blocks)
+    same_length: dict[int, list[int]] = {}
+    for k, block in enumerate(blocks):
+        if len(block):
+            same_length.setdefault(len(block), []).append(k)
     for members in same_length.values():
-        # Both filters work column by column, so recordings of one length are filtered
-        # side by side in one call: the same numbers, the fixed cost paid once.
-        block = np.concatenate([features for _, features in members], axis=1)
-        block = smooth(lowpass(block, cutoff, fs, order), savgol_window, savgol_order)
-        for (k, _), part in zip(members, np.split(block, len(members), axis=1), strict=True):
+        # Both filters work column by column, so blocks of one length are filtered side
+        # by side in one call: the same numbers, the fixed cost paid once.
+        stacked = np.concatenate([blocks[k] for k in members], axis=1)
+        stacked = smooth(lowpass(stacked, cutoff, fs, order), savgol_window, savgol_order)
+        for k, part in zip(members, np.split(stacked, len(members), axis=1), strict=True):
             out[k] = np.ascontiguousarray(part)
     return out
 

@@ -1,12 +1,13 @@
 """Labelling a recording while it is made (SPEC section 5).
 
 `StreamingLabeller` takes raw samples in any batch size and at irregular times, and
-emits an event for every completed window and every primitive instance. It runs the
-batch preprocessing on a sliding chunk: the zero-phase filter needs samples after a
-window, so a window is labelled once ``lookahead_s`` of signal past its end has
-arrived, and ``context_s`` of signal before it is included so the filter has settled
-by the window's first sample. Each window then gets the label `MDSSB.predict` gives
-it, to within the filter's edge effects.
+emits an event for every completed window and every primitive instance. It computes
+the features on the session's grid once per grid point as samples arrive, and filters
+each window in a chunk: the zero-phase filter needs samples after a window, so a
+window is labelled once ``lookahead_s`` of signal past its end has arrived, and
+``context_s`` of signal before it is included so the filter has settled by the
+window's first sample. Each window then gets the label `MDSSB.predict` gives it, to
+within the filter's edge effects, and the same label however its samples were batched.
 
 Primitive events come from the same cutting rule mining used, applied to the
 session's labels so far; an instance is reported once the run of its last cluster
@@ -21,11 +22,13 @@ import numpy as np
 
 from ._cluster import assign
 from ._model import MDSSB
-from ._preprocess import Recording, _features, _frame, _grid, features_of, validate_recording
+from ._preprocess import Recording, _filtered, _frame, _grid_features, validate_recording
 from ._segment import mean_centre
 
 __all__ = ["StreamingLabeller"]
 
+_GRID_KEYS = ("channels", "fs")
+_FILTER_KEYS = ("fs", "cutoff", "order", "savgol_window", "savgol_order")
 _PREPROCESS_KEYS = ("channels", "fs", "cutoff", "order", "savgol_window", "savgol_order")
 
 
@@ -80,8 +83,8 @@ class StreamingLabeller:
             raise ValueError(f"context_s: must be >= 0, got {context_s!r}")
         self.lookahead_s = float(lookahead_s)
         self.context_s = float(context_s)
-        if tooth_frame is not None:
-            _frame(tooth_frame)  # refuse a bad frame now, not at the first window
+        # A bad frame is refused now, not at the first window.
+        self._tooth_frame = None if tooth_frame is None else _frame(tooth_frame)
         self.tooth_frame = tooth_frame
         params = dict(getattr(self.model, "preprocessing_", None) or {})
         params.setdefault("channels", tuple(self.model.channels_))
@@ -107,6 +110,13 @@ class StreamingLabeller:
         self._t0 = None
         self._reference = None
         self._parts: list[tuple[np.ndarray, ...]] = []
+        # Grid features before filtering, from grid index _grid_lo on: each grid point
+        # depends only on the raw samples around it, so it is computed once, not again
+        # for every window whose filter context it lies in.
+        self._grid_lo = 0
+        self._grid_rows = np.empty((0, len(self.model.channels_)))
+        self._context = int(round(self.context_s * self.fs))
+        self._lookahead = int(np.floor(self.lookahead_s * self.fs + 1e-6))
         self._settled = 0  # first window that may still start an unreported instance
 
     # -- input ------------------------------------------------------------------------
@@ -166,26 +176,7 @@ class StreamingLabeller:
         list of list of dict
             The events of each labeller, in the order given.
         """
-        first = {}
-        for k, labeller in enumerate(labellers):
-            first.setdefault(id(labeller), k)  # a labeller listed twice is labelled once
-        plans = [labeller._plan(final=False)
-                 if labeller._parts and not labeller._ended and first[id(labeller)] == k
-                 else None for k, labeller in enumerate(labellers)]
-        groups: dict[str, list[int]] = {}
-        for k, (labeller, plan) in enumerate(zip(labellers, plans, strict=True)):
-            if plan is not None:
-                key = json.dumps(labeller.preprocessing, sort_keys=True, default=list)
-                groups.setdefault(key, []).append(k)
-        features: dict[int, np.ndarray] = {}
-        for members in groups.values():
-            chosen = [labellers[k] for k in members]
-            computed = _features([plans[k][1] for k in members],
-                                 [lb.tooth_frame for lb in chosen], [lb._t0 for lb in chosen],
-                                 [lb._reference for lb in chosen], **chosen[0].preprocessing)
-            features.update(zip(members, computed, strict=True))
-        return [labeller._apply(plans[k], features[k], final=False) if k in features else []
-                for k, labeller in enumerate(labellers)]
+        return StreamingLabeller._label_all(labellers, final=False)
 
     def end(self) -> list[dict]:
         """Label what is left (no lookahead needed: nothing more will come)."""
@@ -222,17 +213,41 @@ class StreamingLabeller:
         return self._parts[0]
 
     def _label(self, final: bool) -> list[dict]:
-        plan = self._plan(final)
-        if plan is None:
-            return self._primitive_events(final) if final else []
-        # Samples were validated as they arrived; only the features are computed here.
-        chunk = plan[1]
-        features = features_of(chunk, tooth_frame=self.tooth_frame, start=self._t0,
-                               reference=self._reference, **self.preprocessing)
-        return self._apply(plan, features, final)
+        return StreamingLabeller._label_all([self], final)[0]
+
+    @staticmethod
+    def _label_all(labellers, final: bool) -> list[list[dict]]:
+        first = {}
+        for k, labeller in enumerate(labellers):
+            first.setdefault(id(labeller), k)  # a labeller listed twice is labelled once
+        plans = [labeller._plan(final)
+                 if labeller._parts and not labeller._ended and first[id(labeller)] == k
+                 else None for k, labeller in enumerate(labellers)]
+        groups: dict[str, list[int]] = {}
+        for k, (labeller, plan) in enumerate(zip(labellers, plans, strict=True)):
+            if plan is not None:
+                key = json.dumps(labeller.preprocessing, sort_keys=True, default=list)
+                groups.setdefault(key, []).append(k)
+        chunks: dict[int, np.ndarray] = {}
+        for members in groups.values():
+            chosen = [labellers[k] for k in members]
+            settings = chosen[0].preprocessing
+            grids = _grid_features(
+                [plans[k][1] for k in members], [lb._tooth_frame for lb in chosen],
+                [lb._t0 for lb in chosen], [lb._reference for lb in chosen],
+                **{key: settings[key] for key in _GRID_KEYS if key in settings})
+            blocks = [lb._chunk(plans[k][0], final, *grid)
+                      for k, lb, grid in zip(members, chosen, grids, strict=True)]
+            filtered = _filtered(blocks, **{key: settings[key] for key in _FILTER_KEYS
+                                            if key in settings})
+            chunks.update(zip(members, filtered, strict=True))
+        # With no window left to label, the end still closes the open instances.
+        return [labeller._apply(plans[k][0], chunks[k], final) if k in chunks
+                else labeller._primitive_events(final) if final else []
+                for k, labeller in enumerate(labellers)]
 
     def _plan(self, final: bool):
-        """(windows ready, the chunk to compute features of), or None when none is ready."""
+        """(windows ready, the raw samples that reach new grid points), or None."""
         last_t = self._parts[-1][0][-1]
         ready = self.n_segments
         while last_t >= self._window_end_time(ready) + (0.0 if final else self.lookahead_s):
@@ -240,21 +255,40 @@ class StreamingLabeller:
         if ready == self.n_segments:
             return None
         t, position, quaternion, force, torque = self._buffer()
-        first_window_t = self._t0 + self.n_segments * self.l_seg / self.fs
-        lo = int(np.searchsorted(t, first_window_t - self.context_s, side="left"))
-        lo = max(lo - 1, 0)  # one sample before, so the grid point is interpolated
-        chunk = Recording(t[lo:], position[lo:], quaternion[lo:],
+        computed_to = self._grid_lo + len(self._grid_rows)
+        # From the last sample at or before the first grid point not computed yet.
+        lo = max(int(np.searchsorted(t, self._t0 + computed_to / self.fs, side="right")) - 1, 0)
+        fresh = Recording(t[lo:], position[lo:], quaternion[lo:],
                           None if force is None else force[lo:],
                           None if torque is None else torque[lo:])
-        return ready, chunk
+        return ready, fresh
 
-    def _apply(self, plan, features: np.ndarray, final: bool) -> list[dict]:
-        ready, chunk = plan
-        _, offset = _grid(chunk.t, self.fs, self._t0)
+    def _chunk(self, ready: int, final: bool, first: int, rows: np.ndarray) -> np.ndarray:
+        """Keep the new grid rows; the unfiltered rows the ready windows are filtered in.
+
+        The chunk runs from ``context_s`` before the first ready window to exactly
+        ``lookahead_s`` past the last (to the end when ``final``), so a window's label
+        does not depend on how the samples were batched, and the chunks of many
+        labellers have one length and are filtered side by side.
+        """
+        computed_to = self._grid_lo + len(self._grid_rows)
+        self._grid_rows = np.concatenate([self._grid_rows, rows[max(computed_to - first, 0):]])
+        lo = max(self.n_segments * self.l_seg - self._context, 0)
+        end = self._grid_lo + len(self._grid_rows)
+        if not final:
+            end = min(end, ready * self.l_seg + self._lookahead)
+        return self._grid_rows[lo - self._grid_lo:end - self._grid_lo]
+
+    def _apply(self, ready: int, features: np.ndarray, final: bool) -> list[dict]:
+        """Label the ready windows from their filtered chunk (see `_chunk`)."""
+        lo = max(self.n_segments * self.l_seg - self._context, 0)
         events = []
-        starts = np.arange(self.n_segments, ready) * self.l_seg - offset
+        starts = np.arange(self.n_segments, ready) * self.l_seg - lo
         windows = np.stack([features[s : s + self.l_seg] for s in starts])
         labels, distances = self._assign(windows)
+        # Windows that only lengthen the last run leave the collapsed labels, and so
+        # every instance and which of them are closed, as they were.
+        changed = final or not self.segment_labels or (labels != self.segment_labels[-1]).any()
         for k, label, distance in zip(range(self.n_segments, ready), labels, distances,
                                       strict=True):
             start = k * self.l_seg
@@ -266,18 +300,25 @@ class StreamingLabeller:
             })
             self.segment_labels.append(int(label))
         self.n_segments = ready
-        events.extend(self._primitive_events(final))
-        self._trim(self._parts[0][0])
+        if changed:
+            events.extend(self._primitive_events(final))
+        self._trim()
         return events
 
     def _assign(self, windows):
         labels, distances = assign(mean_centre(windows), self.model.clusters_, self.model.m_sim_)
         return labels, np.where(np.isfinite(distances), distances, -1.0)
 
-    def _trim(self, t):
-        # Keep the context the next window needs, and nothing older.
-        keep_from = self._t0 + self.n_segments * self.l_seg / self.fs - self.context_s
-        lo = max(int(np.searchsorted(t, keep_from, side="left")) - 1, 0)
+    def _trim(self) -> None:
+        # Keep the grid rows the next window's context needs, and the raw samples the
+        # next grid points are interpolated from; nothing older.
+        keep = max(self.n_segments * self.l_seg - self._context, 0)
+        if keep > self._grid_lo:
+            self._grid_rows = self._grid_rows[keep - self._grid_lo:]
+            self._grid_lo = keep
+        t = self._parts[0][0]
+        computed_to = self._grid_lo + len(self._grid_rows)
+        lo = max(int(np.searchsorted(t, self._t0 + computed_to / self.fs, side="right")) - 1, 0)
         if lo:
             self._parts = [tuple(None if c is None else c[lo:] for c in self._parts[0])]
 

@@ -79,6 +79,23 @@ def test_any_batch_size_gives_the_same_windows(fitted):
     assert np.mean(np.array(results[0]) == np.array(results[2])) >= 0.95
 
 
+def test_a_window_label_does_not_depend_on_how_its_samples_were_batched(fitted):
+    # A window is filtered with exactly lookahead_s of signal after it, not with
+    # whatever the last push happened to bring, so pushes of 1 to 60 samples (each
+    # readying at most one window) give the same events to rounding.
+    e = synthetic.extraction(21, seed=12)
+    results = []
+    for max_batch, seed in ((2, 1), (60, 2), (60, 3)):
+        events = stream(StreamingLabeller(fitted, tooth_frame=e.tooth_frame), e,
+                        np.random.default_rng(seed), max_batch)
+        results.append([(ev["segment"], ev["cluster"], ev["distance"])
+                        for ev in events if ev["type"] == "segment"])
+    for other in results[1:]:
+        assert [r[:2] for r in other] == [r[:2] for r in results[0]]
+        np.testing.assert_allclose([r[2] for r in other], [r[2] for r in results[0]],
+                                   rtol=1e-9, atol=1e-12)
+
+
 def test_labeller_accepts_a_library_as_json(fitted):
     e = synthetic.extraction(11, seed=9, duration_s=12)
     from_json = StreamingLabeller(fitted.to_json(include_training=False),

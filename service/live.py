@@ -37,7 +37,7 @@ from .db import transaction
 from .live_session import LiveSession, SessionSetup
 from .models import LiveSession as SessionRow
 from .models import LiveSessionChunk
-from .wire import decode, encode_rows
+from .wire import all_usable, decode, encode_rows
 
 log = logging.getLogger("mdssb.live")
 
@@ -306,13 +306,16 @@ class LiveBridge:
         self.stats["messages"] += len(messages)
         with self._lock:
             sessions = dict(self._live)
+        delivered = []
         for session_id, payloads in by_session.items():
             live = sessions.get(session_id) or self._lookup(session_id, len(payloads))
             if live is None:
                 continue
             sessions[session_id] = live
             with self._timed("decode_s"):
-                self._deliver(live, payloads, now)
+                delivered.append((live, self._decode(live, payloads)))
+        with self._timed("decode_s"):
+            self._deliver(delivered, now)
         events: dict[str, list[dict]] = {}
         due: list[tuple[str, LiveSession]] = []
         with self._timed("label_s"):
@@ -379,19 +382,29 @@ class LiveBridge:
                 "reasons": ["the session has ended"]}])
         return None
 
-    def _deliver(self, live: LiveSession, payloads: list[bytes], now: float) -> None:
+    def _decode(self, live: LiveSession, payloads: list[bytes]) -> np.ndarray:
+        """The readable rows of one session's messages; the unreadable ones refused."""
         readable = []
-        with live.lock:
-            for payload in payloads:
-                decoded = decode(payload)
-                if decoded.problems:
-                    if not len(decoded.rows):
-                        self.stats["unreadable_messages"] += 1
+        for payload in payloads:
+            decoded = decode(payload)
+            if decoded.problems:
+                if not len(decoded.rows):
+                    self.stats["unreadable_messages"] += 1
+                with live.lock:
                     live.refuse(decoded.refused, decoded.problems)
-                readable.append(decoded.rows)
-            rows = np.concatenate(readable)
+            readable.append(decoded.rows)
+        return np.concatenate(readable)
+
+    def _deliver(self, delivered: list[tuple[LiveSession, np.ndarray]], now: float) -> None:
+        if not delivered:
+            return
+        # Good traffic is the rule: one test over every session's rows of this tick
+        # instead of one per message; rows are checked one by one only when it fails.
+        usable = all_usable(np.concatenate([rows for _, rows in delivered]))
+        for live, rows in delivered:
             self.stats["samples"] += len(rows)
-            live.receive(rows, now)  # the messages of one tick as one batch
+            with live.lock:
+                live.receive(rows, now, usable=usable)  # the messages of a tick as one batch
 
     def _maybe_feedback(self, session_id: str, live: LiveSession, now: float) -> None:
         last = self._last_feedback.get(session_id, -np.inf)

@@ -93,16 +93,22 @@ class LiveSession:
 
     # -- input ------------------------------------------------------------------------
 
-    def receive(self, rows: np.ndarray, now: float) -> None:
-        """Take decoded rows (n, 15); call :meth:`advance` to get the events."""
+    def receive(self, rows: np.ndarray, now: float, *, usable: bool = False) -> None:
+        """Take decoded rows (n, 15); call :meth:`advance` to get the events.
+
+        ``usable`` says the caller has found every row usable (`service.wire.all_usable`)
+        already, for example in one test over many sessions' rows.
+        """
         self.counts["received"] += len(rows)
         if self.state != "active":
             self.refuse(len(rows), ["the session has ended"])
             return
-        good, problems = check_rows(rows)
-        if problems:
-            self.refuse(len(problems), problems)
-        self._accept(rows[good], now)
+        if not usable:
+            good, problems = check_rows(rows)
+            if problems:
+                self.refuse(len(problems), problems)
+                rows = rows[good]
+        self._accept(rows, now)
 
     def refuse(self, count: int, reasons: list[str]) -> None:
         """Count samples (or messages) that could not be used, for the next event."""

@@ -142,6 +142,20 @@ def _json_row(item, where: str) -> list[float]:
     return row
 
 
+def all_usable(rows: np.ndarray) -> bool:
+    """Whether every row passes `check_rows`, in one test for the usual good traffic.
+
+    NaN fails every comparison, so a single sum and a few reductions decide it; the
+    row-by-row reasons are only worked out when something is wrong.
+    """
+    if len(rows) == 0:
+        return True
+    seq = rows[:, 0]
+    norms2 = np.einsum("ij,ij->i", rows[:, 5:9], rows[:, 5:9])
+    return bool(np.isfinite(rows.sum()) and seq.min() >= 0 and seq.max() < _MAX_SEQ
+                and norms2.min() >= _MIN_QUATERNION_NORM**2 and (np.floor(seq) == seq).all())
+
+
 def check_rows(rows: np.ndarray) -> tuple[np.ndarray, list[str]]:
     """Which decoded rows hold a usable sample, and why the others do not.
 
@@ -154,15 +168,10 @@ def check_rows(rows: np.ndarray) -> tuple[np.ndarray, list[str]]:
     problems : list of str
         One per refused row, naming its ``seq`` (when readable) and the column.
     """
-    if len(rows) == 0:
-        return np.zeros(0, dtype=bool), []
+    if all_usable(rows):
+        return np.ones(len(rows), dtype=bool), []
     seq = rows[:, 0]
     norms2 = np.einsum("ij,ij->i", rows[:, 5:9], rows[:, 5:9])
-    # One test for the usual all-good message (NaN fails every comparison); the
-    # row-by-row reasons below only run when something is wrong.
-    if (np.isfinite(rows.sum()) and seq.min() >= 0 and seq.max() < _MAX_SEQ
-            and norms2.min() >= _MIN_QUATERNION_NORM**2 and (np.floor(seq) == seq).all()):
-        return np.ones(len(rows), dtype=bool), []
     finite = np.isfinite(rows)
     seq_ok = finite[:, 0] & (seq >= 0) & (seq < _MAX_SEQ) & (np.floor(seq) == seq)
     values_ok = finite[:, 1:].all(axis=1)

@@ -172,6 +172,27 @@ def test_hostile_traffic_leaves_a_good_session_intact(client, library_id, rig):
     assert promoted.status_code == 201 and promoted.json()["n_samples"] == len(rows)
 
 
+def test_bad_rows_of_one_session_cost_no_good_row_of_another(client, library_id, rig):
+    # The two sessions' messages alternate, so most ticks hold both: good rows are
+    # checked for many sessions at once, and one NaN among them must not refuse any.
+    good, spoilt = start(client, library_id, tooth=13), start(client, library_id, tooth=33)
+    rig.listen(spoilt["id"])
+    rows = rows_of(synthetic.extraction(13, seed=4, duration_s=6.0))
+    bad = rows.copy()
+    bad[5::40, 9] = np.nan  # one row in four messages: fx
+    for lo in range(0, len(rows), 10):
+        rig.send(good["id"], rows[lo:lo + 10].tobytes())
+        rig.send(spoilt["id"], bad[lo:lo + 10].tobytes())
+    refused = int(np.isnan(bad[:, 9]).sum())
+    wait_until(lambda: stored(client, good["id"])["stored"] == len(rows)
+               and stored(client, spoilt["id"])["stored"] == len(rows) - refused)
+    assert stored(client, good["id"])["rejected"] == 0
+    assert stored(client, spoilt["id"])["rejected"] == refused
+    reasons = " ".join(" ".join(ev["reasons"]) for _, ev in rig.events(spoilt["id"])
+                       if ev["type"] == "rejected")
+    assert "seq 5: fx is not finite" in reasons
+
+
 def test_gaps_are_reported_and_late_rows_kept(client, library_id, rig):
     s = start(client, library_id, tooth=36, lookahead_s=0.5)
     rig.listen(s["id"])

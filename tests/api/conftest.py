@@ -3,16 +3,13 @@
 from __future__ import annotations
 
 import time
-import uuid
 
-import psycopg
 import pytest
 from fastapi.testclient import TestClient
+from support import fresh_postgres_database
 
 from service.app import create_app
 from service.settings import Settings
-
-PG_ADMIN = "host=127.0.0.1 port=5432 user=postgres dbname=postgres"
 
 
 @pytest.fixture(scope="module", params=["sqlite", "postgresql"])
@@ -20,14 +17,8 @@ def database_url(request, tmp_path_factory):
     if request.param == "sqlite":
         yield f"sqlite:///{tmp_path_factory.mktemp('db') / 'mdssb.db'}"
         return
-    name = f"mdssb_test_{uuid.uuid4().hex[:12]}"
-    with psycopg.connect(PG_ADMIN, autocommit=True) as conn:
-        conn.execute(f'CREATE DATABASE "{name}"')
-    try:
-        yield f"postgresql+psycopg://postgres@127.0.0.1:5432/{name}"
-    finally:
-        with psycopg.connect(PG_ADMIN, autocommit=True) as conn:
-            conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+    with fresh_postgres_database() as url:
+        yield url
 
 
 @pytest.fixture(scope="module")

@@ -8,8 +8,11 @@ import signal
 import subprocess
 import sys
 import time
+import uuid
+from contextlib import contextmanager
 
 import httpx
+import psycopg
 
 from mdssb import synthetic
 from service import models, queries
@@ -47,6 +50,39 @@ def expert_library(client, n: int = 24, seed: int = 3, headers: dict | None = No
     with transaction(client.app.state.sessions) as session:
         fields = build_library(queries.recordings(session, ids), params)
     return insert_library(client, fields, params, filter)
+
+
+PG_ADMIN = "host=127.0.0.1 port=5432 user=postgres dbname=postgres"
+
+
+@contextmanager
+def fresh_postgres_database(prefix: str = "mdssb_test", password: str = ""):
+    """A new database on the machine's PostgreSQL, its SQLAlchemy URL, dropped after.
+
+    The server trusts loopback, so a ``password`` is accepted and never checked.
+    """
+    name = f"{prefix}_{uuid.uuid4().hex[:12]}"
+    with psycopg.connect(PG_ADMIN, autocommit=True) as conn:
+        conn.execute(f'CREATE DATABASE "{name}"')
+    try:
+        yield f"postgresql+psycopg://postgres{password and ':' + password}@127.0.0.1:5432/{name}"
+    finally:
+        with psycopg.connect(PG_ADMIN, autocommit=True) as conn:
+            conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+
+def expert_library_over_http(client: httpx.Client, n: int = 12, seed: int = 5) -> str:
+    """Upload ``n`` synthetic expert extractions to a running service and build a
+    library of them with a real job; its id."""
+    ids = [client.post("/v1/extractions", json=e.to_dict()).json()["id"]
+           for e in synthetic.library(n, seed=seed)]
+    job = client.post("/v1/jobs", json={"params": {"n_bootstrap": 0},
+                                        "filter": {"ids": ids}}).json()
+    state = wait_until(lambda: (lambda s: s if s["status"] in ("succeeded", "failed")
+                                else None)(client.get(f"/v1/jobs/{job['id']}").json()),
+                       "the library job", timeout=180)
+    assert state["status"] == "succeeded", state["error"]
+    return state["library_id"]
 
 
 def start_service(data_dir, port: int, *, workers: int = 2, zenoh_port: int | None = None,

@@ -7,10 +7,11 @@ STAMP := $(VENV)/.installed
 
 .PHONY: test demo lint bench clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml clients/python/pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[plots,postgres,dev]'
+	$(BIN)/python -m pip install --quiet -e 'clients/python[live]'
 	touch $(STAMP)
 
 lint: $(STAMP)
@@ -20,7 +21,7 @@ test: lint
 	$(BIN)/python -m pytest
 
 demo: $(STAMP)
-	$(BIN)/python -m mdssb.demo
+	$(BIN)/mdssb demo
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_library.py --scales 1 --hmm

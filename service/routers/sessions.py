@@ -3,18 +3,20 @@
 from __future__ import annotations
 
 import asyncio
+import json
 import secrets
 from collections.abc import AsyncIterator
 from datetime import datetime
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, Depends, Header, Query, Request
+from fastapi.responses import JSONResponse
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 from pydantic import BaseModel, ConfigDict, Field
 
 from mdssb import teeth
 
-from .. import queries
+from .. import idempotency, queries
 from ..db import transaction
 from ..deps import AnyCaller, Caller, DbSession, token_hash
 from ..errors import ERROR_RESPONSES, Problem, field_problem, found
@@ -26,6 +28,7 @@ from ..schemas import ExtractionOut, ToothFrameIn
 router = APIRouter(prefix="/v1/sessions", tags=["sessions"], responses=ERROR_RESPONSES)
 
 _POLL_S = 0.05
+_ROUTE = "POST /v1/sessions"
 #: Every valid FDI code, so the OpenAPI document says exactly which teeth exist.
 _FDI_CODES = sorted(t.fdi for t in teeth.all_teeth())
 
@@ -141,10 +144,18 @@ def _state(bridge: LiveBridge, row) -> dict:
 
 
 @router.post("", status_code=201, response_model=SessionCreated)
-def start_session(body: SessionIn, request: Request, session: DbSession, caller: AnyCaller):
+def start_session(body: SessionIn, request: Request, session: DbSession, caller: AnyCaller,
+                  idempotency_key: Annotated[str | None, Header(max_length=200)] = None):
     if caller.role == "session":
         raise Problem(403, "Forbidden", "a session token cannot start another session")
     bridge = bridge_of(request)
+    # The caller is part of the request: another caller reusing a key must not be handed
+    # this caller's session.
+    print_ = idempotency.fingerprint(json.dumps(body.model_dump(), sort_keys=True).encode(),
+                                     (caller.token_hash or caller.role).encode())
+    answer = idempotency.replay(session, idempotency_key, _ROUTE, print_)
+    if answer is not None:
+        return _replayed(session, bridge, answer)
     try:
         tooth = teeth.tooth(body.tooth)
     except ValueError as e:
@@ -161,10 +172,33 @@ def start_session(body: SessionIn, request: Request, session: DbSession, caller:
         live = bridge.prepare(row)
     except ValueError as e:  # the labeller refused the tooth frame
         raise field_problem("tooth_frame", str(e)) from None
+    # Stored without its token: the service keeps only the token's hash.
+    out = SessionCreated.model_validate(
+        {**_summary(row), "token": "", "endpoints": bridge.endpoints}).model_dump(mode="json")
+    answer = idempotency.respond(session, idempotency_key, _ROUTE, print_, 201, out)
+    if answer.headers.get("Idempotent-Replayed"):
+        # A concurrent request with the same key stored its session first; this row was
+        # rolled back with the transaction.
+        return _replayed(session, bridge, answer)
     # Committed before the bridge knows it, so stored samples never precede their row.
     session.commit()
     bridge.register(row.id, live)
-    return {**_summary(row), "token": token, "endpoints": bridge.endpoints}
+    return {**out, "token": token}
+
+
+def _replayed(session, bridge: LiveBridge, answer: JSONResponse) -> JSONResponse:
+    """The first answer to a repeated request, with a new token for its session.
+
+    The first token was never stored, so it cannot be shown again; a retry is sent
+    because its answer was lost, so the token it replaces was never seen either.
+    """
+    out = json.loads(answer.body)
+    row = found(queries.get_live_session(session, out["id"]), "session", out["id"])
+    token = secrets.token_urlsafe(32)
+    row.token_hash = token_hash(token)
+    # The endpoints of this service process: they change across restarts on port 0.
+    return JSONResponse({**out, "token": token, "endpoints": bridge.endpoints},
+                        status_code=answer.status_code, headers={"Idempotent-Replayed": "true"})
 
 
 @router.get("", response_model=SessionPage)

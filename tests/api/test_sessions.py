@@ -240,3 +240,21 @@ def test_the_listing_filters_and_pages(client, library_id):
     client.post(f"/v1/sessions/{mine[0]}/end")
     ended = client.get("/v1/sessions", params={"student": "lister", "state": "ended"}).json()
     assert [s["id"] for s in ended["items"]] == mine[:1]
+
+
+def test_a_retried_start_with_the_same_idempotency_key_gets_the_same_session(client,
+                                                                             library_id):
+    body = {"library_id": library_id, "tooth": 12, "student": "retrier"}
+    key = {"Idempotency-Key": f"session-{uuid.uuid4()}"}
+    first = client.post("/v1/sessions", json=body, headers=key)
+    again = client.post("/v1/sessions", json=body, headers=key)
+    assert first.status_code == again.status_code == 201, again.text
+    assert again.json()["id"] == first.json()["id"]
+    assert again.headers["idempotent-replayed"] == "true"
+    assert again.json()["samples_key"] == first.json()["samples_key"]
+    # Only the token's hash is kept, so a replay hands out a new one.
+    assert len(again.json()["token"]) >= 32 and again.json()["token"] != first.json()["token"]
+    is_problem(client.post("/v1/sessions", json={**body, "tooth": 13}, headers=key),
+               409, "Idempotency-Key")
+    listed = client.get("/v1/sessions", params={"student": "retrier"}).json()
+    assert [s["id"] for s in listed["items"]] == [first.json()["id"]]

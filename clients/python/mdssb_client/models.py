@@ -1,0 +1,313 @@
+"""Typed answers of the service (SPEC 6).
+
+Every model keeps fields it does not know (``extra="allow"``), so a newer service that
+adds fields does not break an older client; they are reachable as attributes and in
+``model_dump()``.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any, Generic, TypeVar
+
+from pydantic import BaseModel, ConfigDict, Field
+
+T = TypeVar("T")
+
+
+class Model(BaseModel):
+    """Base of every answer: unknown fields are kept, not refused."""
+
+    model_config = ConfigDict(extra="allow", populate_by_name=True)
+
+
+class Page(Model, Generic[T]):
+    """One page of a list: ``items`` and the ``total`` across all pages."""
+
+    items: list[T]
+    total: int
+
+
+class Health(Model):
+    status: str
+    detail: str | None = None
+
+
+class Tooth(Model):
+    """Reference data of one FDI tooth code, with the movement taught for it."""
+
+    fdi: int
+    quadrant: int
+    position: int
+    permanent: bool
+    group: str
+    jaw: str
+    side: str
+    name: str
+    roots: str
+    movement: str
+    direction: str
+    in_table: bool
+
+
+class ToothFrame(Model):
+    """The tooth's pose in the sensor frame: metres and a ``w, x, y, z`` quaternion."""
+
+    position: list[float]
+    quaternion: list[float]
+
+
+class Extraction(Model):
+    """A stored recording's metadata."""
+
+    id: str
+    tooth: int
+    group: str
+    jaw: str
+    operator: str
+    operator_level: str
+    successful: bool
+    specimen: str = ""
+    notes: str = ""
+    tooth_frame: ToothFrame | None = None
+    n_samples: int
+    duration_s: float
+    created_at: datetime | None = None
+
+
+class Samples(Model):
+    """A recording's samples: ``t`` (T,), ``position`` (T, 3), ``quaternion`` (T, 4, w x y
+    z), ``force`` (T, 3), ``torque`` (T, 3).
+
+    numpy float64 arrays when numpy is importable (read from the binary answer, bit for
+    bit), nested lists of floats otherwise (JSON round-trips float64 exactly too).
+    """
+
+    model_config = ConfigDict(extra="allow", arbitrary_types_allowed=True)
+
+    t: Any
+    position: Any
+    quaternion: Any
+    force: Any
+    torque: Any
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+
+class Features(Model):
+    """Preprocessed features on the 100 Hz grid: ``values[sample][channel]``."""
+
+    channels: list[str]
+    fs: float
+    values: list[list[float]]
+
+
+class Job(Model):
+    """An MDSSB run over a filter of the library."""
+
+    id: str
+    status: str = Field(description="queued, running, succeeded, failed or cancelled")
+    progress: float = 0.0
+    params: dict[str, Any] = Field(default_factory=dict)
+    filter: dict[str, Any] = Field(default_factory=dict)
+    library_id: str | None = None
+    error: str | None = None
+    executor: str | None = None
+    worker: str | None = None
+    attempts: int = 0
+    created_at: datetime | None = None
+    started_at: datetime | None = None
+    finished_at: datetime | None = None
+
+    @property
+    def done(self) -> bool:
+        """The job has reached a final state (succeeded, failed or cancelled)."""
+        return self.status in ("succeeded", "failed", "cancelled")
+
+
+class LibrarySummary(Model):
+    """A library as lists show it."""
+
+    id: str
+    job_id: str
+    created_at: datetime | None = None
+    params: dict[str, Any] = Field(default_factory=dict)
+    n_extractions: int
+    n_primitives: int
+    m_sim: float
+    kinds: list[str] = Field(default_factory=list)
+
+
+class Instance(Model):
+    """One occurrence of a primitive: samples ``[start, end)`` of a training extraction."""
+
+    extraction_id: str
+    extraction_index: int
+    start: int
+    end: int
+
+
+class Primitive(Model):
+    """A movement primitive: its cluster label sequence, kind, instances and mean curve."""
+
+    id: int
+    labels: list[int]
+    kind: str
+    length: int
+    n_instances: int
+    duration_s: dict[str, float] = Field(default_factory=dict)
+    energy_share: dict[str, float] = Field(default_factory=dict)
+    mean_curve: list[list[float]] = Field(default_factory=list)
+    spread: list[list[float]] = Field(default_factory=list)
+    instances: list[Instance] = Field(default_factory=list)
+
+
+class Library(Model):
+    """The result of a succeeded job: clusters, primitives and how they were found."""
+
+    id: str
+    job_id: str
+    created_at: datetime | None = None
+    params: dict[str, Any] = Field(default_factory=dict)
+    extraction_ids: list[str]
+    groups: list[str]
+    m_sim: float
+    m_sim_search: dict[str, Any] | None = None
+    stability: dict[str, Any] | None = None
+    n_clusters: int
+    cluster_sizes: list[int] = Field(default_factory=list)
+    channels: list[str] = Field(default_factory=list)
+    preprocessing: dict[str, Any] | None = None
+    primitives: list[Primitive]
+
+    def primitive(self, primitive_id: int) -> Primitive:
+        """The primitive with this id (KeyError if there is none)."""
+        for p in self.primitives:
+            if p.id == primitive_id:
+                return p
+        raise KeyError(primitive_id)
+
+
+class Prevalence(Model):
+    """Share of each tooth group's samples each primitive explains: ``values[g][p]``, with
+    bootstrap confidence intervals (None where a value is undefined)."""
+
+    groups: list[str]
+    primitives: list[int]
+    values: list[list[float | None]]
+    ci_low: list[list[float | None]]
+    ci_high: list[list[float | None]]
+    n_extractions: list[int] = Field(default_factory=list)
+    n_samples: list[int] = Field(default_factory=list)
+    confidence: float | None = None
+    n_bootstrap: int | None = None
+
+    def value(self, group: str, primitive: int) -> float | None:
+        """``values[g][p]`` by group name and primitive id."""
+        return self.values[self.groups.index(group)][self.primitives.index(primitive)]
+
+
+class Occurrence(Model):
+    """Share of each primitive's instances in each tooth group: ``values[p][g]``."""
+
+    groups: list[str]
+    primitives: list[int]
+    counts: list[list[int]]
+    values: list[list[float | None]]
+
+
+class Fourier(Model):
+    """The Fourier + KDE baseline per tooth group and channel: ``density[g][c][f]``."""
+
+    groups: list[str]
+    channels: list[str]
+    frequency_hz: list[float]
+    frequency_rad_s: list[float]
+    density: list[list[list[float | None]]]
+    magnitude: list[list[list[float | None]]] = Field(default_factory=list)
+    peak_hz: list[list[float | None]] = Field(default_factory=list)
+    peak_rad_s: list[list[float | None]] = Field(default_factory=list)
+    n_components: list[list[int]] = Field(default_factory=list)
+
+
+class PrimitiveSpan(Model):
+    """A primitive's instance in an extraction: samples ``[start, end)``."""
+
+    primitive: int
+    start: int
+    end: int
+
+
+class Labels(Model):
+    """Segment labels (-1: no cluster close enough) and primitive spans of an extraction."""
+
+    library_id: str
+    extraction_id: str
+    source: str = Field(description="training (the library was built from it) or predicted")
+    l_seg: int
+    n_samples: int
+    segment_labels: list[int]
+    primitive_spans: list[PrimitiveSpan]
+
+
+class Counts(Model):
+    """What a live session has received so far."""
+
+    received: int = 0
+    stored: int = 0
+    duplicates: int = 0
+    reordered: int = 0
+    late: int = 0
+    gaps: int = 0
+    missing: int = 0
+    rejected: int = 0
+    segments: int = 0
+    primitives: int = 0
+
+
+class SessionSummary(Model):
+    """A live session as lists show it."""
+
+    id: str
+    library_id: str
+    tooth: int
+    group: str
+    student: str
+    state: str = Field(description="active or ended")
+    lookahead_s: float = 1.0
+    last_seq: int | None = None
+    samples_key: str
+    labels_key: str
+    feedback_key: str
+    extraction_id: str | None = None
+    created_at: datetime | None = None
+    ended_at: datetime | None = None
+
+
+class SessionCreated(SessionSummary):
+    """The answer to starting a session: its keys, a token for it alone, and the Zenoh
+    endpoints where the service listens."""
+
+    token: str
+    endpoints: list[str] = Field(default_factory=list)
+
+
+class SessionState(SessionSummary):
+    """A session's state: counts, ``last_seq`` (highest sequence number stored), labels
+    (``segment_labels`` and ``primitives``) and the latest feedback."""
+
+    counts: Counts = Field(default_factory=Counts)
+    labels: dict[str, Any] = Field(default_factory=dict)
+    feedback: dict[str, Any] | None = None
+
+
+class LiveStatus(Model):
+    """The service's live bridge: where rigs connect and what it has taken and refused."""
+
+    mode: str
+    endpoints: list[str]
+    active_sessions: int = 0
+    stats: dict[str, int] = Field(default_factory=dict)
+    busy: dict[str, float] = Field(default_factory=dict)
+    lag_s: float = 0.0

@@ -1,9 +1,11 @@
-"""The ``mdssb`` command: serve, migrate (worker, demo, import and replay follow)."""
+"""The ``mdssb`` command: serve, worker, migrate; and demo, import and replay, which talk
+to a running service through the client SDK (``clients/python``)."""
 
 from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 
 from .settings import Settings
@@ -41,20 +43,27 @@ def worker(args) -> int:
     import signal
     import threading
 
+    from sqlalchemy.engine import make_url
+
     from . import migrate as migrations
     from .jobs import Dispatcher
 
     settings = _settings(args)
+    if settings.workers < 1:
+        print(f"mdssb worker: --workers (MDSSB_WORKERS) is {settings.workers}; a worker "
+              "needs at least 1 job slot", file=sys.stderr)
+        return 2
     settings.data_dir.mkdir(parents=True, exist_ok=True)
     migrations.upgrade(settings.url)
-    dispatcher = Dispatcher(settings.url, settings.workers or 1, settings.max_attempts,
+    dispatcher = Dispatcher(settings.url, settings.workers, settings.max_attempts,
                             settings.worker_memory_mb)
     done = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: done.set())
     dispatcher.start()
-    print(f"mdssb worker {dispatcher.name}: {dispatcher.slots} slots on {settings.url}",
-          flush=True)
+    # Logs are read by more people than the database's password should be.
+    where = make_url(settings.url).render_as_string(hide_password=True)
+    print(f"mdssb worker {dispatcher.name}: {dispatcher.slots} slots on {where}", flush=True)
     done.wait()
     dispatcher.stop()
     return 0
@@ -68,6 +77,22 @@ def migrate(args) -> int:
     migrations.upgrade(settings.url)
     print(f"database at revision {migrations.current(settings.url)}")
     return 0
+
+
+def _lazy(module: str):
+    """The ``run`` of a command module, imported only when that command runs."""
+    def run(args) -> int:
+        from importlib import import_module
+
+        try:
+            return import_module(f".{module}", __package__).run(args)
+        except ImportError as e:
+            if "mdssb_client" not in str(e):
+                raise
+            print("mdssb: this command needs the client SDK: pip install -e "
+                  "'clients/python[live]'", file=sys.stderr)
+            return 2
+    return run
 
 
 def main(argv=None) -> int:
@@ -90,8 +115,42 @@ def main(argv=None) -> int:
     p.set_defaults(run=worker)
     p = sub.add_parser("migrate", parents=[common], help="bring the database up to date")
     p.set_defaults(run=migrate)
+    p = sub.add_parser("demo", help="the whole story on synthetic data: service, library, "
+                       "job, primitives, figures and a live student session")
+    p.add_argument("--experts", type=int, default=110,
+                   help="synthetic expert extractions in the library (default 110)")
+    p.add_argument("--student-seconds", type=float, default=30.0,
+                   help="length of the live student session (default 30 s)")
+    p.add_argument("--speed", type=float, default=1.0, help="1 = real time (default)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--output", default="demo-output", help="folder for the figures")
+    p.set_defaults(run=_lazy("demo"))
+    client = argparse.ArgumentParser(add_help=False)
+    client.add_argument("--url", default=os.environ.get("MDSSB_URL", "http://127.0.0.1:8000"),
+                        help="the service (default $MDSSB_URL or http://127.0.0.1:8000)")
+    client.add_argument("--token", default=os.environ.get("MDSSB_TOKEN"),
+                        help="bearer token (default $MDSSB_TOKEN)")
+    p = sub.add_parser("import", parents=[client],
+                       help="upload a folder of CSV recordings described by a metadata file")
+    p.add_argument("folder")
+    p.add_argument("--metadata", help="metadata file (default: metadata.csv or metadata.json "
+                                      "in the folder)")
+    p.set_defaults(run=_lazy("importer"))
+    p = sub.add_parser("replay", parents=[client],
+                       help="stream a stored or CSV recording as a live session")
+    p.add_argument("--library", required=True, help="the library to label with")
+    source = p.add_mutually_exclusive_group(required=True)
+    source.add_argument("--extraction", help="a stored extraction's id")
+    source.add_argument("--csv", help="a CSV recording (columns t,px,py,pz,qw,qx,qy,qz,"
+                                      "fx,fy,fz,tx,ty,tz)")
+    p.add_argument("--tooth", type=int, help="FDI code (default: the stored extraction's)")
+    p.add_argument("--student", default="replay")
+    p.add_argument("--speed", type=float, default=1.0, help="1 = real time")
+    p.set_defaults(run=_lazy("replay"))
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s %(message)s")
+    # One line per request would bury what demo, import and replay print.
+    logging.getLogger("httpx").setLevel(logging.WARNING)
     return args.run(args)
 
 

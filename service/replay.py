@@ -1,13 +1,16 @@
 """A training rig in software: streams recordings into live sessions over Zenoh.
 
-The rig side of SPEC 5 with nothing but eclipse-zenoh in client mode: what
-`mdssb replay` uses to rehearse a class, and what the tests and benchmarks use to
-drive the service from another process.
+`Rig` is the rig side of SPEC 5 with nothing but eclipse-zenoh in client mode, what
+the tests and benchmarks use to drive the service from another process. `rehearse`
+and ``mdssb replay`` stream a recording as a student's session through the client
+SDK, in real time or faster, printing labels and feedback as they arrive, for
+rehearsing a class.
 """
 
 from __future__ import annotations
 
 import json
+import sys
 import threading
 import time
 
@@ -119,3 +122,119 @@ class Rig:
         for subscriber in self._subscribers:
             subscriber.undeclare()
         self.session.close()
+
+
+class EventPrinter:
+    """Prints a live session's events as they arrive (called off Zenoh's threads)."""
+
+    def __init__(self, t0: float, out=sys.stdout, feedback_every_s: float = 5.0):
+        self.t0 = t0
+        self.out = out
+        self.feedback_every_s = feedback_every_s
+        self.segments = 0
+        self._last_feedback = -np.inf
+        self._lock = threading.Lock()
+
+    def __call__(self, event: dict) -> None:
+        with self._lock:
+            line = self._line(event)
+            if line:
+                print(line, file=self.out, flush=True)
+
+    def _line(self, event: dict) -> str | None:
+        kind = event.get("type")
+        if kind == "segment":
+            self.segments += 1
+            cluster = event["cluster"]
+            label = "no cluster close enough" if cluster < 0 else f"cluster {cluster}"
+            return f"  {event['t_end'] - self.t0:5.1f} s  window {event['segment']:3d}: {label}"
+        if kind == "primitive":
+            return (f"  {event['t_end'] - self.t0:5.1f} s  primitive {event['primitive']} "
+                    f"({event['kind']}) from {event['t_start'] - self.t0:.1f} s")
+        if kind == "feedback":
+            if event["seconds"] - self._last_feedback < self.feedback_every_s:
+                return None
+            self._last_feedback = event["seconds"]
+            return f"  feedback at {event['seconds']:.0f} s: {event['summary']}"
+        if kind in ("gap", "duplicate", "rejected"):
+            return f"  {kind}: {json.dumps(event)}"
+        return None
+
+
+def rehearse(client, *, library_id: str, tooth: int, student: str, recording,
+             speed: float = 1.0, batch: int = 5, out=sys.stdout):
+    """Stream ``recording`` as a live session and print what comes back.
+
+    Parameters
+    ----------
+    client : mdssb_client.Client
+    library_id, tooth, student
+        As for ``POST /v1/sessions``.
+    recording
+        Anything with ``t``, ``position``, ``quaternion``, ``force`` and ``torque``.
+    speed : float
+        1 streams in real time; 2 twice as fast.
+    batch : int
+        Samples per message (5: a message every 50 ms, as a rig sends them).
+
+    Returns
+    -------
+    The session's final state (``mdssb_client`` model), after it was ended.
+    """
+    from mdssb_client import StudentSession
+
+    if not speed > 0:
+        raise ValueError(f"speed: must be positive, got {speed!r}")
+    t = np.asarray(recording.t, dtype=np.float64)
+    arrays = [np.asarray(getattr(recording, name), dtype=np.float64)
+              for name in ("position", "quaternion", "force", "torque")]
+    printer = EventPrinter(float(t[0]), out)
+    with StudentSession(client, library_id=library_id, tooth=tooth, student=student,
+                        on_event=printer) as session:
+        session.start()
+        started = time.monotonic()
+        for lo in range(0, len(t), batch):
+            hi = min(lo + batch, len(t))
+            # A message leaves once its last sample has been measured, as on a rig.
+            time.sleep(max(0.0, started + (t[hi - 1] - t[0]) / speed - time.monotonic()))
+            session.send(t[lo:hi], *(a[lo:hi] for a in arrays))
+        final = session.end()
+    counts = final.counts if isinstance(final.counts, dict) else final.counts.model_dump()
+    print(f"\nSession {final.id} ended: {printer.segments} windows labelled, "
+          + ", ".join(f"{counts.get(k, 0)} {k}" for k in ("stored", "duplicates", "gaps",
+                                                           "rejected", "primitives")),
+          file=out)
+    sentences = (final.feedback or {}).get("sentences", [])
+    if sentences:
+        print("Feedback for the student:", file=out)
+        for sentence in sentences:
+            print(f"  {sentence}", file=out)
+    return final
+
+
+def run(args) -> int:
+    """``mdssb replay``: a stored extraction or a CSV file, as a live session."""
+    from mdssb_client import Client
+
+    from .ingest import UploadError, parse_csv
+
+    with Client(args.url, token=args.token) as client:
+        if args.csv:
+            if args.tooth is None:
+                print("mdssb replay: --tooth is needed with --csv", file=sys.stderr)
+                return 2
+            try:
+                recording = parse_csv(open(args.csv, "rb").read(), {
+                    "tooth": str(args.tooth), "operator": args.student,
+                    "operator_level": "student", "successful": "true"})
+            except (UploadError, OSError) as e:
+                print(f"mdssb replay: {args.csv}: {e}", file=sys.stderr)
+                return 1
+            tooth = args.tooth
+        else:
+            stored = client.extraction(args.extraction)
+            recording = client.samples(args.extraction)
+            tooth = args.tooth or stored.tooth
+        rehearse(client, library_id=args.library, tooth=tooth, student=args.student,
+                 recording=recording, speed=args.speed)
+    return 0

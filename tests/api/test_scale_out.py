@@ -8,6 +8,7 @@ import time
 
 import pytest
 from sqlalchemy import func, select
+from support import fresh_postgres_database
 
 from mdssb import synthetic
 from service import migrate
@@ -68,3 +69,27 @@ def test_two_workers_claim_every_job_exactly_once(database_url, tmp_path, client
         assert libraries == 6
         # Both workers took part (their names differ by process id).
         assert len({r.worker.split(":")[1] for r in rows}) == 2
+
+
+def test_a_worker_with_no_job_slot_is_refused(tmp_path):
+    out = subprocess.run(
+        [sys.executable, "-m", "service.cli", "worker", "--database-url",
+         f"sqlite:///{tmp_path / 'w.db'}", "--data-dir", str(tmp_path), "--workers", "0"],
+        capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2
+    assert "at least 1 job slot" in out.stderr
+
+
+def test_a_worker_does_not_print_the_database_password(tmp_path):
+    with fresh_postgres_database(password="s3cret") as url:
+        worker = subprocess.Popen(
+            [sys.executable, "-m", "service.cli", "worker", "--database-url", url,
+             "--data-dir", str(tmp_path), "--workers", "1"], stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE, text=True)
+        try:
+            line = worker.stdout.readline()
+        finally:
+            worker.terminate()
+            worker.communicate(timeout=60)
+    assert "slots on postgresql+psycopg://postgres:***@" in line, line
+    assert "s3cret" not in line

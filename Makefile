@@ -30,7 +30,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_mining.py
 	$(BIN)/python benchmarks/validate_watch.py
 	$(BIN)/python benchmarks/bench_api.py
-	$(BIN)/python benchmarks/bench_live.py --sessions 50,100,150,200 --duration 60
+	$(BIN)/python benchmarks/bench_live.py --sessions 50,100,150,200,250,300,350,400 --duration 60
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import fcntl
 import subprocess
 import sys
 import time
@@ -27,6 +28,24 @@ def test_two_processes_migrating_at_once_both_succeed(database_url, tmp_path):
                             for r, (_, err) in zip(runs, outputs, strict=True) if r.returncode)
     assert [r.returncode for r in runs] == [0, 0], failures
     assert migrate.current(database_url) is not None
+
+
+def test_a_sqlite_migration_waits_for_the_one_in_progress(tmp_path):
+    # Two processes starting on a new file raced into "database is locked" when both
+    # switched it to WAL at once; the migration lock beside the file orders them.
+    database = tmp_path / "fresh.db"
+    with open(tmp_path / "fresh.db.migrate.lock", "a") as held:
+        fcntl.flock(held, fcntl.LOCK_EX)  # another process's migration, in progress
+        run = subprocess.Popen(
+            [sys.executable, "-m", "service.cli", "migrate", "--database-url",
+             f"sqlite:///{database}", "--data-dir", str(tmp_path)],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        time.sleep(3.0)
+        assert run.poll() is None and not database.exists()
+        fcntl.flock(held, fcntl.LOCK_UN)
+        out, err = run.communicate(timeout=120)
+    assert run.returncode == 0, err.decode(errors="replace")
+    assert migrate.current(f"sqlite:///{database}") is not None
 
 
 @pytest.mark.timeout(300)

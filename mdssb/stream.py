@@ -7,7 +7,8 @@ each window in a chunk: the zero-phase filter needs samples after a window, so a
 window is labelled once ``lookahead_s`` of signal past its end has arrived, and
 ``context_s`` of signal before it is included so the filter has settled by the
 window's first sample. Each window then gets the label `MDSSB.predict` gives it, to
-within the filter's edge effects, and the same label however its samples were batched.
+within the filter's edge effects; when each push readies at most one window (as a
+rig's messages do), the label does not depend on how the samples were batched.
 
 Primitive events come from the same cutting rule mining used, applied to the
 session's labels so far; an instance is reported once the run of its last cluster
@@ -267,9 +268,9 @@ class StreamingLabeller:
         """Keep the new grid rows; the unfiltered rows the ready windows are filtered in.
 
         The chunk runs from ``context_s`` before the first ready window to exactly
-        ``lookahead_s`` past the last (to the end when ``final``), so a window's label
-        does not depend on how the samples were batched, and the chunks of many
-        labellers have one length and are filtered side by side.
+        ``lookahead_s`` past the last (to the end when ``final``), so the label of a
+        window readied alone does not depend on how the samples were batched, and the
+        chunks of many labellers have one length and are filtered side by side.
         """
         computed_to = self._grid_lo + len(self._grid_rows)
         self._grid_rows = np.concatenate([self._grid_rows, rows[max(computed_to - first, 0):]])

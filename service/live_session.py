@@ -325,12 +325,17 @@ class LiveSession:
     def restore(self, rows: np.ndarray, counts: dict | None, now: float) -> None:
         """Rebuild from stored rows after a restart, without reporting anything anew.
 
-        The labels come out as they did the first time, since the labeller sees the
-        same rows in the same order; the counts are the stored ones.
+        The labels come out as they did the first time: the labeller sees the same rows
+        in the same order, in pieces of half a window, so that each push readies at
+        most one window as live messages do (a push that readies several filters them
+        in one chunk, which moves labels near the threshold). The counts are the stored
+        ones.
         """
         rows = rows[np.argsort(rows[:, 0], kind="stable")]
-        self._accept(rows, now)
-        self.advance(now, patient=False)
+        step = max(self.labeller.l_seg // 2, 1)
+        for lo in range(0, len(rows), step):
+            self._accept(rows[lo:lo + step], now)
+            self.advance(now, patient=False)
         self._unstored = []
         self._refusals, self._refused, self._duplicates = [], 0, []
         self.counts.update({k: v for k, v in (counts or {}).items() if k in self.counts})

@@ -183,18 +183,31 @@ def test_restore_from_stored_rows_continues_where_the_session_was(fitted, preval
     stored = first.take_unstored()
     again = session(fitted, prevalence, recording)
     again.restore(stored[::-1], first.counts, now=0.0)  # storage order does not matter
-    # One replay instead of many pushes: the same labels within the filter's edges.
-    assert agreement(again.labels()["segment_labels"],
-                     first.labels()["segment_labels"]) >= 0.95
+    # The labels the session had before the restart, exactly: what a rig was told
+    # live is what the restored session says.
+    assert again.labels() == first.labels()
     assert again.last_seq == first.last_seq == 1999 and again.counts == first.counts
     assert again.take_unstored() is None  # nothing to store twice
     rest = batched(rows[1990:], np.random.default_rng(3))  # the rig resends a little
     a = feed(first, rest) + first.end(now=1e9)
     b = feed(again, rest) + again.end(now=1e9)
-    assert [ev["segment"] for ev in segments(a)] == [ev["segment"] for ev in segments(b)]
-    assert agreement([ev["cluster"] for ev in segments(a)],
-                     [ev["cluster"] for ev in segments(b)]) >= 0.95
+    assert [(ev["segment"], ev["cluster"]) for ev in segments(a)] == [
+        (ev["segment"], ev["cluster"]) for ev in segments(b)]
+    assert again.labels() == first.labels()
     assert again.counts["duplicates"] == 10
+
+
+@pytest.mark.parametrize("code, seed", [(11, 61), (16, 62), (23, 63), (36, 64), (44, 65),
+                                        (21, 66)])
+def test_a_restored_session_has_exactly_the_labels_it_had_live(fitted, prevalence, code,
+                                                               seed):
+    e = synthetic.extraction(code, seed=seed, duration_s=30.0)
+    rows = rows_of(e)
+    live = session(fitted, prevalence, e)
+    feed(live, [rows[i:i + 5] for i in range(0, 2500, 5)])  # a rig's 50 ms messages
+    again = session(fitted, prevalence, e)
+    again.restore(live.take_unstored(), live.counts, now=0.0)
+    assert again.labels() == live.labels()
 
 
 def test_feedback_compares_the_student_with_the_experts(fitted, prevalence, recording):

@@ -1,7 +1,7 @@
 """N concurrent live sessions at 100 Hz against the real service, rigs in another process.
 
     .venv/bin/python benchmarks/bench_live.py --sessions 200 --duration 60
-    .venv/bin/python benchmarks/bench_live.py --sessions 50,100,150,200,250,300,350,400 --duration 60
+    .venv/bin/python benchmarks/bench_live.py --sessions 50,100,200,300,400 --duration 60
 
 Starts `mdssb serve` (SQLite in a temporary folder, Zenoh router on a free loopback
 port), stores a library from 40 synthetic expert extractions through a real job, and

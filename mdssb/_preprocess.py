@@ -173,8 +173,10 @@ def validate_recording(t, position, quaternion, force=None, torque=None) -> Reco
     position = _as_rows("position", position, 3, n)
     quaternion = _as_rows("quaternion", quaternion, 4, n)
     norms = np.sqrt(np.einsum("ij,ij->i", quaternion, quaternion))
-    if (norms < _MIN_QUATERNION_NORM).any():
-        i = int(np.argmax(norms < _MIN_QUATERNION_NORM))
+    # An overflowing norm (components near 1e200) would normalise to zero, not a rotation.
+    unusable = (norms < _MIN_QUATERNION_NORM) | ~np.isfinite(norms)
+    if unusable.any():
+        i = int(np.argmax(unusable))
         raise ValueError(
             f"quaternion: sample {i} has norm {norms[i]:.3g}; a rotation needs a unit "
             "quaternion (w, x, y, z)"

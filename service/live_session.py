@@ -29,6 +29,8 @@ from mdssb.stream import StreamingLabeller
 
 from .wire import check_rows
 
+#: Largest step of ``t`` between consecutive samples that is taken for labelling.
+MAX_STEP_S = 60.0
 #: Reasons quoted in one ``rejected`` event; the count covers them all.
 _QUOTED_REASONS = 5
 
@@ -218,17 +220,28 @@ class LiveSession:
 
     def _check_order(self, rows: np.ndarray) -> None:
         t = rows[:, 1]
-        if t[0] > self._last_t and (len(t) == 1 or (t[1:] > t[:-1]).all()):
+        steps = np.diff(t, prepend=self._last_t if np.isfinite(self._last_t) else t[0])
+        if (t[0] > self._last_t and (len(t) == 1 or (t[1:] > t[:-1]).all())
+                and steps.max() <= MAX_STEP_S):
             self._last_t = float(t[-1])
             self._unlabelled.append(rows)
             return
-        previous = np.maximum.accumulate(np.concatenate(([self._last_t], t)))[:-1]
-        follows = t > previous
+        # Row by row (this is the rare path): a refused row must not become the one the
+        # next is compared with. A step of minutes between samples is a clock or unit
+        # error, not a pause: the labeller would have to fill every window of it.
+        previous, follows, last = np.empty(len(t)), np.zeros(len(t), dtype=bool), self._last_t
+        for i, ti in enumerate(t.tolist()):
+            previous[i] = last
+            follows[i] = ti > last and (not np.isfinite(last) or ti - last <= MAX_STEP_S)
+            if follows[i]:
+                last = ti
         if not follows.all():
             bad = np.flatnonzero(~follows)
             self.refuse(len(bad), [
                 f"seq {int(rows[i, 0])}: t {float(t[i])!r} does not follow the last sample's "
-                f"{float(previous[i])!r}" for i in bad[:_QUOTED_REASONS]])
+                f"{float(previous[i])!r}" + ("" if t[i] <= previous[i] else
+                                              f" within {MAX_STEP_S:g} s (wrong units?)")
+                for i in bad[:_QUOTED_REASONS]])
             rows = rows[follows]
         if len(rows):
             self._last_t = float(rows[-1, 1])

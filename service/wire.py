@@ -153,7 +153,8 @@ def all_usable(rows: np.ndarray) -> bool:
     seq = rows[:, 0]
     norms2 = np.einsum("ij,ij->i", rows[:, 5:9], rows[:, 5:9])
     return bool(np.isfinite(rows.sum()) and seq.min() >= 0 and seq.max() < _MAX_SEQ
-                and norms2.min() >= _MIN_QUATERNION_NORM**2 and (np.floor(seq) == seq).all())
+                and norms2.min() >= _MIN_QUATERNION_NORM**2 and np.isfinite(norms2.max())
+                and (np.floor(seq) == seq).all())
 
 
 def check_rows(rows: np.ndarray) -> tuple[np.ndarray, list[str]]:
@@ -176,7 +177,8 @@ def check_rows(rows: np.ndarray) -> tuple[np.ndarray, list[str]]:
     seq_ok = finite[:, 0] & (seq >= 0) & (seq < _MAX_SEQ) & (np.floor(seq) == seq)
     values_ok = finite[:, 1:].all(axis=1)
     norms = np.sqrt(norms2)
-    quaternion_ok = ~values_ok | (norms >= _MIN_QUATERNION_NORM)  # NaN already named
+    # NaN is named already; an overflowing norm (1e200) is no rotation either.
+    quaternion_ok = ~values_ok | ((norms >= _MIN_QUATERNION_NORM) & np.isfinite(norms))
     good = seq_ok & values_ok & quaternion_ok
     problems = []
     for i in np.flatnonzero(~good):

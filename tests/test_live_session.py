@@ -210,6 +210,21 @@ def test_a_restored_session_has_exactly_the_labels_it_had_live(fitted, prevalenc
     assert again.labels() == live.labels()
 
 
+def test_a_jump_of_minutes_in_t_is_refused_and_labelling_goes_on(fitted, prevalence,
+                                                                 recording):
+    rows = rows_of(recording)[:600].copy()
+    rows[250, 1] += 1e9  # a clock error: one sample 30 years on
+    live = session(fitted, prevalence, recording)
+    events = feed(live, [rows[i:i + 5] for i in range(0, 600, 5)], clock=lambda b: 0.0)
+    events += live.end(now=1e9)
+    rejected = [ev for ev in events if ev["type"] == "rejected"]
+    assert sum(ev["count"] for ev in rejected) == 1
+    assert "seq 250: t" in rejected[0]["reasons"][0]
+    assert "within 60 s (wrong units?)" in rejected[0]["reasons"][0]
+    # The samples after it follow the last good one and are labelled: 6 s, 6 windows.
+    assert [ev["segment"] for ev in segments(events)] == list(range(6))
+
+
 def test_feedback_compares_the_student_with_the_experts(fitted, prevalence, recording):
     live = session(fitted, prevalence, recording)
     assert live.compute_feedback()["n_samples"] == 0

@@ -131,6 +131,8 @@ def test_recording_object_or_mapping_can_be_passed_alone():
         (lambda r: r.update(t=r["t"][::-1].copy()), "strictly increasing"),
         (lambda r: r.update(t=r["t"] * 1000), "milliseconds"),
         (lambda r: r["quaternion"].__setitem__(5, 0.0), "quaternion: sample 5 has norm 0"),
+        (lambda r: r["quaternion"].__setitem__(7, [1e200, 0, 0, 0]),
+         "quaternion: sample 7 has norm inf"),
         (lambda r: r.update(quaternion=r["quaternion"][:, :3]), r"quaternion: expected shape"),
         (lambda r: r.update(position=r["position"][:-1]), "position: has 599 rows"),
         (lambda r: r.update(torque=[["a", "b", "c"]] * 600), "torque: must be numbers"),

@@ -78,6 +78,16 @@ def test_bad_json_items_are_refused_and_the_good_ones_kept():
         assert expected in text
 
 
+def test_an_overflowing_quaternion_is_refused_not_passed_on():
+    rows = np.array([row(0), row(1)])
+    rows[1, 5:9] = [1e200, 0.0, 0.0, 0.0]  # finite values whose norm overflows
+    assert not wire.all_usable(rows)
+    good, problems = wire.check_rows(rows)
+    assert good.tolist() == [True, False]
+    assert problems == ["seq 1: quaternion has norm inf; a rotation needs a unit "
+                        "quaternion (w, x, y, z)"]
+
+
 def test_check_rows_names_the_seq_and_the_column():
     rows = np.array([row(0), row(1), row(2), row(-1), row(np.nan), row(5)])
     rows[1, 12] = np.inf

@@ -144,6 +144,9 @@ def main(argv=None) -> int:
     source.add_argument("--csv", help="a CSV recording (columns t,px,py,pz,qw,qx,qy,qz,"
                                       "fx,fy,fz,tx,ty,tz)")
     p.add_argument("--tooth", type=int, help="FDI code (default: the stored extraction's)")
+    p.add_argument("--tooth-frame", help="the tooth's pose in the sensor frame, as JSON "
+                                         "{\"position\": [..], \"quaternion\": [w, x, y, z]}"
+                                         " (default: the stored extraction's)")
     p.add_argument("--student", default="replay")
     p.add_argument("--speed", type=float, default=1.0, help="1 = real time")
     p.set_defaults(run=_lazy("replay"))

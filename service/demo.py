@@ -42,7 +42,10 @@ def _share(value) -> str:
 
 
 def _start_service(data_dir: str, port: int, zenoh_port: int) -> subprocess.Popen:
-    env = {**os.environ, "MDSSB_TOKENS": ""}  # loopback only, no tokens: a local demo
+    # The embedded defaults whatever the user's shell says (a MDSSB_DATABASE_URL there
+    # must not receive the demo's data); loopback only, no tokens.
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MDSSB_")}
+    env["MDSSB_TOKENS"] = ""
     return subprocess.Popen(
         [sys.executable, "-m", "service.cli", "serve", "--port", str(port), "--data-dir",
          data_dir, "--workers", "1", "--log-level", "warning",
@@ -126,7 +129,7 @@ def _live_session(client, library_id: str, seconds: float, speed: float, seed: i
           f"100 Hz, streamed {'in real time' if speed == 1 else f'at {speed:g}x real time'} "
           "over Zenoh); labels arrive as the windows complete:", flush=True)
     rehearse(client, library_id=library_id, tooth=STUDENT_TOOTH, student="student-demo",
-             recording=student, speed=speed)
+             recording=student, speed=speed, tooth_frame=student.tooth_frame)
 
 
 def run(args) -> int:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Callable
 
 from fastapi.responses import JSONResponse
 from sqlalchemy.exc import IntegrityError
@@ -18,8 +19,13 @@ def fingerprint(*parts: bytes) -> str:
     return hashlib.sha256(b"\0".join(parts)).hexdigest()
 
 
-def replay(session: Session, key: str | None, route: str, print_: str) -> JSONResponse | None:
+def replay(session: Session, key: str | None, route: str, print_: str,
+           still_there: Callable[[dict], bool] | None = None) -> JSONResponse | None:
     """The stored answer to an earlier request with this key, or None for a new key.
+
+    ``still_there`` tells whether what the first request created still exists: a key
+    whose creation was deleted since is forgotten, so sending the same thing again
+    creates it again instead of answering with an id that is gone.
 
     Raises
     ------
@@ -34,7 +40,12 @@ def replay(session: Session, key: str | None, route: str, print_: str) -> JSONRe
     if stored.fingerprint != print_:
         raise Problem(409, "Conflict", "this Idempotency-Key was used for a different request",
                       [{"field": "Idempotency-Key", "detail": "reused with another body"}])
-    return JSONResponse(json.loads(stored.body), status_code=stored.status_code,
+    body = json.loads(stored.body)
+    if still_there is not None and not still_there(body):
+        session.delete(stored)
+        session.flush()
+        return None
+    return JSONResponse(body, status_code=stored.status_code,
                         headers={"Idempotent-Replayed": "true"})
 
 

@@ -8,9 +8,9 @@ optionally, ``notes`` and ``tooth_frame`` (JSON: ``{"position": [..], "quaternio
 
 Every row and every recording is checked, with the service's own rules, before the
 first upload, so a folder with one bad file stores nothing and the report names every
-problem at once. Each upload carries an ``Idempotency-Key`` made from the file's bytes
-and its metadata: running the same import again (after an interruption, say) stores
-nothing twice.
+problem at once. Each upload carries an ``Idempotency-Key`` made from the file's name,
+bytes and metadata: running the same import again (after an interruption, say) stores
+nothing twice, and a recording deleted since is stored again.
 """
 
 from __future__ import annotations
@@ -52,7 +52,9 @@ def read_metadata(path: Path) -> list[tuple[str, dict]]:
         items = json.loads(path.read_text(encoding="utf-8"))
         if not isinstance(items, list) or not all(isinstance(i, dict) for i in items):
             raise ValueError(f"{path.name}: expected a JSON list of objects, one per recording")
-        return [(f"{path.name}[{k}]", {key: _text(v) for key, v in item.items()})
+        # null means "not given", as an empty cell does in the CSV form.
+        return [(f"{path.name}[{k}]", {key: _text(v) for key, v in item.items()
+                                       if v is not None})
                 for k, item in enumerate(items)]
     with path.open(newline="", encoding="utf-8-sig") as f:
         reader = csv.DictReader(f)
@@ -103,7 +105,9 @@ def plan(folder: Path, metadata: str | None = None) -> tuple[list[Planned], list
         except OSError as e:
             problems.append(f"{where}: file: {name}: {e.strerror}")
             continue
-        digest = hashlib.sha256(body + json.dumps(meta, sort_keys=True).encode()).hexdigest()
+        # The name too: two files with equal bytes and metadata are two recordings.
+        digest = hashlib.sha256(b"\0".join([name.encode(), body, json.dumps(
+            meta, sort_keys=True).encode()])).hexdigest()
         planned.append(Planned(path, meta, f"mdssb-import-{digest[:48]}"))
     if not rows:
         problems.append(f"{source.name}: lists no recording")

@@ -162,7 +162,7 @@ class EventPrinter:
 
 
 def rehearse(client, *, library_id: str, tooth: int, student: str, recording,
-             speed: float = 1.0, batch: int = 5, out=sys.stdout):
+             tooth_frame=None, speed: float = 1.0, batch: int = 5, out=sys.stdout):
     """Stream ``recording`` as a live session and print what comes back.
 
     Parameters
@@ -172,6 +172,9 @@ def rehearse(client, *, library_id: str, tooth: int, student: str, recording,
         As for ``POST /v1/sessions``.
     recording
         Anything with ``t``, ``position``, ``quaternion``, ``force`` and ``torque``.
+    tooth_frame : mapping, optional
+        The tooth's pose in the sensor frame, as recorded with the samples; without it
+        the samples are labelled in the sensor's axes.
     speed : float
         1 streams in real time; 2 twice as fast.
     batch : int
@@ -189,8 +192,9 @@ def rehearse(client, *, library_id: str, tooth: int, student: str, recording,
     arrays = [np.asarray(getattr(recording, name), dtype=np.float64)
               for name in ("position", "quaternion", "force", "torque")]
     printer = EventPrinter(float(t[0]), out)
+    extra = {} if tooth_frame is None else {"tooth_frame": dict(tooth_frame)}
     with StudentSession(client, library_id=library_id, tooth=tooth, student=student,
-                        on_event=printer) as session:
+                        on_event=printer, **extra) as session:
         session.start()
         started = time.monotonic()
         for lo in range(0, len(t), batch):
@@ -214,27 +218,41 @@ def rehearse(client, *, library_id: str, tooth: int, student: str, recording,
 
 def run(args) -> int:
     """``mdssb replay``: a stored extraction or a CSV file, as a live session."""
-    from mdssb_client import Client
+    from mdssb_client import Client, MDSSBError
 
     from .ingest import UploadError, parse_csv
 
+    try:
+        tooth_frame = json.loads(args.tooth_frame) if args.tooth_frame else None
+    except ValueError as e:
+        print(f"mdssb replay: --tooth-frame: not JSON ({e})", file=sys.stderr)
+        return 2
     with Client(args.url, token=args.token) as client:
-        if args.csv:
-            if args.tooth is None:
-                print("mdssb replay: --tooth is needed with --csv", file=sys.stderr)
-                return 2
-            try:
-                recording = parse_csv(open(args.csv, "rb").read(), {
+        try:
+            if args.csv:
+                if args.tooth is None:
+                    print("mdssb replay: --tooth is needed with --csv", file=sys.stderr)
+                    return 2
+                with open(args.csv, "rb") as f:
+                    body = f.read()
+                recording = parse_csv(body, {
                     "tooth": str(args.tooth), "operator": args.student,
-                    "operator_level": "student", "successful": "true"})
-            except (UploadError, OSError) as e:
-                print(f"mdssb replay: {args.csv}: {e}", file=sys.stderr)
-                return 1
-            tooth = args.tooth
-        else:
-            stored = client.extraction(args.extraction)
-            recording = client.samples(args.extraction)
-            tooth = args.tooth or stored.tooth
-        rehearse(client, library_id=args.library, tooth=tooth, student=args.student,
-                 recording=recording, speed=args.speed)
+                    "operator_level": "student", "successful": "true",
+                    **({"tooth_frame": args.tooth_frame} if args.tooth_frame else {})})
+                tooth = args.tooth
+            else:
+                stored = client.extraction(args.extraction)
+                recording = client.samples(args.extraction)
+                tooth = args.tooth or stored.tooth
+                if tooth_frame is None and stored.tooth_frame is not None:
+                    frame = stored.tooth_frame
+                    tooth_frame = frame if isinstance(frame, dict) else frame.model_dump()
+            rehearse(client, library_id=args.library, tooth=tooth, student=args.student,
+                     recording=recording, tooth_frame=tooth_frame, speed=args.speed)
+        except (UploadError, OSError) as e:
+            print(f"mdssb replay: {args.csv}: {e}", file=sys.stderr)
+            return 1
+        except MDSSBError as e:
+            print(f"mdssb replay: {e}", file=sys.stderr)
+            return 1
     return 0

@@ -113,7 +113,9 @@ def _store(request: Request, session, idempotency_key: str | None, body: bytes):
     print_ = idempotency.fingerprint(
         content_type.encode(), str(request.query_params).encode(), body,
     ) if idempotency_key else ""
-    answer = idempotency.replay(session, idempotency_key, _ROUTE, print_)
+    answer = idempotency.replay(
+        session, idempotency_key, _ROUTE, print_,
+        still_there=lambda body: queries.get_extraction(session, body["id"]) is not None)
     if answer is not None:
         return answer
     row = queries.add_extraction(session, _parse(content_type, body, request))

@@ -136,6 +136,13 @@ def test_replay_streams_a_stored_extraction_as_a_live_session(service):
     assert state["state"] == "ended"
     assert state["counts"]["stored"] == len(e.t)
     assert state["counts"]["duplicates"] == 0 and state["counts"]["rejected"] == 0
+    # Labelled in the tooth's frame, as the stored recording is: the library's own
+    # labels of the extraction and the live ones agree.
+    batch = httpx.get(f"{service}/v1/libraries/{library_id}/extractions/"
+                      f"{extraction['id']}/labels").json()["segment_labels"]
+    live = state["labels"]["segment_labels"]
+    assert len(live) == len(batch)
+    assert np.mean(np.array(live) == np.array(batch)) >= 0.95
 
 
 @pytest.mark.timeout(420)

@@ -124,6 +124,18 @@ def test_idempotency_key_makes_a_retry_safe(client, recording):
     assert count(client) == before + 1
 
 
+def test_a_key_whose_extraction_was_deleted_stores_it_again(client, recording):
+    headers = {"Idempotency-Key": "upload-deleted-then-resent"}
+    first = client.post("/v1/extractions", json=body_of(recording), headers=headers).json()
+    assert client.delete(f"/v1/extractions/{first['id']}").status_code == 204
+    again = client.post("/v1/extractions", json=body_of(recording), headers=headers)
+    assert again.status_code == 201 and again.headers.get("idempotent-replayed") is None
+    assert again.json()["id"] != first["id"]
+    assert client.get(f"/v1/extractions/{again.json()['id']}").status_code == 200
+    replayed = client.post("/v1/extractions", json=body_of(recording), headers=headers)
+    assert replayed.json()["id"] == again.json()["id"]
+
+
 def _bad_bodies(e):
     good = e.to_dict()
     s = good["samples"]

@@ -9,10 +9,11 @@ import time
 
 import numpy as np
 import pytest
-from mdssb_client import Conflict, StudentSession
+from mdssb_client import Conflict, ConnectionFailed, StudentSession
 from support import wait_until
 
 from mdssb import synthetic
+from service.live import free_port
 
 
 def windows_of(t, l_seg=100, fs=100.0) -> int:
@@ -101,6 +102,25 @@ def test_resume_after_a_restart_resends_what_was_not_stored(service, client, lib
     samples = client.samples(promoted.id)
     np.testing.assert_array_equal(samples.t, e.t)  # each row once, in order
     np.testing.assert_array_equal(samples.force, e.force)
+
+
+@pytest.mark.timeout(120)
+def test_a_start_that_could_not_connect_is_retried_and_loses_nothing(client, library_id):
+    e = synthetic.extraction(21, seed=44, duration_s=6.0)
+    right = client.live().endpoints[0]
+    live = StudentSession(client, library_id=library_id, tooth=21, student="sdk-retry",
+                          endpoint=f"tcp/127.0.0.1:{free_port()}")  # nobody listens there
+    try:
+        with pytest.raises(ConnectionFailed):
+            live.start(timeout=1.0)
+        stream(live, e, 0, 300)  # kept while there is no connection
+        live.endpoint = right
+        live.start()
+        stream(live, e, 300, len(e.t))
+        final = live.end()
+    finally:
+        live.close()
+    assert final.counts.stored == len(e.t) and final.counts.duplicates == 0
 
 
 _LEFT_OPEN = """

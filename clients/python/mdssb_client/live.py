@@ -160,6 +160,7 @@ class StudentSession:
         self.client = client
         self.library_id, self.tooth, self.student = library_id, tooth, student
         self.endpoint = endpoint
+        self._endpoint_given = endpoint is not None
         self.on_event = on_event
         self._extra = extra
         self.created: SessionCreated | None = None
@@ -232,7 +233,11 @@ class StudentSession:
             The service's subscriber did not match within ``timeout`` seconds.
         """
         if self.created is not None:
-            return self.created  # one object, one session: entering a with block starts it
+            # One object, one session: entering a with block starts it. A start whose
+            # connection failed is retried here, resending what was kept meanwhile.
+            if self._link is None and not (self._ended or self._closed):
+                self.resume(timeout)
+            return self.created
         self.created = self.client.start_session(self.library_id, self.tooth, self.student,
                                                  **self._extra)
         if self.endpoint is None:
@@ -318,6 +323,10 @@ class StudentSession:
                 raise RuntimeError("the session has been closed")
             self._disconnect()
             self.client.wait_until_ready(timeout=max(deadline - time.monotonic(), 0.1))
+            if not self._endpoint_given:
+                # A restarted service may listen elsewhere (a port chosen at start-up).
+                endpoints = self.client.live().endpoints
+                self.endpoint = endpoints[0] if endpoints else self.endpoint
             self._connect(deadline)
             # Read after connecting: rows that reach the service from now on are not lost.
             state = self.client.session(self.created.id)

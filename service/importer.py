@@ -95,6 +95,9 @@ def plan(folder: Path, metadata: str | None = None) -> tuple[list[Planned], list
             problems.append(f"{where}: file: {name} is listed twice")
             continue
         seen.add(path)
+        if isinstance(row.get("successful"), str):
+            # Spreadsheets and pandas write True/FALSE; the service's form is lower case.
+            row["successful"] = row["successful"].strip().lower()
         try:
             meta = metadata_fields(row, from_query=True)
             body = path.read_bytes()

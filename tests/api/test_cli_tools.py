@@ -69,8 +69,9 @@ def stored_by(url: str, operator: str) -> list[dict]:
 def test_import_checks_everything_first_then_stores_each_file_once(service, tmp_path):
     folder = tmp_path / "recordings"
     made = recordings_folder(folder, 3)
+    # True, as pandas writes it, is read as the service's true.
     rows = [{"file": f"rec-{k}.csv", "tooth": e.tooth, "operator": "importer",
-             "operator_level": "expert", "successful": "true", "specimen": f"jaw-{k}",
+             "operator_level": "expert", "successful": "True", "specimen": f"jaw-{k}",
              "notes": ""} for k, e in enumerate(made)]
     bad = [dict(r) for r in rows]
     bad[1]["tooth"] = "19"

@@ -123,6 +123,32 @@ def test_a_start_that_could_not_connect_is_retried_and_loses_nothing(client, lib
     assert final.counts.stored == len(e.t) and final.counts.duplicates == 0
 
 
+@pytest.mark.timeout(120)
+def test_a_session_can_be_ended_from_its_own_event_callback(client, library_id):
+    e = synthetic.extraction(11, seed=45, duration_s=6.0)
+    done, sent = {}, threading.Event()
+
+    def on_event(event):
+        if event["type"] == "segment" and "state" not in done:
+            sent.wait(30)  # every row is out: ending cannot cut the stream short
+            started = time.monotonic()
+            done["state"] = live.end(timeout=30.0)
+            done["took"] = time.monotonic() - started
+
+    live = StudentSession(client, library_id=library_id, tooth=11, student="sdk-self-end",
+                          on_event=on_event)
+    try:
+        live.start()
+        stream(live, e, 0, len(e.t))
+        sent.set()
+        wait_until(lambda: "state" in done, "the callback ended the session", timeout=60)
+    finally:
+        live.close()
+    assert done["state"].state == "ended"
+    # It did not sit out its 30 s waiting for an event only its own thread delivers.
+    assert done["took"] < 15.0
+
+
 _LEFT_OPEN = """
 import sys
 from mdssb_client import Client, StudentSession

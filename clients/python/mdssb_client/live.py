@@ -360,8 +360,11 @@ class StudentSession:
                 if state.state != "ended":
                     raise
             self._ended = True
-        with self._cond:
-            self._cond.wait_for(lambda: self._ended_seen, timeout)
+        # From an on_event callback (the dispatcher thread) nobody else could deliver
+        # the ``ended`` event, so there is nothing to wait for.
+        if threading.current_thread() is not self._dispatcher:
+            with self._cond:
+                self._cond.wait_for(lambda: self._ended_seen, timeout)
         self.close()
         return state
 

@@ -20,13 +20,16 @@ original segment).
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from scipy.special import comb
 
 from ._cluster import assign, consolidate, leader_cluster
 
 __all__ = [
-    "adjusted_rand_index", "cluster_segments", "segment_energy", "choose_m_sim", "stability",
+    "adjusted_rand_index", "cluster_segments", "leader_cluster_shards", "shard_bounds",
+    "segment_energy", "choose_m_sim", "stability",
 ]
 
 #: Threshold factors at which the stability report re-clusters.
@@ -59,7 +62,7 @@ def adjusted_rand_index(a, b) -> float:
     return float((pairs - expected) / (best - expected))
 
 
-def cluster_segments(segments, m_sim: float, min_cluster_size: int):
+def cluster_segments(segments, m_sim: float, min_cluster_size: int, shards=None):
     """Leader clustering, consolidation and re-assignment: the fit's clustering stage.
 
     Parameters
@@ -69,6 +72,11 @@ def cluster_segments(segments, m_sim: float, min_cluster_size: int):
         (one per extraction, in fit order): it is read twice, so a large library never
         has to sit in memory whole.
     m_sim, min_cluster_size : as for `MDSSB`.
+    shards : list of iterables, optional
+        The same segments cut into contiguous shards of extractions (each an iterable
+        of per-extraction arrays, read once). Each shard is then leader clustered alone
+        (`leader_cluster_shards`) and the consolidation merges the shards' clusters by
+        its own rule; the re-assignment reads ``segments`` as usual.
 
     Returns
     -------
@@ -78,12 +86,42 @@ def cluster_segments(segments, m_sim: float, min_cluster_size: int):
     labels, distances : ndarray, shape (N,)
     """
     chunks = segments if callable(segments) else (lambda: [segments])
-    means, counts, _ = leader_cluster(chunks(), m_sim)
+    if shards is not None:
+        means, counts = leader_cluster_shards(shards, m_sim)
+    else:
+        means, counts, _ = leader_cluster(chunks(), m_sim)
     means, sizes, _ = consolidate(means, counts, m_sim, min_cluster_size)
     assigned = [assign(chunk, means, m_sim) for chunk in chunks()]
     labels = np.concatenate([a for a, _ in assigned])
     distances = np.concatenate([d for _, d in assigned])
     return means, sizes, labels, distances
+
+
+def shard_bounds(n_extractions: int, n_shards: int) -> list[tuple[int, int]]:
+    """``[a, b)`` of each of at most ``n_shards`` contiguous, near-equal shards."""
+    n = max(min(int(n_shards), n_extractions), 1)
+    bounds = np.linspace(0, n_extractions, n + 1).round().astype(int)
+    return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
+
+
+def leader_cluster_shards(shards, m_sim: float, map_=map) -> tuple[np.ndarray, np.ndarray]:
+    """Leader-cluster each shard alone; all the shards' means and counts, in shard order.
+
+    Each shard is the paper's leader clustering over its own extractions, so the
+    shards can run anywhere (``map_`` may be an executor's map); `consolidate` then
+    merges clusters of different shards closer than ``m_sim``, with the paper's own
+    rule, exactly as it merges clusters of one sequential pass.
+    """
+    results = list(map_(functools.partial(_leader_means, m_sim=m_sim), shards))
+    if not results:
+        raise ValueError("segments: nothing to cluster")
+    return (np.concatenate([means for means, _ in results]),
+            np.concatenate([counts for _, counts in results]))
+
+
+def _leader_means(chunks, m_sim: float):
+    means, counts, _ = leader_cluster(chunks, m_sim)
+    return means, counts
 
 
 def segment_energy(segments) -> np.ndarray:

@@ -8,7 +8,7 @@ import numbers
 import numpy as np
 
 from . import mining
-from ._auto import choose_m_sim, cluster_segments, segment_energy, stability
+from ._auto import choose_m_sim, cluster_segments, segment_energy, shard_bounds, stability
 from ._cluster import assign
 from ._primitive import Instance, Primitive, describe_primitive
 from ._segment import mean_centre, segment
@@ -96,6 +96,12 @@ class MDSSB:
         Bootstrap resamples for the stability report of ``m_sim="auto"``.
     random_state : int
         Seed for the stability bootstrap.
+    n_shards : int
+        1 (the default): the paper's single leader-clustering pass over the library.
+        More: the extractions are cut into that many contiguous shards, each shard is
+        leader clustered alone (so the shards can run in parallel), and the
+        consolidation merges clusters across shards with its own rule, before the one
+        re-assignment pass. How far that moves the result is in docs/algorithm.md.
 
     Attributes
     ----------
@@ -123,7 +129,7 @@ class MDSSB:
 
     def __init__(
         self, l_seg=100, m_sim=0.01, q=0.5, min_cluster_size=3, n_iter=1, fs=100.0,
-        n_bootstrap=10, random_state=0,
+        n_bootstrap=10, random_state=0, n_shards=1,
     ):
         self.l_seg = l_seg
         self.m_sim = m_sim
@@ -133,11 +139,12 @@ class MDSSB:
         self.fs = fs
         self.n_bootstrap = n_bootstrap
         self.random_state = random_state
+        self.n_shards = n_shards
 
     def get_params(self) -> dict:
         return {k: getattr(self, k) for k in (
             "l_seg", "m_sim", "q", "min_cluster_size", "n_iter", "fs", "n_bootstrap",
-            "random_state")}
+            "random_state", "n_shards")}
 
     def __repr__(self) -> str:
         args = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items())
@@ -154,6 +161,7 @@ class MDSSB:
         integer("min_cluster_size", self.min_cluster_size, 1)
         integer("n_iter", self.n_iter, 1)
         integer("n_bootstrap", self.n_bootstrap, 0)
+        integer("n_shards", self.n_shards, 1)
         if not (isinstance(self.m_sim, str) and self.m_sim == "auto"):
             if (isinstance(self.m_sim, bool) or not isinstance(self.m_sim, numbers.Real)
                     or not np.isfinite(self.m_sim) or self.m_sim <= 0):
@@ -209,8 +217,10 @@ class MDSSB:
         else:
             self.m_sim_ = float(self.m_sim)
         # One extraction's segments at a time: the library is never copied whole.
+        shards = None if self.n_shards == 1 else [
+            self._segments(features[a:b]) for a, b in shard_bounds(len(features), self.n_shards)]
         self.clusters_, self.cluster_sizes_, labels, distances = cluster_segments(
-            lambda: self._segments(features), self.m_sim_, self.min_cluster_size
+            lambda: self._segments(features), self.m_sim_, self.min_cluster_size, shards
         )
         self.channels_ = channels
         self.preprocessing_ = dict(preprocessing) if preprocessing else None

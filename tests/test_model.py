@@ -234,3 +234,43 @@ def test_library_json_is_strict_json_without_bootstrap_resamples():
 
     data = json.loads(model.to_json(), parse_constant=refuse)
     assert data["stability"]["bootstrap_ari_mean"] is None
+
+
+def _twist_and_rock(model, groups):
+    table = analysis.prevalence(model.sample_labels_, groups, len(model.primitives_),
+                                n_bootstrap=0)
+    share = {g: {"twist": 0.0, "rock": 0.0} for g in table["groups"]}
+    for i, g in enumerate(table["groups"]):
+        for k, p in enumerate(model.primitives_):
+            if p.kind in ("twist", "rock"):
+                share[g][p.kind] += table["values"][i][k]
+    return share
+
+
+@pytest.mark.parametrize("n_shards", [2, 4, 8])
+def test_sharded_clustering_stays_within_the_documented_distance(
+        fitted, expert_library, expert_features, expert_groups, n_shards):
+    # docs/algorithm.md: agreement with the single pass at ARI >= 0.5 (what the single
+    # pass itself varies by when only the order of the extractions changes), no worse
+    # against the ground truth, and the study's finding intact.
+    sharded = MDSSB(m_sim=fitted.m_sim_, n_bootstrap=0, n_shards=n_shards).fit(
+        expert_features)
+    sequential = np.concatenate(fitted.segment_labels_)
+    labels = np.concatenate(sharded.segment_labels_)
+    assert adjusted_rand_index(sequential, labels) >= 0.5
+    truth = np.concatenate([segment_truth(e, len(x))
+                            for e, x in zip(expert_library, expert_features, strict=True)])
+    assert adjusted_rand_index(truth, labels) >= 0.8 * adjusted_rand_index(truth, sequential)
+    share = _twist_and_rock(sharded, expert_groups)
+    assert share["incisor"]["twist"] > share["molar"]["twist"]
+    assert share["molar"]["rock"] > share["incisor"]["rock"]
+
+
+def test_one_shard_is_the_single_pass_and_shards_are_checked(fitted, expert_features):
+    one = MDSSB(m_sim=fitted.m_sim_, n_bootstrap=0, n_shards=1).fit(expert_features)
+    for a, b in zip(one.segment_labels_, fitted.segment_labels_, strict=True):
+        np.testing.assert_array_equal(a, b)
+    many = MDSSB(m_sim=fitted.m_sim_, n_bootstrap=0, n_shards=1000).fit(expert_features[:3])
+    assert len(many.segment_labels_) == 3  # more shards than extractions: one each
+    with pytest.raises(ValueError, match="n_shards: must be an integer >= 1"):
+        MDSSB(n_shards=0).fit(expert_features)

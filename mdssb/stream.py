@@ -28,6 +28,8 @@ from ._segment import mean_centre
 
 __all__ = ["StreamingLabeller"]
 
+#: Longest gap between consecutive samples a labeller takes (see `push`).
+MAX_GAP_S = 600.0
 _GRID_KEYS = ("channels", "fs")
 _FILTER_KEYS = ("fs", "cutoff", "order", "savgol_window", "savgol_order")
 _PREPROCESS_KEYS = ("channels", "fs", "cutoff", "order", "savgol_window", "savgol_order")
@@ -152,6 +154,13 @@ class StreamingLabeller:
             raise ValueError(
                 f"t: {t[0]!r} does not follow the last sample ({self._parts[-1][0][-1]!r})"
             )
+        # Every window of a gap is filled and labelled, so a clock or unit error of
+        # hours would mean millions of windows; no rig pauses that long mid-extraction.
+        steps = np.diff(t, prepend=self._parts[-1][0][-1] if self._parts else t[0])
+        if steps.max() > MAX_GAP_S:
+            i = int(np.argmax(steps))
+            raise ValueError(f"t: jumps by {steps[i]:.6g} s at sample {i}; gaps of more "
+                             f"than {MAX_GAP_S:g} s between samples are refused")
         if self._t0 is None:
             self._t0 = float(recording.t[0])
             self._reference = recording.quaternion[0].copy()

@@ -119,6 +119,8 @@ def test_bad_samples_raise_and_leave_the_labeller_usable(fitted):
         labeller.push(e.t[300:310], bad, e.quaternion[300:310])
     with pytest.raises(ValueError, match="quaternion"):
         labeller.push(e.t[300:310], e.position[300:310], np.zeros((10, 4)))
+    with pytest.raises(ValueError, match="t: jumps by 1e"):  # a clock error, not a pause
+        labeller.push(e.t[300:301] + 1e9, e.position[300:301], e.quaternion[300:301])
     assert labeller.n_samples == 300
     labeller.push(e.t[300:], e.position[300:], e.quaternion[300:])
     labeller.end()

@@ -15,6 +15,7 @@ from ._auto import adjusted_rand_index
 from ._model import MDSSB
 from ._preprocess import CHANNELS, DEFAULT_CHANNELS, preprocess, preprocess_many
 from ._primitive import Instance, Primitive
+from ._sweep import sweep
 
 __all__ = [
     "MDSSB",
@@ -27,6 +28,7 @@ __all__ = [
     "mining",
     "preprocess",
     "preprocess_many",
+    "sweep",
     "synthetic",
     "teeth",
 ]

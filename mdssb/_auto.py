@@ -164,7 +164,7 @@ def choose_m_sim(energies) -> tuple[float, dict]:
 
 def stability(
     segments_per_extraction, m_sim: float, min_cluster_size: int, labels,
-    n_bootstrap: int = 10, random_state=0,
+    n_bootstrap: int = 10, random_state=0, neighbours: bool = True,
 ) -> dict:
     """How much the labelling moves with the threshold and with the sample of extractions.
 
@@ -175,6 +175,8 @@ def stability(
     m_sim, min_cluster_size : as in the fit.
     labels : ndarray, shape (N,)
         The fit's labels of all segments, concatenated.
+    neighbours : bool
+        Also re-cluster at the neighbouring thresholds (False: the bootstrap only).
 
     Returns
     -------
@@ -184,7 +186,7 @@ def stability(
     """
     everything = np.concatenate(segments_per_extraction)
     out = {"neighbour_ari": {}, "neighbour_clusters": {}}
-    for factor in NEIGHBOURS:
+    for factor in NEIGHBOURS if neighbours else ():
         means, _, other, _ = cluster_segments(everything, m_sim * factor, min_cluster_size)
         out["neighbour_ari"][f"x{factor:g}"] = adjusted_rand_index(labels, other)
         out["neighbour_clusters"][f"x{factor:g}"] = int(len(means))

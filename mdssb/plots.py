@@ -59,6 +59,7 @@ __all__ = [
     "render",
     "save",
     "segmentation",
+    "sweep_scores",
 ]
 
 #: Figure names served by :func:`figure`, with what each shows.
@@ -1041,6 +1042,79 @@ def segmentation(model, features, extraction: int, *, truth=None, truth_names=No
     axes[-1].set_xlim(0, width)
     fig.suptitle(title or f"Extraction {extraction}: segmentation", fontsize=_TITLE,
                  fontweight="bold")
+    return fig
+
+
+# -- 6b. parameter sweeps ---------------------------------------------------------------
+
+#: The scores `sweep_scores` draws: (row key, panel title, colour map, number format).
+_SWEEP_SCORES = (
+    ("explained", "share of samples explained", "Blues", "{:.0%}"),
+    ("stability", "label stability (bootstrap ARI)", "Greens", "{:.2f}"),
+    ("compactness", "compactness (MSE / m_sim, lower is tighter)", "Oranges_r", "{:.2f}"),
+    ("n_primitives", "primitives found", "Purples", "{:.0f}"),
+)
+
+
+def _sweep_axis_label(value) -> str:
+    return value if isinstance(value, str) else f"{value:.3g}"
+
+
+def sweep_scores(rows, *, title: str | None = None) -> Figure:
+    """The scores of a parameter sweep (`mdssb.sweep`) as heatmaps over l_seg x m_sim.
+
+    One row of panels per ``q``, one panel per score; a missing score (no bootstrap,
+    no clustered segment) is drawn grey.
+
+    Parameters
+    ----------
+    rows : list of dict
+        As returned by :func:`mdssb.sweep`.
+    title : str, optional
+
+    Returns
+    -------
+    Figure
+    """
+    rows = list(rows)
+    title = title or "Parameter sweep: what each setting of MDSSB finds"
+    if not rows:
+        return _empty_figure(title, "Nothing to show: the sweep has no points.")
+    l_segs = list(dict.fromkeys(r["l_seg"] for r in rows))
+    m_sims = list(dict.fromkeys(r["m_sim"] for r in rows))
+    qs = list(dict.fromkeys(r["q"] for r in rows))
+    fig = _new_figure(4.2 * len(_SWEEP_SCORES),
+                      max(3.0, 0.55 * len(l_segs) + 2.2) * len(qs) + 0.6)
+    axes = fig.subplots(len(qs), len(_SWEEP_SCORES), squeeze=False)
+    for i, q in enumerate(qs):
+        at = {(r["l_seg"], r["m_sim"]): r for r in rows if r["q"] == q}
+        for j, (key, name, cmap_name, fmt) in enumerate(_SWEEP_SCORES):
+            ax = axes[i, j]
+            grid = np.array([[np.nan if at.get((seg, m), {}).get(key) is None
+                              else float(at[(seg, m)][key]) for m in m_sims]
+                             for seg in l_segs])
+            cmap = matplotlib.colormaps[cmap_name].with_extremes(bad="#eeeeee")
+            shown = np.ma.masked_invalid(grid)
+            ax.imshow(shown, cmap=cmap, aspect="auto")
+            low, high = (float(shown.min()), float(shown.max())) if shown.count() else (0, 1)
+            for a in range(len(l_segs)):
+                for b in range(len(m_sims)):
+                    v = grid[a, b]
+                    if np.isfinite(v):
+                        level = 0.5 if high == low else (v - low) / (high - low)
+                        if cmap_name.endswith("_r"):
+                            level = 1 - level
+                        ax.text(b, a, fmt.format(v), ha="center", va="center",
+                                fontsize=_SMALL, color="white" if level > 0.6 else "0.1")
+            ax.set_xticks(range(len(m_sims)), [_sweep_axis_label(m) for m in m_sims],
+                          fontsize=_TICK)
+            ax.set_yticks(range(len(l_segs)), [str(v) for v in l_segs], fontsize=_TICK)
+            ax.tick_params(length=0)
+            ax.set_xlabel("m_sim", fontsize=_LABEL)
+            if j == 0:
+                ax.set_ylabel(f"l_seg (samples), q = {q:g}", fontsize=_LABEL)
+            ax.set_title(name, fontsize=_LABEL)
+    fig.suptitle(title, fontsize=_TITLE, fontweight="bold")
     return fig
 
 

@@ -64,3 +64,18 @@ def test_auto_is_a_point_like_any_other(expert_features):
     (row,) = sweep(expert_features[:20], m_sim=["auto"], n_bootstrap=0)
     assert row["m_sim"] == "auto" and row["m_sim_used"] > 0 and row["stability"] is None
     assert np.isfinite(row["explained"])
+
+
+def test_the_sweep_figure_draws_every_score_of_every_point(rows, tmp_path):
+    from mdssb import plots
+
+    fig = plots.sweep_scores(rows)
+    panels = [ax for ax in fig.axes if ax.get_title()]
+    assert len(panels) == 4  # one q: one row of four scores
+    cells = {t.get_text() for ax in panels for t in ax.texts}
+    assert f"{rows[0]['explained']:.0%}" in cells
+    assert f"{rows[-1]['stability']:.2f}" in cells
+    assert [t.get_text() for t in panels[0].get_yticklabels()] == ["50", "100"]
+    plots.save(fig, tmp_path / "sweep.png")
+    assert (tmp_path / "sweep.png").read_bytes()[:4] == b"\x89PNG"
+    assert plots.sweep_scores([]).axes  # an empty sweep says so instead of failing

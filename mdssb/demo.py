@@ -19,12 +19,13 @@ from .stream import StreamingLabeller
 from .teeth import tooth
 
 
-def _table(rows, header) -> str:
+def format_table(rows, header, indent: str = "") -> str:
+    """Rows as plain-text columns under a header (also used by ``mdssb demo``)."""
     widths = [max(len(str(r[i])) for r in [header, *rows]) for i in range(len(header))]
-    line = "  ".join(str(h).ljust(w) for h, w in zip(header, widths, strict=True))
-    out = [line, "  ".join("-" * w for w in widths)]
-    out += ["  ".join(str(c).ljust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
-    return "\n".join(out)
+    lines = ["  ".join(str(h).ljust(w) for h, w in zip(header, widths, strict=True)),
+             "  ".join("-" * w for w in widths)]
+    lines += ["  ".join(str(c).ljust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
+    return "\n".join(indent + line for line in lines)
 
 
 def main(argv=None) -> int:
@@ -47,7 +48,7 @@ def main(argv=None) -> int:
           f"label agreement over bootstrap resamples ARI {stab['bootstrap_ari_mean']:.2f}"
           f" +- {stab['bootstrap_ari_std']:.2f}")
     print()
-    print(_table(
+    print(format_table(
         [(p.id, p.kind, "-".join(map(str, p.labels)), len(p.instances),
           f"{p.duration_s['median']:.1f} s",
           ", ".join(f"{c} {s:.0%}" for c, s in p.energy_share.items()))
@@ -63,7 +64,7 @@ def main(argv=None) -> int:
             f"{prevalence['values'][g][p]:.0%} [{prevalence['ci_low'][g][p]:.0%}-"
             f"{prevalence['ci_high'][g][p]:.0%}]" for p in range(len(model.primitives_)))))
     print("Prevalence (share of each group's motion, 95% bootstrap CI over extractions):")
-    print(_table(rows, header))
+    print(format_table(rows, header))
 
     try:
         from . import plots

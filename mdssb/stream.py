@@ -265,9 +265,7 @@ class StreamingLabeller:
         if ready == self.n_segments:
             return None
         t, position, quaternion, force, torque = self._buffer()
-        computed_to = self._grid_lo + len(self._grid_rows)
-        # From the last sample at or before the first grid point not computed yet.
-        lo = max(int(np.searchsorted(t, self._t0 + computed_to / self.fs, side="right")) - 1, 0)
+        lo = self._first_raw_needed(t)
         fresh = Recording(t[lo:], position[lo:], quaternion[lo:],
                           None if force is None else force[lo:],
                           None if torque is None else torque[lo:])
@@ -281,17 +279,17 @@ class StreamingLabeller:
         window readied alone does not depend on how the samples were batched, and the
         chunks of many labellers have one length and are filtered side by side.
         """
-        computed_to = self._grid_lo + len(self._grid_rows)
-        self._grid_rows = np.concatenate([self._grid_rows, rows[max(computed_to - first, 0):]])
-        lo = max(self.n_segments * self.l_seg - self._context, 0)
-        end = self._grid_lo + len(self._grid_rows)
+        self._grid_rows = np.concatenate([self._grid_rows,
+                                          rows[max(self._computed_to - first, 0):]])
+        lo = self._chunk_start
+        end = self._computed_to
         if not final:
             end = min(end, ready * self.l_seg + self._lookahead)
         return self._grid_rows[lo - self._grid_lo:end - self._grid_lo]
 
     def _apply(self, ready: int, features: np.ndarray, final: bool) -> list[dict]:
         """Label the ready windows from their filtered chunk (see `_chunk`)."""
-        lo = max(self.n_segments * self.l_seg - self._context, 0)
+        lo = self._chunk_start
         events = []
         starts = np.arange(self.n_segments, ready) * self.l_seg - lo
         windows = np.stack([features[s : s + self.l_seg] for s in starts])
@@ -319,16 +317,30 @@ class StreamingLabeller:
         labels, distances = assign(mean_centre(windows), self.model.clusters_, self.model.m_sim_)
         return labels, np.where(np.isfinite(distances), distances, -1.0)
 
+    @property
+    def _computed_to(self) -> int:
+        """Grid index of the first grid point not computed yet."""
+        return self._grid_lo + len(self._grid_rows)
+
+    @property
+    def _chunk_start(self) -> int:
+        """Grid index where the next window's filter context begins."""
+        return max(self.n_segments * self.l_seg - self._context, 0)
+
+    def _first_raw_needed(self, t: np.ndarray) -> int:
+        """Index of the last raw sample at or before the first grid point not computed
+        yet: everything before it has been turned into grid rows."""
+        at = self._t0 + self._computed_to / self.fs
+        return max(int(np.searchsorted(t, at, side="right")) - 1, 0)
+
     def _trim(self) -> None:
         # Keep the grid rows the next window's context needs, and the raw samples the
         # next grid points are interpolated from; nothing older.
-        keep = max(self.n_segments * self.l_seg - self._context, 0)
+        keep = self._chunk_start
         if keep > self._grid_lo:
             self._grid_rows = self._grid_rows[keep - self._grid_lo:]
             self._grid_lo = keep
-        t = self._parts[0][0]
-        computed_to = self._grid_lo + len(self._grid_rows)
-        lo = max(int(np.searchsorted(t, self._t0 + computed_to / self.fs, side="right")) - 1, 0)
+        lo = self._first_raw_needed(self._parts[0][0])
         if lo:
             self._parts = [tuple(None if c is None else c[lo:] for c in self._parts[0])]
 

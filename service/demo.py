@@ -21,20 +21,13 @@ import time
 from pathlib import Path
 
 from mdssb import synthetic
+from mdssb.demo import format_table
 from mdssb.teeth import tooth
 
 from .live import free_port
 from .replay import rehearse
 
 STUDENT_TOOTH = 11
-
-
-def _table(rows, header) -> str:
-    widths = [max(len(str(r[i])) for r in [header, *rows]) for i in range(len(header))]
-    lines = ["  ".join(str(h).ljust(w) for h, w in zip(header, widths, strict=True)),
-             "  ".join("-" * w for w in widths)]
-    lines += ["  ".join(str(c).ljust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
-    return "\n".join("  " + line for line in lines)
 
 
 def _share(value) -> str:
@@ -64,18 +57,19 @@ def _stop_service(process: subprocess.Popen) -> None:
 
 
 def _wait_ready(client, process: subprocess.Popen, timeout_s: float = 120.0) -> None:
-    from mdssb_client import MDSSBError
+    from mdssb_client import WaitTimeout
 
     deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if process.poll() is not None:
-            raise SystemExit(f"mdssb demo: the service exited with code {process.returncode}")
+    # Short waits, so a service that died at start-up is reported at once.
+    while process.poll() is None:
         try:
-            client.ready()
+            client.wait_until_ready(timeout=1.0)
             return
-        except MDSSBError:
-            time.sleep(0.2)
-    raise SystemExit(f"mdssb demo: the service was not ready within {timeout_s:.0f} s")
+        except WaitTimeout:
+            if time.monotonic() >= deadline:
+                raise SystemExit(f"mdssb demo: the service was not ready within "
+                                 f"{timeout_s:.0f} s") from None
+    raise SystemExit(f"mdssb demo: the service exited with code {process.returncode}")
 
 
 def _upload_experts(client, n: int, seed: int) -> None:
@@ -97,18 +91,18 @@ def _upload_experts(client, n: int, seed: int) -> None:
 def _print_library(library, prevalence) -> None:
     print(f"\nLibrary {library.id}: m_sim {library.m_sim:.5f}, {library.n_clusters} clusters, "
           f"{len(library.primitives)} primitives")
-    print(_table(
+    print(format_table(
         [(p.id, p.kind, "-".join(map(str, p.labels)), p.length, p.n_instances,
           f"{p.duration_s['median']:.1f} s") for p in library.primitives],
-        ("primitive", "kind", "clusters", "length", "instances", "median duration")))
+        ("primitive", "kind", "clusters", "length", "instances", "median duration"), "  "))
     kinds = {p.id: p.kind for p in library.primitives}
     print(f"\nPrevalence: the share of each tooth group's motion a primitive explains, "
           f"{prevalence.confidence:.0%} bootstrap interval over extractions")
-    print(_table(
+    print(format_table(
         [(g, *(f"{_share(prevalence.values[i][k])} [{_share(prevalence.ci_low[i][k])}-"
                f"{_share(prevalence.ci_high[i][k])}]" for k in range(len(prevalence.primitives))))
          for i, g in enumerate(prevalence.groups)],
-        ("group", *(f"P{p} {kinds.get(p, '')}" for p in prevalence.primitives))))
+        ("group", *(f"P{p} {kinds.get(p, '')}" for p in prevalence.primitives)), "  "))
 
 
 def _write_figures(client, library, folder: Path) -> None:

@@ -220,9 +220,9 @@ class LiveSession:
 
     def _check_order(self, rows: np.ndarray) -> None:
         t = rows[:, 1]
-        steps = np.diff(t, prepend=self._last_t if np.isfinite(self._last_t) else t[0])
-        if (t[0] > self._last_t and (len(t) == 1 or (t[1:] > t[:-1]).all())
-                and steps.max() <= MAX_STEP_S):
+        steps = np.diff(t, prepend=self._last_t)  # the first is inf for a first row
+        first_row = not np.isfinite(self._last_t)
+        if steps.min() > 0 and steps[int(first_row):].max(initial=0.0) <= MAX_STEP_S:
             self._last_t = float(t[-1])
             self._unlabelled.append(rows)
             return

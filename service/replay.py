@@ -34,6 +34,21 @@ def client_config(endpoint: str) -> zenoh.Config:
     return config
 
 
+def paced(t, batch: int, speed: float):
+    """``(lo, hi)`` of each batch of samples, each once its last sample is due.
+
+    A rig sends a message once its last sample has been measured: at ``speed`` x real
+    time from the first sample (0: no waiting).
+    """
+    t = np.asarray(t, dtype=np.float64)
+    started = time.monotonic()
+    for lo in range(0, len(t), batch):
+        hi = min(lo + batch, len(t))
+        if speed > 0:
+            time.sleep(max(0.0, started + (t[hi - 1] - t[0]) / speed - time.monotonic()))
+        yield lo, hi
+
+
 class Rig:
     """One Zenoh client session streaming one or more live sessions.
 
@@ -86,16 +101,9 @@ class Rig:
         Returns the wall time each batch was sent, one entry per row (its batch's).
         """
         sent = np.zeros(len(rows))
-        start, t0 = time.time(), rows[0, 1]
-        for i in range(0, len(rows), batch):
-            part = rows[i:i + batch]
-            if speed > 0:
-                due = start + (part[-1, 1] - t0) / speed
-                pause = due - time.time()
-                if pause > 0:
-                    time.sleep(pause)
-            self.send(session_id, np.ascontiguousarray(part, dtype="<f8").tobytes())
-            sent[i:i + batch] = time.time()
+        for lo, hi in paced(rows[:, 1], batch, speed):
+            self.send(session_id, np.ascontiguousarray(rows[lo:hi], dtype="<f8").tobytes())
+            sent[lo:hi] = time.time()
         return sent.tolist()
 
     def events(self, session_id: str, what: str = "labels") -> list[tuple[float, dict]]:
@@ -196,11 +204,7 @@ def rehearse(client, *, library_id: str, tooth: int, student: str, recording,
     with StudentSession(client, library_id=library_id, tooth=tooth, student=student,
                         on_event=printer, **extra) as session:
         session.start()
-        started = time.monotonic()
-        for lo in range(0, len(t), batch):
-            hi = min(lo + batch, len(t))
-            # A message leaves once its last sample has been measured, as on a rig.
-            time.sleep(max(0.0, started + (t[hi - 1] - t[0]) / speed - time.monotonic()))
+        for lo, hi in paced(t, batch, speed):
             session.send(t[lo:hi], *(a[lo:hi] for a in arrays))
         final = session.end()
     counts = final.counts if isinstance(final.counts, dict) else final.counts.model_dump()

@@ -8,19 +8,13 @@ from __future__ import annotations
 
 import pytest
 from mdssb_client import Client
-from sdk_support import LIBRARY_SIZE, Service, upload
-
-from mdssb import synthetic
+from sdk_support import LIBRARY_SIZE, Service, build_library
 
 
 @pytest.fixture(scope="session")
 def service(tmp_path_factory):
-    s = Service(tmp_path_factory.mktemp("client-service"))
-    s.start()
-    try:
+    with Service(tmp_path_factory.mktemp("client-service")) as s:
         yield s
-    finally:
-        s.stop()
 
 
 @pytest.fixture(scope="session")
@@ -32,10 +26,7 @@ def client(service):
 @pytest.fixture(scope="session")
 def library_job(client):
     """A library of a few synthetic expert extractions, built by a real job."""
-    ids = [upload(client, e, operator="library-expert").id
-           for e in synthetic.library(LIBRARY_SIZE, seed=11)]
-    job = client.submit_job(params={"n_bootstrap": 0}, filter={"ids": ids})
-    return client.wait_for_job(job, progress=False, timeout=120), ids
+    return build_library(client, LIBRARY_SIZE, seed=11, operator="library-expert")
 
 
 @pytest.fixture(scope="session")

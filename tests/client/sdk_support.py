@@ -12,6 +12,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "api"))
 from mdssb_client import Client  # noqa: E402
 from support import kill_all, start_service  # noqa: E402
 
+from mdssb import synthetic  # noqa: E402
 from service.live import free_port  # noqa: E402
 
 LIBRARY_SIZE = 8
@@ -53,6 +54,13 @@ class Service:
         self.stop()
         self.start()
 
+    def __enter__(self) -> Service:
+        self.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
 
 def upload(client, e, **changes):
     """Store a synthetic recording through the SDK."""
@@ -61,3 +69,11 @@ def upload(client, e, **changes):
               "position": e.position, "quaternion": e.quaternion, "force": e.force,
               "torque": e.torque, "tooth_frame": e.tooth_frame}
     return client.upload_extraction(**{**fields, **changes})
+
+
+def build_library(client, n: int, seed: int, **changes):
+    """Upload ``n`` synthetic expert recordings and build a library of them with a real
+    job; the finished job and the extraction ids."""
+    ids = [upload(client, e, **changes).id for e in synthetic.library(n, seed=seed)]
+    job = client.submit_job(params={"n_bootstrap": 0}, filter={"ids": ids})
+    return client.wait_for_job(job, progress=False, timeout=120), ids

@@ -6,7 +6,7 @@ import uuid
 
 import pytest
 from mdssb_client import AuthError, Client, Conflict, SessionCreated
-from sdk_support import Service, upload
+from sdk_support import Service, build_library, upload
 
 from mdssb import synthetic
 
@@ -15,20 +15,14 @@ TOKENS = "admin:a-token,researcher:r-token,student:s-token,student:s2-token"
 
 @pytest.fixture(scope="module")
 def secured(tmp_path_factory):
-    s = Service(tmp_path_factory.mktemp("client-auth"), tokens=TOKENS)
-    s.start()
-    try:
+    with Service(tmp_path_factory.mktemp("client-auth"), tokens=TOKENS) as s:
         yield s
-    finally:
-        s.stop()
 
 
 @pytest.fixture(scope="module")
 def library_on_secured(secured):
     with Client(secured.url, "r-token") as teacher:
-        ids = [upload(teacher, e).id for e in synthetic.library(6, seed=21)]
-        job = teacher.submit_job({"n_bootstrap": 0}, {"ids": ids})
-        return teacher.wait_for_job(job, progress=False, timeout=120).library_id
+        return build_library(teacher, 6, seed=21)[0].library_id
 
 
 @pytest.fixture(scope="module")

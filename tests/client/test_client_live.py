@@ -14,6 +14,7 @@ from support import wait_until
 
 from mdssb import synthetic
 from service.live import free_port
+from service.replay import paced
 
 
 def windows_of(t, l_seg=100, fs=100.0) -> int:
@@ -22,11 +23,8 @@ def windows_of(t, l_seg=100, fs=100.0) -> int:
 
 def stream(live, e, lo: int, hi: int, batch: int = 10, speed: float = 0.0) -> None:
     """Send samples ``lo:hi`` of ``e`` in batches, at ``speed`` x real time (0: at once)."""
-    started, t0 = time.monotonic(), e.t[lo]
-    for a in range(lo, hi, batch):
-        b = min(a + batch, hi)
-        if speed:
-            time.sleep(max(0.0, started + (e.t[b - 1] - t0) / speed - time.monotonic()))
+    for a, b in paced(e.t[lo:hi], batch, speed):
+        a, b = lo + a, lo + b
         live.send(e.t[a:b], e.position[a:b], e.quaternion[a:b], e.force[a:b], e.torque[a:b])
 
 

@@ -62,7 +62,7 @@ def adjusted_rand_index(a, b) -> float:
     return float((pairs - expected) / (best - expected))
 
 
-def cluster_segments(segments, m_sim: float, min_cluster_size: int, shards=None):
+def cluster_segments(segments, m_sim: float, min_cluster_size: int, shards=None, map_=map):
     """Leader clustering, consolidation and re-assignment: the fit's clustering stage.
 
     Parameters
@@ -77,6 +77,9 @@ def cluster_segments(segments, m_sim: float, min_cluster_size: int, shards=None)
         of per-extraction arrays, read once). Each shard is then leader clustered alone
         (`leader_cluster_shards`) and the consolidation merges the shards' clusters by
         its own rule; the re-assignment reads ``segments`` as usual.
+    map_ : callable
+        Runs the shards (``map`` by default; an executor's map runs them in parallel,
+        and then each shard must be picklable).
 
     Returns
     -------
@@ -87,7 +90,7 @@ def cluster_segments(segments, m_sim: float, min_cluster_size: int, shards=None)
     """
     chunks = segments if callable(segments) else (lambda: [segments])
     if shards is not None:
-        means, counts = leader_cluster_shards(shards, m_sim)
+        means, counts = leader_cluster_shards(shards, m_sim, map_)
     else:
         means, counts, _ = leader_cluster(chunks(), m_sim)
     means, sizes, _ = consolidate(means, counts, m_sim, min_cluster_size)

@@ -68,6 +68,21 @@ def _label_samples(spans, n_samples) -> list[np.ndarray]:
 _STABILITY_SEGMENTS = 20_000
 
 
+class _Segments:
+    """The mean-centred segments of some extractions, one array per extraction.
+
+    Made anew on each iteration, so a large library is never held segmented whole; a
+    plain object rather than a generator, so a shard can be sent to another process.
+    """
+
+    def __init__(self, features, l_seg: int):
+        self.features, self.l_seg = features, l_seg
+
+    def __iter__(self):
+        for x in self.features:
+            yield mean_centre(segment(np.asarray(x, dtype=np.float64), self.l_seg))
+
+
 def _jsonable(params):
     if params is None:
         return None
@@ -177,7 +192,7 @@ class MDSSB:
 
     # -- fitting ----------------------------------------------------------------------
 
-    def fit(self, features, channels=None, preprocessing=None) -> MDSSB:
+    def fit(self, features, channels=None, preprocessing=None, map_=map) -> MDSSB:
         """Learn clusters and primitives from a library of extractions.
 
         Parameters
@@ -189,6 +204,10 @@ class MDSSB:
         preprocessing : mapping, optional
             The :func:`mdssb.preprocess` settings that made the features; stored with
             the library (``preprocessing_``) so a live labeller repeats them.
+        map_ : callable
+            With ``n_shards > 1``, runs the shards' leader clustering: ``map`` (the
+            default) one after the other, an executor's ``map`` (a process pool's, a
+            Dask client's) in parallel. The result does not depend on which.
 
         Returns
         -------
@@ -218,9 +237,10 @@ class MDSSB:
             self.m_sim_ = float(self.m_sim)
         # One extraction's segments at a time: the library is never copied whole.
         shards = None if self.n_shards == 1 else [
-            self._segments(features[a:b]) for a, b in shard_bounds(len(features), self.n_shards)]
+            _Segments(features[a:b], self.l_seg)
+            for a, b in shard_bounds(len(features), self.n_shards)]
         self.clusters_, self.cluster_sizes_, labels, distances = cluster_segments(
-            lambda: self._segments(features), self.m_sim_, self.min_cluster_size, shards
+            lambda: self._segments(features), self.m_sim_, self.min_cluster_size, shards, map_
         )
         self.channels_ = channels
         self.preprocessing_ = dict(preprocessing) if preprocessing else None
@@ -243,8 +263,7 @@ class MDSSB:
         return self
 
     def _segments(self, features):
-        for x in features:
-            yield mean_centre(segment(np.asarray(x, dtype=np.float64), self.l_seg))
+        return iter(_Segments(features, self.l_seg))
 
     def _stability(self, features, counts) -> dict:
         order = np.random.default_rng(self.random_state).permutation(len(features))

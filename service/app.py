@@ -12,9 +12,10 @@ from starlette.concurrency import run_in_threadpool
 
 from . import errors, migrate
 from .db import make_engine, make_sessionmaker
-from .jobs import Dispatcher
+from .instances import Forwarder
+from .jobs import make_dispatcher
 from .live import LiveBridge
-from .routers import extractions, health, jobs, libraries, live, sessions, teeth
+from .routers import extractions, health, jobs, libraries, live, sessions, sweeps, teeth
 from .settings import Settings
 
 log = logging.getLogger("mdssb.service")
@@ -73,12 +74,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         bridge = LiveBridge(settings, app.state.sessions)
         await run_in_threadpool(bridge.start)
         app.state.live = bridge
+        app.state.forwarder = Forwarder(bridge.name)
         dispatcher = None
         try:  # from here on, a failure must still close the Zenoh session
             app.state.readiness["zenoh"] = True
             if settings.workers:
-                dispatcher = Dispatcher(settings.url, settings.workers, settings.max_attempts,
-                                        settings.worker_memory_mb)
+                dispatcher = make_dispatcher(settings)
                 dispatcher.start()
             app.state.dispatcher = dispatcher
             # What start-up made (modules, the app, caches) lives as long as the process:
@@ -88,6 +89,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         finally:
             app.state.readiness["zenoh"] = False
             await run_in_threadpool(bridge.stop)
+            await app.state.forwarder.aclose()
             if dispatcher is not None:
                 await run_in_threadpool(dispatcher.stop)
             app.state.engine.dispose()
@@ -105,7 +107,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.readiness = {"migrations": False, "zenoh": False}
     app.state.live = None
     errors.install(app)
-    for module in (health, teeth, extractions, jobs, libraries, sessions, live):
+    for module in (health, teeth, extractions, jobs, libraries, sweeps, sessions, live):
         app.include_router(module.router)
     app.add_middleware(BodyLimit, limit=settings.max_body_bytes)
     return app

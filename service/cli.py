@@ -14,7 +14,7 @@ log = logging.getLogger("mdssb.service")
 
 
 _FLAGS = ("host", "port", "database_url", "data_dir", "workers", "zenoh_mode", "zenoh_listen",
-          "zenoh_connect")
+          "zenoh_connect", "executor", "advertise_url")
 
 
 def _settings(args) -> Settings:
@@ -46,7 +46,7 @@ def worker(args) -> int:
     from sqlalchemy.engine import make_url
 
     from . import migrate as migrations
-    from .jobs import Dispatcher
+    from .jobs import make_dispatcher
 
     settings = _settings(args)
     if settings.workers < 1:
@@ -55,15 +55,15 @@ def worker(args) -> int:
         return 2
     settings.data_dir.mkdir(parents=True, exist_ok=True)
     migrations.upgrade(settings.url)
-    dispatcher = Dispatcher(settings.url, settings.workers, settings.max_attempts,
-                            settings.worker_memory_mb)
+    dispatcher = make_dispatcher(settings)
     done = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: done.set())
     dispatcher.start()
     # Logs are read by more people than the database's password should be.
     where = make_url(settings.url).render_as_string(hide_password=True)
-    print(f"mdssb worker {dispatcher.name}: {dispatcher.slots} slots on {where}", flush=True)
+    print(f"mdssb worker {dispatcher.name}: {dispatcher.slots} slots ({dispatcher.executor}) "
+          f"on {where}", flush=True)
     done.wait()
     dispatcher.stop()
     return 0
@@ -101,6 +101,8 @@ def main(argv=None) -> int:
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--database-url")
     common.add_argument("--data-dir")
+    common.add_argument("--executor", help="process (default) or a Dask scheduler, "
+                                           "tcp://host:port")
     p = sub.add_parser("serve", parents=[common], help="run the service")
     p.add_argument("--host")
     p.add_argument("--port", type=int)
@@ -109,6 +111,8 @@ def main(argv=None) -> int:
     p.add_argument("--zenoh-mode", choices=("router", "peer", "client"))
     p.add_argument("--zenoh-listen", help="comma-separated endpoints, e.g. tcp/127.0.0.1:7447")
     p.add_argument("--zenoh-connect", help="comma-separated endpoints")
+    p.add_argument("--advertise-url", help="the URL other instances reach this one at "
+                                           "(default http://HOST:PORT)")
     p.set_defaults(run=serve)
     p = sub.add_parser("worker", parents=[common], help="run jobs from the database")
     p.add_argument("--workers", type=int)

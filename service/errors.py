@@ -70,7 +70,10 @@ def problem_response(request: Request, status: int, title: str, detail: str | No
 
 def _location(loc) -> str:
     # ("body", "samples", "t", 3) -> "samples.t[3]"; query/path parameters keep their name.
-    parts = [p for p in loc if p not in ("body", "query", "path", "header")]
+    # A tagged union's member is named by its tag, "kind=sweep" (a name no field has):
+    # it says which shape was read, not where the field is.
+    parts = [p for p in loc if p not in ("body", "query", "path", "header")
+             and not (isinstance(p, str) and "=" in p)]
     out = ""
     for p in parts:
         out += f"[{p}]" if isinstance(p, int) else (f".{p}" if out else str(p))
@@ -96,8 +99,9 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, exc: RequestValidationError):
-        errors = [{"field": _location(e.get("loc", ())), "detail": e.get("msg", "invalid")}
-                  for e in exc.errors()]
+        # An error raised for a whole body may name its field in its context.
+        errors = [{"field": (e.get("ctx") or {}).get("field") or _location(e.get("loc", ())),
+                   "detail": e.get("msg", "invalid")} for e in exc.errors()]
         detail = "; ".join(f"{e['field']}: {e['detail']}" for e in errors)
         return problem_response(request, 422, "Invalid request", detail, errors)
 

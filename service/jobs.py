@@ -27,6 +27,8 @@ import threading
 import time
 import traceback
 import uuid
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from multiprocessing.connection import Connection
@@ -37,8 +39,16 @@ from sqlalchemy.orm import configure_mappers
 
 from . import queries
 from .db import make_engine, make_sessionmaker, transaction
-from .library import JobFilter, JobParams, build_library
-from .models import Job, Library
+from .library import (
+    CHUNK,
+    JobFilter,
+    JobParams,
+    SweepGrid,
+    chunk_features,
+    fit_library,
+    score_grid,
+)
+from .models import Job, Library, Sweep
 
 log = logging.getLogger("mdssb.jobs")
 
@@ -103,6 +113,9 @@ def _close_pipes(spares: list[_Spare]) -> None:
 class Dispatcher:
     """Claims and runs jobs; one per service process or ``mdssb worker``.
 
+    This one runs each job in a local process of its own; `DaskDispatcher` hands them
+    to a Dask cluster instead, with the same claims, heartbeats and recovery.
+
     Parameters
     ----------
     url : str
@@ -115,6 +128,9 @@ class Dispatcher:
         Address-space limit of a job process (0: none), set when it receives its job.
     """
 
+    #: What `Job.executor` says of the jobs this dispatcher runs.
+    executor = "process"
+
     def __init__(self, url: str, slots: int, max_attempts: int = 3,
                  worker_memory_mb: int = 0):
         self.url, self.slots, self.max_attempts = url, slots, max_attempts
@@ -122,7 +138,8 @@ class Dispatcher:
         self.engine = make_engine(url)
         self.sessions = make_sessionmaker(self.engine)
         self.name = f"{_HOST}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
-        self.running: dict[str, tuple[BaseProcess, str]] = {}
+        #: Job id -> (its run, the claim's token).
+        self.running: dict[str, tuple[object, str]] = {}
         #: Processes importing or waiting for a job, oldest (likeliest ready) first.
         self.spares: list[_Spare] = []
         self._stop = threading.Event()
@@ -149,8 +166,8 @@ class Dispatcher:
         self._wake.set()
         if self._thread is not None:
             self._thread.join(timeout=10)
-        for job_id, (process, token) in list(self.running.items()):
-            _end(process)
+        for job_id, (run, token) in list(self.running.items()):
+            self._halt(run)
             with transaction(self.sessions) as session:
                 # A shutdown is not the job's fault: the attempt is given back.
                 session.execute(update(Job).where(Job.id == job_id, Job.worker == token,
@@ -224,7 +241,8 @@ class Dispatcher:
             if job_id is not None:
                 now = _now()
                 session.execute(update(Job).where(Job.id == job_id, Job.status == "queued")
-                                .values(status="running", worker=token, executor="process",
+                                .values(status="running", worker=token, node=None,
+                                        executor=self.executor,
                                         attempts=Job.attempts + 1, started_at=now,
                                         heartbeat_at=now, error=None))
             return job_id
@@ -268,16 +286,32 @@ class Dispatcher:
         self._spares_after = time.monotonic() + _SPARE_BACKOFF_S
 
     def reap(self) -> None:
-        for job_id, (process, token) in list(self.running.items()):
-            if process.is_alive():
+        for job_id, (run, token) in list(self.running.items()):
+            if self._alive(run):
                 continue
-            process.join()
             del self.running[job_id]
-            if process.exitcode == 0:
-                continue
-            reason = (f"worker process died (exit code {process.exitcode}"
-                      f"{', killed, e.g. out of memory' if process.exitcode < 0 else ''})")
-            self._retry_or_fail(job_id, token, reason)
+            reason = self._lost(run)
+            if reason is not None:
+                self._retry_or_fail(job_id, token, reason)
+
+    # What a run is differs by executor: here a process; `DaskDispatcher`, a future.
+
+    @staticmethod
+    def _alive(run: BaseProcess) -> bool:
+        return run.is_alive()
+
+    @staticmethod
+    def _lost(run: BaseProcess) -> str | None:
+        """Why an ended run ended without its job settled; None when it was settled."""
+        run.join()
+        if run.exitcode == 0:
+            return None
+        return (f"worker process died (exit code {run.exitcode}"
+                f"{', killed, e.g. out of memory' if run.exitcode < 0 else ''})")
+
+    @staticmethod
+    def _halt(run: BaseProcess) -> None:
+        _end(run)
 
     def _retry_or_fail(self, job_id: str, token: str | None, reason: str) -> None:
         with transaction(self.sessions) as session:
@@ -300,8 +334,8 @@ class Dispatcher:
             wanted = set(session.scalars(select(Job.id).where(
                 Job.id.in_(list(self.running)), Job.cancel_requested.is_(True))))
         for job_id in wanted:
-            process, token = self.running.pop(job_id)
-            _end(process)
+            run, token = self.running.pop(job_id)
+            self._halt(run)
             with transaction(self.sessions) as session:
                 session.execute(update(Job).where(Job.id == job_id, Job.worker == token,
                                                   Job.status == "running")
@@ -329,6 +363,17 @@ class Dispatcher:
             if _owner_gone(worker) or beat is None or beat < stale:
                 self._retry_or_fail(job_id, worker, "the worker running it was lost "
                                     "(service or worker killed)")
+
+
+def make_dispatcher(settings) -> Dispatcher:
+    """The dispatcher ``MDSSB_EXECUTOR`` asks for: the local pool or a Dask cluster."""
+    if settings.executor == "process":
+        return Dispatcher(settings.url, settings.workers, settings.max_attempts,
+                          settings.worker_memory_mb)
+    from .dask_executor import DaskDispatcher  # only with the dask extra installed
+
+    return DaskDispatcher(settings.url, settings.workers, settings.max_attempts,
+                          scheduler=settings.executor)
 
 
 # -- the job process ----------------------------------------------------------------------
@@ -368,64 +413,162 @@ def _spare_main(assignments: Connection, url: str, parent_pid: int, memory_mb: i
 
         limit = memory_mb * 1024 * 1024
         resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
-    run_job(engine, job_id, token, memory_mb)
+    try:
+        run_job(engine, job_id, token, memory_mb)
+    finally:
+        engine.dispose()
 
 
-def run_job(engine: Engine, job_id: str, token: str, memory_mb: int = 0) -> None:
-    """Compute a claimed job, then write its library atomically (in the job's process)."""
+class Superseded(Exception):
+    """The job was cancelled or handed to another claim while it computed."""
+
+
+@dataclass
+class LocalExecutor:
+    """How a job in its own process computes: chunk after chunk, sweeps on a pool."""
+
+    sessions: object
+
+    def features(self, ids: list[str], params: JobParams):
+        for lo in range(0, len(ids), CHUNK):
+            yield load_chunk_features(self.sessions, ids[lo:lo + CHUNK], params)
+
+    def map(self, function, *iterables):
+        return map(function, *iterables)
+
+    def sweep_map(self, function, *iterables):
+        items = list(zip(*iterables, strict=True))
+        workers = min(len(items), os.cpu_count() or 1)
+        if workers < 2:
+            return map(function, *iterables)
+        # Its processes leave with the job's: a cancelled sweep stops whole.
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                 initializer=_watch_parent, initargs=(os.getpid(),)) as pool:
+            return list(pool.map(function, *iterables))
+
+
+def load_chunk_features(sessions, ids: list[str], params: JobParams):
+    """``(ids, groups, features)`` of the stored extractions among ``ids``, in order.
+
+    Each chunk is read and preprocessed on its own, so a job holds the raw samples of
+    one chunk at a time, and chunks can be computed anywhere that reaches the database.
+    """
+    with transaction(sessions, read_only=True) as session:
+        recordings = queries.recordings(session, ids)
+    return ([r[0] for r in recordings], [r[1] for r in recordings],
+            chunk_features(recordings, params))
+
+
+def compute_job(kind: str, params: JobParams, grid: SweepGrid | None, ids: list[str],
+                executor, progress: Callable[[float], None]) -> tuple[type, dict]:
+    """The work of a job, wherever it runs: the result's table and its fields."""
+    if not ids:
+        raise ValueError("filter: no extraction matches")
+    found, groups, features = [], [], []
+    for part_ids, part_groups, part in executor.features(ids, params):
+        found += part_ids
+        groups += part_groups
+        features += part
+        progress(0.6 * len(found) / len(ids))
+    if not found:
+        raise ValueError("filter: no extraction matches (all were deleted)")
+    if kind == "sweep":
+        fields = score_grid(found, features, params, grid, executor.sweep_map)
+        progress(0.95)
+        return Sweep, fields
+    return Library, fit_library(found, groups, features, params, progress, executor.map)
+
+
+def progress_writer(sessions, job_id: str, token: str) -> Callable[[float], None]:
+    """Writes a job's progress (twice a second at most), and raises `Superseded`
+    when the job is no longer this claim's, so a cancelled job stops computing."""
+    last = [0.0]
+
+    def progress(fraction: float) -> None:
+        if time.monotonic() - last[0] < 0.5 and fraction < 1:
+            return
+        last[0] = time.monotonic()
+        with transaction(sessions) as s:
+            done = s.execute(update(Job).where(Job.id == job_id, Job.worker == token,
+                                               Job.status == "running")
+                             .values(progress=round(fraction, 4), heartbeat_at=_now()))
+        if done.rowcount == 0:
+            raise Superseded(job_id)
+
+    return progress
+
+
+def claimed_job(session, job_id: str, token: str) -> Job | None:
+    """The job if it is still running under this claim."""
+    job = session.get(Job, job_id)
+    if job is None or job.worker != token or job.status != "running":
+        return None
+    return job
+
+
+def run_job(engine: Engine, job_id: str, token: str, memory_mb: int = 0,
+            executor=None) -> None:
+    """Compute a claimed job, then write its result atomically.
+
+    Parameters
+    ----------
+    engine : Engine
+    job_id, token : str
+        The job and the claim it runs under.
+    memory_mb : int
+        The process's address-space limit, for the message when it is hit.
+    executor : LocalExecutor or a Dask one
+        Where the chunks, shards and sweep points compute (default: this process).
+    """
     sessions = make_sessionmaker(engine)
+    executor = executor or LocalExecutor(sessions)
     try:
         # A reader: on SQLite a writer's lock held while the samples are read would
         # stall every upload and progress write for as long.
         with transaction(sessions, read_only=True) as session:
-            job = session.get(Job, job_id)
-            if job is None or job.worker != token or job.status != "running":
+            job = claimed_job(session, job_id, token)
+            if job is None:
                 return
-            params = JobParams.model_validate(job.params)
+            kind, params = job.kind, JobParams.model_validate(job.params)
+            grid = SweepGrid.model_validate(job.grid) if kind == "sweep" else None
             filter = JobFilter.model_validate(job.filter).model_dump(exclude_none=True)
-            recordings = queries.recordings(session, queries.matching_extraction_ids(
-                session, filter))
-        last = [0.0]
-
-        def progress(fraction: float) -> None:
-            if time.monotonic() - last[0] < 0.5 and fraction < 1:
-                return
-            last[0] = time.monotonic()
-            with transaction(sessions) as s:
-                s.execute(update(Job).where(Job.id == job_id, Job.worker == token,
-                                            Job.status == "running")
-                          .values(progress=round(fraction, 4), heartbeat_at=_now()))
-
+            ids = queries.matching_extraction_ids(session, filter)
         try:
-            fields = build_library(recordings, params, progress)
+            table, fields = compute_job(kind, params, grid, ids, executor,
+                                        progress_writer(sessions, job_id, token))
         except ValueError as exc:  # the job's own input: retrying cannot help
             _finish(sessions, job_id, token, status="failed", error=str(exc))
+            return
+        except Superseded:
             return
         with transaction(sessions) as session:
             if session.bind.dialect.name == "postgresql":
                 session.execute(text("SELECT 1 FROM jobs WHERE id = :id FOR UPDATE"),
                                 {"id": job_id})
-            job = session.get(Job, job_id)
-            if job is None or job.worker != token or job.status != "running":
+            job = claimed_job(session, job_id, token)
+            if job is None:
                 return  # cancelled or handed to another worker meanwhile: write nothing
-            library = Library(job_id=job_id, **fields)
-            session.add(library)
+            result = table(job_id=job_id, **fields)
+            session.add(result)
             session.flush()
-            job.status, job.progress, job.library_id = "succeeded", 1.0, library.id
-            job.finished_at = _now()
+            if table is Sweep:
+                job.sweep_id = result.id
+            else:
+                job.library_id = result.id
+            job.status, job.progress, job.finished_at = "succeeded", 1.0, _now()
     except MemoryError:
         # Like any crash: record why, then exit non-zero so the dispatcher decides
         # whether another attempt is due.
         with transaction(sessions) as session:
             session.execute(update(Job).where(Job.id == job_id, Job.worker == token)
                             .values(error=f"out of memory (limit {memory_mb or 'none'} MB)"))
-        os._exit(75)
+        if isinstance(executor, LocalExecutor):
+            os._exit(75)
+        raise
     except Exception as exc:
         log.exception("job %s failed", job_id)
         _finish(sessions, job_id, token, status="failed",
                 error=f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=5)}")
-    finally:
-        engine.dispose()
 
 
 def _finish(sessions, job_id: str, token: str, status: str, error: str) -> None:

@@ -13,7 +13,7 @@ from typing import Annotated, Literal
 from annotated_types import Interval
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
-from mdssb import CHANNELS, MDSSB, analysis, preprocess_many
+from mdssb import CHANNELS, MDSSB, analysis, preprocess_many, sweep
 
 DEFAULT_FILTER = {"operator_level": "expert", "successful": True}
 
@@ -51,6 +51,10 @@ class JobParams(BaseModel):
     savgol_window: Integer = Field(default=31, ge=11, le=1001)
     savgol_order: Integer = Field(default=3, ge=0, le=10)
     n_bootstrap: Integer = Field(default=10, ge=0, le=200)
+    n_shards: Annotated[int, Field(ge=1, le=1000), BeforeValidator(_integral)] | Literal[
+        "auto"] = Field(default="auto", description=(
+            'leader-clustering shards: "auto" is the paper\'s single pass below 2,000 '
+            "extractions and one shard per 1,000 above (docs/algorithm.md)"))
 
     @model_validator(mode="after")
     def _check(self):
@@ -61,6 +65,36 @@ class JobParams(BaseModel):
     def preprocessing(self) -> dict:
         return {"channels": list(self.channels), "cutoff": self.cutoff, "order": self.order,
                 "savgol_window": self.savgol_window, "savgol_order": self.savgol_order}
+
+
+#: Most values per axis of a sweep's grid, and most points in all.
+MAX_AXIS, MAX_POINTS = 20, 200
+_UNIQUE = {"uniqueItems": True}
+
+
+class SweepGrid(BaseModel):
+    """The values a sweep job tries of ``l_seg``, ``m_sim`` and ``q``; their product."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    l_seg: list[Annotated[int, Field(ge=2, le=10_000), BeforeValidator(_integral)]] = Field(
+        default_factory=lambda: [100], min_length=1, max_length=MAX_AXIS, json_schema_extra=_UNIQUE)
+    m_sim: list[Annotated[float, Field(gt=0, allow_inf_nan=False)] | Literal["auto"]] = Field(
+        default_factory=lambda: ["auto"], min_length=1, max_length=MAX_AXIS,
+        json_schema_extra=_UNIQUE)
+    q: list[Annotated[float, Field(ge=0.0, le=1.0)]] = Field(
+        default_factory=lambda: [0.5], min_length=1, max_length=MAX_AXIS, json_schema_extra=_UNIQUE)
+
+    @model_validator(mode="after")
+    def _check(self):
+        for name in ("l_seg", "m_sim", "q"):
+            values = getattr(self, name)
+            if len(set(values)) != len(values):
+                raise ValueError(f"{name}: {values} names a value twice")
+        points = len(self.l_seg) * len(self.m_sim) * len(self.q)
+        if points > MAX_POINTS:
+            raise ValueError(f"the grid has {points} points; at most {MAX_POINTS}")
+        return self
 
 
 class JobFilter(BaseModel):
@@ -77,9 +111,88 @@ class JobFilter(BaseModel):
     ids: list[str] | None = Field(default=None, max_length=100_000)
 
 
+#: Extractions preprocessed together: enough to share the fixed cost of the rotation
+#: operations (see mdssb.preprocess_many), few enough to keep progress moving, the
+#: samples in flight bounded, and the chunks many enough to spread over a cluster.
+CHUNK = 50
+#: Below this many extractions ``n_shards="auto"`` keeps the paper's single pass.
+SHARD_FROM = 2000
+#: Extractions per shard of ``n_shards="auto"`` above that.
+SHARD_SIZE = 1000
+
+
+def shards_for(params: JobParams, n_extractions: int) -> int:
+    """The number of leader-clustering shards a job uses (see `JobParams.n_shards`)."""
+    if params.n_shards != "auto":
+        return params.n_shards
+    return 1 if n_extractions < SHARD_FROM else n_extractions // SHARD_SIZE
+
+
+def chunk_features(recordings, params: JobParams) -> list:
+    """The preprocessed features of some recordings (one chunk of a job).
+
+    Parameters
+    ----------
+    recordings : list of (id, group, tooth_frame, arrays)
+    params : JobParams
+    """
+    return preprocess_many([{**arrays, "tooth_frame": frame}
+                            for _, _, frame, arrays in recordings], **params.preprocessing())
+
+
+def fit_library(ids: list[str], groups: list[str], features: list, params: JobParams,
+                progress: Callable[[float], None] = lambda fraction: None,
+                map_=map) -> dict:
+    """Fit and analyse preprocessed extractions; the fields of a `Library` row.
+
+    Parameters
+    ----------
+    ids, groups : list of str
+        Each extraction's id and tooth group, in fit order.
+    features : list of ndarray
+        Each extraction's features (`chunk_features`).
+    params : JobParams
+    progress : callable
+        Called with the fraction done (0.6 .. 0.95: preprocessing is the first 0.6).
+    map_ : callable
+        Runs the shards of a sharded fit (an executor's map: in parallel).
+    """
+    model = MDSSB(l_seg=params.l_seg, m_sim=params.m_sim, q=params.q,
+                  min_cluster_size=params.min_cluster_size, n_iter=params.n_iter,
+                  n_bootstrap=params.n_bootstrap, n_shards=shards_for(params, len(features)))
+    model.fit(features, channels=params.channels, preprocessing=params.preprocessing(),
+              map_=map_)
+    progress(0.85)
+    n = len(model.primitives_)
+    result = {
+        "params": params.model_dump(),
+        "extraction_ids": list(ids),
+        "groups": list(groups),
+        "model": json.dumps(model.to_dict()),
+        "prevalence": analysis.prevalence(model.sample_labels_, groups, n),
+        "occurrence": analysis.occurrence(model.primitives_, groups),
+        "fourier": analysis.fourier_baseline(features, groups, params.channels),
+    }
+    progress(0.95)
+    return result
+
+
+def score_grid(ids: list[str], features: list, params: JobParams, grid: SweepGrid,
+               map_=map) -> dict:
+    """Fit and score every point of a sweep's grid; the fields of a `Sweep` row.
+
+    The points are independent: an executor's ``map_`` runs them in parallel.
+    """
+    rows = sweep(features, l_seg=grid.l_seg, m_sim=grid.m_sim, q=grid.q,
+                 n_bootstrap=params.n_bootstrap, min_cluster_size=params.min_cluster_size,
+                 n_iter=params.n_iter, map_=map_)
+    return {"params": params.model_dump(), "grid": grid.model_dump(),
+            "extraction_ids": list(ids), "rows": rows}
+
+
 def build_library(recordings, params: JobParams,
                   progress: Callable[[float], None] = lambda fraction: None) -> dict:
-    """Preprocess, fit and analyse; the fields of a `Library` row.
+    """Preprocess, fit and analyse recordings held in memory (`fit_library`'s fields).
 
     Parameters
     ----------
@@ -92,29 +205,8 @@ def build_library(recordings, params: JobParams,
     if not recordings:
         raise ValueError("filter: no extraction matches")
     features = []
-    # Chunks keep progress moving and memory bounded; each chunk shares the fixed cost
-    # of the rotation operations (see mdssb.preprocess_many).
-    chunk = 50
-    for lo in range(0, len(recordings), chunk):
-        part = [{**arrays, "tooth_frame": frame}
-                for _, _, frame, arrays in recordings[lo:lo + chunk]]
-        features.extend(preprocess_many(part, **params.preprocessing()))
-        progress(0.6 * min(lo + chunk, len(recordings)) / len(recordings))
-    model = MDSSB(l_seg=params.l_seg, m_sim=params.m_sim, q=params.q,
-                  min_cluster_size=params.min_cluster_size, n_iter=params.n_iter,
-                  n_bootstrap=params.n_bootstrap)
-    model.fit(features, channels=params.channels, preprocessing=params.preprocessing())
-    progress(0.85)
-    groups = [group for _, group, _, _ in recordings]
-    n = len(model.primitives_)
-    result = {
-        "params": params.model_dump(),
-        "extraction_ids": [ident for ident, _, _, _ in recordings],
-        "groups": groups,
-        "model": json.dumps(model.to_dict()),
-        "prevalence": analysis.prevalence(model.sample_labels_, groups, n),
-        "occurrence": analysis.occurrence(model.primitives_, groups),
-        "fourier": analysis.fourier_baseline(features, groups, params.channels),
-    }
-    progress(0.95)
-    return result
+    for lo in range(0, len(recordings), CHUNK):
+        features.extend(chunk_features(recordings[lo:lo + CHUNK], params))
+        progress(0.6 * min(lo + CHUNK, len(recordings)) / len(recordings))
+    return fit_library([r[0] for r in recordings], [r[1] for r in recordings], features,
+                       params, progress)

@@ -9,6 +9,10 @@ Three threads, none of them Zenoh's own:
 - *store* writes the rows received since its last pass, and the counts, every
   second, so a rig that reconnects after a restart resends from ``last_seq``.
 
+The bridge labels the sessions this instance owns (`service.instances`): the ones
+started here and the ones it took over from an instance that is gone. Its
+`Presence` heartbeats on a thread of its own.
+
 Zenoh is only called from these threads and from request handlers, never from a
 Zenoh callback. Job processes are spawned, so they never inherit this session.
 """
@@ -27,13 +31,14 @@ from datetime import UTC, datetime
 
 import numpy as np
 import zenoh
-from sqlalchemy import insert, select, update
+from sqlalchemy import insert, update
 
 from mdssb import MDSSB, teeth
 from mdssb.stream import StreamingLabeller
 
-from . import queries
+from . import instances, queries
 from .db import transaction
+from .instances import OwnedElsewhere, Presence
 from .live_session import LiveSession, SessionSetup
 from .models import LiveSession as SessionRow
 from .models import LiveSessionChunk
@@ -115,22 +120,30 @@ class LiveBridge:
     def __init__(self, settings, sessions):
         self.settings = settings
         self.db = sessions
+        #: This instance's name, the owner recorded with the sessions it labels.
+        self.name = instances.new_name()
+        self.presence = Presence(sessions, self.name, settings.api_url,
+                                 on_beat=self._release_lost)
         self.endpoints: list[str] = []
         self.stats = {"messages": 0, "samples": 0, "unknown_session_messages": 0,
-                      "ended_session_messages": 0, "unreadable_messages": 0}
+                      "ended_session_messages": 0, "unreadable_messages": 0,
+                      "other_instance_messages": 0}
         #: Seconds spent per stage since start, to say where the time goes.
         self.busy = {"decode_s": 0.0, "label_s": 0.0, "publish_s": 0.0, "feedback_s": 0.0,
                      "store_s": 0.0}
         #: Longest wait of a message between arrival and labelling (reset when read).
         self.lag_s = 0.0
         self._live: dict[str, LiveSession] = {}
-        self._known: dict[str, str] = {}  # every session id in the database -> its state
+        # Session id -> "active" (labelled here, or to be taken over when its samples
+        # come), "elsewhere" (another live instance owns it) or "ended".
+        self._known: dict[str, str] = {}
         self._models: dict[str, tuple[MDSSB, dict]] = {}
         self._lock = threading.RLock()  # guards the three dicts above
         self._inbox: queue.SimpleQueue = queue.SimpleQueue()
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._last_notice: dict[str, float] = {}
+        self._last_owner_check: dict[str, float] = {}
         self._last_feedback: dict[str, float] = {}
         self._next_feedback_pass = 0.0
         self._session: zenoh.Session | None = None
@@ -147,8 +160,14 @@ class LiveBridge:
         except zenoh.ZError as e:
             raise RuntimeError(f"MDSSB_ZENOH_LISTEN / MDSSB_ZENOH_CONNECT: the Zenoh session "
                                f"could not open ({e})") from None
+        # Registered before the subscriber exists: a session taken over because its
+        # samples came must not belong to an instance without a row.
+        self.presence.start(self.endpoints)
         with transaction(self.db, read_only=True) as db:
-            self._known = dict(db.execute(select(SessionRow.id, SessionRow.state)).all())
+            alive = instances.live_instance_names(db) - {self.name}
+            self._known = {
+                ident: "elsewhere" if state == "active" and owner in alive else state
+                for ident, state, owner in queries.live_session_states(db)}
         self._subscriber = self._session.declare_subscriber(
             SAMPLES_KEYS, zenoh.handlers.FifoChannel(CHANNEL_CAPACITY))
         for name, target in (("drain", self._drain), ("work", self._work),
@@ -166,6 +185,11 @@ class LiveBridge:
         try:
             self.store()
         finally:
+            try:
+                # After the last store: whoever takes a session over finds every row.
+                self.presence.stop()
+            except Exception:  # the row goes stale instead; the lease ends it
+                log.exception("could not delete the row of instance %s", self.name)
             if self._session is not None:
                 self._session.close()  # ends the drain thread's recv
             if self._threads:
@@ -198,8 +222,21 @@ class LiveBridge:
             self._live[session_id] = live
             self._known[session_id] = "active"
 
+    def expect(self, session_id: str) -> None:
+        """Take the samples of an active session this bridge did not know of (and the
+        session, if its owner is gone) when they come."""
+        with self._lock:
+            self._known.setdefault(session_id, "active")
+
     def get(self, session_id: str) -> LiveSession | None:
-        """The live state of an active session, rebuilt from storage after a restart."""
+        """The live state of an active session this instance owns, rebuilt from storage
+        after a restart or when its owner is gone.
+
+        Raises
+        ------
+        OwnedElsewhere
+            Another live instance owns the session.
+        """
         with self._lock:
             live = self._live.get(session_id)
             if live is not None:
@@ -219,15 +256,21 @@ class LiveBridge:
             rows = live.take_unstored()
             snapshot = live.snapshot()
             log_ = list(live.events)
+        with transaction(self.db) as db:
+            lost = not queries.sessions_owned_by(db, [session_id], self.name, lock=True)
+            if not lost:
+                if rows is not None:
+                    db.execute(insert(LiveSessionChunk), [_chunk_fields(session_id, rows)])
+                db.execute(update(SessionRow).where(SessionRow.id == session_id).values(
+                    state="ended", ended_at=_now(), last_seq=snapshot["last_seq"],
+                    counts=snapshot["counts"], events=log_,
+                    summary={"labels": snapshot["labels"], "feedback": snapshot["feedback"]}))
+        if lost:  # taken over while this instance was presumed gone: its end is not ours
+            self._release([session_id])
+            raise OwnedElsewhere(session_id, None)
+        # Published once stored, so a rig never hears of an end that did not happen.
         self._publish(session_id, "labels", events)
         self._publish(session_id, "feedback", feedback)
-        with transaction(self.db) as db:
-            if rows is not None:
-                db.execute(insert(LiveSessionChunk), [_chunk_fields(session_id, rows)])
-            db.execute(update(SessionRow).where(SessionRow.id == session_id).values(
-                state="ended", ended_at=_now(), last_seq=snapshot["last_seq"],
-                counts=snapshot["counts"], events=log_,
-                summary={"labels": snapshot["labels"], "feedback": snapshot["feedback"]}))
         with self._lock:
             self._known[session_id] = "ended"
             self._live.pop(session_id, None)
@@ -256,11 +299,31 @@ class LiveBridge:
         return LiveSession(setup, model, prevalence)
 
     def _load(self, session_id: str) -> LiveSession | None:
-        """Rebuild an active session from the database (after a restart)."""
+        """Rebuild an active session from the database: after a restart, or taken over
+        from an instance that is gone."""
+        for _ in range(2):  # once more after losing a takeover, to name the winner
+            with transaction(self.db, read_only=True) as db:
+                row = db.get(SessionRow, session_id)
+                if row is None or row.state != "active":
+                    if row is not None:
+                        self._known[session_id] = row.state
+                    return None
+                owner = instances.live_owner(db, row.instance, self.name)
+            if owner is not None:
+                self._known[session_id] = "elsewhere"
+                raise OwnedElsewhere(session_id, owner)
+            if row.instance == self.name:
+                break
+            with transaction(self.db) as db:
+                if queries.take_over_session(db, session_id, row.instance, self.name):
+                    log.info("session %s taken over from instance %s", session_id,
+                             row.instance or "(none recorded)")
+                    break
+        else:
+            raise OwnedElsewhere(session_id, None)
+        # Read after the takeover: the rows the previous owner stored are all in.
         with transaction(self.db, read_only=True) as db:
             row = db.get(SessionRow, session_id)
-            if row is None or row.state != "active":
-                return None
             rows = queries.live_session_rows(db, session_id)
             live = self._new_live(row)
             counts = dict(row.counts or {})
@@ -269,6 +332,26 @@ class LiveBridge:
         self._known[session_id] = "active"
         log.info("session %s rebuilt from %d stored samples", session_id, len(rows))
         return live
+
+    def _release_lost(self) -> None:
+        """Stop labelling the sessions another instance has taken over (while this one
+        could not heartbeat, say)."""
+        with self._lock:
+            ids = list(self._live)
+        if not ids:
+            return
+        with transaction(self.db, read_only=True) as db:
+            mine = queries.sessions_owned_by(db, ids, self.name)
+        self._release([i for i in ids if i not in mine])
+
+    def _release(self, ids: list[str]) -> None:
+        for session_id in ids:
+            log.warning("session %s was taken over by another instance; no longer "
+                        "labelled here", session_id)
+            with self._lock:
+                self._live.pop(session_id, None)
+                self._known[session_id] = "elsewhere"
+            self._last_feedback.pop(session_id, None)
 
     # -- threads --------------------------------------------------------------------------
 
@@ -363,9 +446,19 @@ class LiveBridge:
 
     def _lookup(self, session_id: str, n_messages: int) -> LiveSession | None:
         state = self._known.get(session_id)
-        if state == "active":
+        now = time.monotonic()
+        if state == "elsewhere":
+            # Its samples came here: its owner may be gone. Asked once a second at most.
+            if now - self._last_owner_check.get(session_id, -np.inf) < _NOTICE_S:
+                self.stats["other_instance_messages"] += n_messages
+                return None
+            self._last_owner_check[session_id] = now
+        if state in ("active", "elsewhere"):
             try:
                 return self.get(session_id)
+            except OwnedElsewhere:
+                self.stats["other_instance_messages"] += n_messages
+                return None
             except Exception:
                 log.exception("session %s could not be rebuilt", session_id)
                 return None
@@ -374,7 +467,6 @@ class LiveBridge:
             self.stats["unknown_session_messages"] += n_messages
             return None
         self.stats["ended_session_messages"] += n_messages
-        now = time.monotonic()
         if now - self._last_notice.get(session_id, -np.inf) >= _NOTICE_S:
             self._last_notice[session_id] = now
             self._publish(session_id, "labels", [{
@@ -463,18 +555,27 @@ class LiveBridge:
             return
         try:
             with transaction(self.db) as db:
-                # One INSERT and one UPDATE for all sessions (executemany), not two
-                # statements a session: this runs twice a second for every session.
-                db.execute(insert(LiveSessionChunk),
-                           [_chunk_fields(session_id, rows) for session_id, _, rows, _, _ in taken])
-                db.execute(update(SessionRow), [
-                    {"id": session_id, "counts": counts, "last_seq": last_seq}
-                    for session_id, _, _, counts, last_seq in taken])
+                # Only what this instance still owns, with the rows held until commit:
+                # a session is never stored by two instances.
+                mine = queries.sessions_owned_by(db, [t[0] for t in taken], self.name,
+                                                 lock=True)
+                lost = [t[0] for t in taken if t[0] not in mine]
+                kept = [t for t in taken if t[0] in mine]
+                if kept:
+                    # One INSERT and one UPDATE for all sessions (executemany), not two
+                    # statements a session: this runs twice a second for every session.
+                    db.execute(insert(LiveSessionChunk),
+                               [_chunk_fields(ident, rows) for ident, _, rows, _, _ in kept])
+                    db.execute(update(SessionRow), [
+                        {"id": ident, "counts": counts, "last_seq": last_seq}
+                        for ident, _, _, counts, last_seq in kept])
         except Exception:
             for _, live, rows, _, _ in taken:
                 with live.lock:
                     live.put_back_unstored(rows)
             raise
+        # Their new owner has what was stored; the rigs resend the rest to it.
+        self._release(lost)
 
 
 def _chunk_fields(session_id: str, rows: np.ndarray) -> dict:

@@ -126,14 +126,22 @@ class Job(Base):
     __tablename__ = "jobs"
 
     id: Mapped[str] = mapped_column(String(32), primary_key=True, default=new_id)
+    #: "library" (one MDSSB fit, result in `Library`) or "sweep" (a grid, in `Sweep`).
+    kind: Mapped[str] = mapped_column(String(16), default="library", server_default="library")
     status: Mapped[str] = mapped_column(String(16), default="queued", index=True)
     progress: Mapped[float] = mapped_column(Float, default=0.0)
     params: Mapped[dict] = mapped_column(JSON)
     filter: Mapped[dict] = mapped_column(JSON)
+    #: A sweep's grid: lists of l_seg, m_sim and q.
+    grid: Mapped[dict | None] = mapped_column(JSON, nullable=True)
     library_id: Mapped[str | None] = mapped_column(String(32), nullable=True)
+    sweep_id: Mapped[str | None] = mapped_column(String(32), nullable=True)
     error: Mapped[str | None] = mapped_column(Text, nullable=True)
     executor: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    #: The claim: the dispatcher and the attempt that own the job while it runs.
     worker: Mapped[str | None] = mapped_column(String(200), nullable=True)
+    #: Where the attempt computes when that is not the claimant's host: a Dask worker.
+    node: Mapped[str | None] = mapped_column(String(200), nullable=True)
     attempts: Mapped[int] = mapped_column(Integer, default=0)
     cancel_requested: Mapped[bool] = mapped_column(Boolean, default=False)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=now)
@@ -158,6 +166,34 @@ class Library(Base):
     occurrence: Mapped[dict] = mapped_column(JSON)
     fourier: Mapped[dict] = mapped_column(JSON)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=now)
+
+
+class Sweep(Base):
+    """The result of a succeeded sweep job: one scored row per grid point."""
+
+    __tablename__ = "sweeps"
+
+    id: Mapped[str] = mapped_column(String(32), primary_key=True, default=new_id)
+    job_id: Mapped[str] = mapped_column(ForeignKey("jobs.id"), unique=True)
+    params: Mapped[dict] = mapped_column(JSON)
+    grid: Mapped[dict] = mapped_column(JSON)
+    extraction_ids: Mapped[list] = mapped_column(JSON)
+    rows: Mapped[list] = mapped_column(JSON)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=now)
+
+
+class Instance(Base):
+    """A running service process: where its rigs connect, and that it is alive."""
+
+    __tablename__ = "instances"
+
+    name: Mapped[str] = mapped_column(String(200), primary_key=True)
+    #: The instance's own base URL, for requests another instance forwards to it.
+    api_url: Mapped[str] = mapped_column(String(500))
+    #: Its Zenoh listen endpoints: the ones its sessions' rigs connect to.
+    endpoints: Mapped[list] = mapped_column(JSON)
+    started_at: Mapped[datetime] = mapped_column(UTCDateTime, default=now)
+    heartbeat_at: Mapped[datetime] = mapped_column(UTCDateTime, default=now)
 
 
 SESSION_STATES = ("active", "ended")
@@ -186,6 +222,8 @@ class LiveSession(Base):
     summary: Mapped[dict | None] = mapped_column(JSON, nullable=True)
     events: Mapped[list | None] = mapped_column(JSON, nullable=True)
     extraction_id: Mapped[str | None] = mapped_column(String(32), nullable=True)
+    #: The `Instance` that labels the session while it is active.
+    instance: Mapped[str | None] = mapped_column(String(200), nullable=True, index=True)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=now)
     ended_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from sqlalchemy import func, select
+from sqlalchemy import delete, func, or_, select, update
 from sqlalchemy.orm import Session, defer
 
 from .ingest import Upload, decode_array, encode_array
@@ -11,10 +11,12 @@ from .models import (
     Extraction,
     ExtractionSamples,
     IdempotentRequest,
+    Instance,
     Job,
     Library,
     LiveSession,
     LiveSessionChunk,
+    Sweep,
 )
 from .wire import ROW_WIDTH
 
@@ -94,8 +96,10 @@ def save_idempotent(session: Session, key: str, route: str, fingerprint: str,
 # -- jobs ------------------------------------------------------------------------------
 
 
-def add_job(session: Session, params: dict, filter: dict) -> Job:
-    job = Job(params=params, filter=filter, status="queued", progress=0.0)
+def add_job(session: Session, params: dict, filter: dict, kind: str = "library",
+            grid: dict | None = None) -> Job:
+    job = Job(kind=kind, params=params, filter=filter, grid=grid, status="queued",
+              progress=0.0)
     session.add(job)
     session.flush()
     return job
@@ -143,6 +147,20 @@ def recordings(session: Session, ids: list[str], batch: int = 50):
         for ident, group, frame, *blobs in session.execute(query):
             found[ident] = (ident, group, frame, _decode_samples(blobs))
     return [found[ident] for ident in ids if ident in found]
+
+
+# -- sweeps ----------------------------------------------------------------------------
+
+
+def get_sweep(session: Session, sweep_id: str) -> Sweep | None:
+    return session.get(Sweep, sweep_id)
+
+
+def list_sweeps(session: Session, limit: int, offset: int):
+    total = session.scalar(select(func.count()).select_from(Sweep))
+    rows = session.scalars(select(Sweep).options(defer(Sweep.extraction_ids))
+                           .order_by(Sweep.created_at, Sweep.id).limit(limit).offset(offset))
+    return list(rows), total
 
 
 # -- libraries -------------------------------------------------------------------------
@@ -198,3 +216,79 @@ def live_session_rows(session: Session, session_id: str) -> np.ndarray:
     chunks = session.scalars(select(LiveSessionChunk.rows).where(
         LiveSessionChunk.session_id == session_id).order_by(LiveSessionChunk.id)).all()
     return decode_array(b"".join(chunks), ROW_WIDTH)
+
+
+def live_session_states(session: Session) -> list[tuple[str, str, str | None]]:
+    """(id, state, owning instance) of every live session."""
+    return [tuple(r) for r in session.execute(
+        select(LiveSession.id, LiveSession.state, LiveSession.instance))]
+
+
+def sessions_owned_by(session: Session, ids: list[str], instance: str,
+                      lock: bool = False) -> set[str]:
+    """Those of ``ids`` that ``instance`` owns; ``lock`` holds their rows (PostgreSQL) so
+    that no other instance takes them over before the transaction ends."""
+    query = select(LiveSession.id).where(LiveSession.id.in_(ids),
+                                         LiveSession.instance == instance)
+    return set(session.scalars(query.with_for_update() if lock else query))
+
+
+def take_over_session(session: Session, session_id: str, old: str | None, new: str) -> bool:
+    """Make ``new`` the owner of an active session if ``old`` still owns it.
+
+    One conditional UPDATE: of two instances taking the same session over, the second
+    finds the owner changed (PostgreSQL re-reads a row it waited for) and changes nothing.
+    """
+    result = session.execute(
+        update(LiveSession)
+        .where(LiveSession.id == session_id, LiveSession.state == "active",
+               LiveSession.instance.is_not_distinct_from(old))
+        .values(instance=new)
+        .execution_options(synchronize_session=False))
+    return result.rowcount == 1
+
+
+# -- service instances -------------------------------------------------------------------
+
+
+def add_instance(session: Session, name: str, api_url: str, endpoints: list[str],
+                 now) -> Instance:
+    row = Instance(name=name, api_url=api_url, endpoints=endpoints, started_at=now,
+                   heartbeat_at=now)
+    session.add(row)
+    session.flush()
+    return row
+
+
+def get_instance(session: Session, name: str) -> Instance | None:
+    return session.get(Instance, name)
+
+
+def live_instance_names(session: Session, since) -> set[str]:
+    """Names of the instances that heartbeated after ``since``."""
+    return set(session.scalars(select(Instance.name).where(Instance.heartbeat_at > since)))
+
+
+def heartbeat_instance(session: Session, name: str, now) -> bool:
+    """Record that ``name`` is alive; False when its row is gone."""
+    result = session.execute(update(Instance).where(Instance.name == name)
+                             .values(heartbeat_at=now)
+                             .execution_options(synchronize_session=False))
+    return result.rowcount == 1
+
+
+def clear_instances(session: Session, api_url: str, stale_before) -> list[Instance]:
+    """Delete, and return, the rows of instances that are gone: heartbeat before
+    ``stale_before``, or at ``api_url`` (one address has one process listening at a
+    time, so an earlier row there is an earlier process)."""
+    rows = list(session.scalars(select(Instance).where(
+        or_(Instance.heartbeat_at < stale_before, Instance.api_url == api_url))))
+    if rows:
+        session.execute(delete(Instance).where(Instance.name.in_([r.name for r in rows]))
+                        .execution_options(synchronize_session=False))
+    return rows
+
+
+def delete_instance(session: Session, name: str) -> None:
+    session.execute(delete(Instance).where(Instance.name == name)
+                    .execution_options(synchronize_session=False))

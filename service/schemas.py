@@ -190,3 +190,35 @@ class ExtractionLabels(BaseModel):
     n_samples: int
     segment_labels: list[int]
     primitive_spans: list[PrimitiveSpan]
+
+
+class SweepScores(BaseModel):
+    """One grid point of a sweep and its scores (see `mdssb.sweep`)."""
+
+    l_seg: int
+    m_sim: float | Literal["auto"]
+    q: float
+    m_sim_used: float = Field(description="the threshold used (the chosen one for auto)")
+    n_clusters: int
+    n_primitives: int
+    kinds: list[str] = Field(description="each primitive's kind")
+    explained: float = Field(description="share of samples a primitive explains")
+    compactness: float | None = Field(
+        description="mean MSE of clustered segments to their cluster, over m_sim (lower: "
+                    "tighter); null when no segment is clustered")
+    stability: float | None = Field(
+        description="mean adjusted Rand index of the labels over bootstrap resamples; "
+                    "null with n_bootstrap 0")
+
+
+class SweepSummary(BaseModel):
+    id: str
+    job_id: str
+    params: dict
+    grid: dict
+    created_at: datetime
+
+
+class SweepOut(SweepSummary):
+    n_extractions: int
+    rows: list[SweepScores]

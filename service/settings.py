@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import ipaddress
+import socket
 from functools import cached_property
 from pathlib import Path
+from urllib.parse import urlsplit
 
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -27,6 +29,10 @@ class Settings(BaseSettings):
         default=None, description="SQLAlchemy URL; default a SQLite file under data_dir.")
     host: str = "127.0.0.1"
     port: int = Field(default=8000, ge=0, le=65535)
+    advertise_url: str | None = Field(
+        default=None,
+        description="The URL other instances use to reach this one (they forward requests "
+                    "for the live sessions it owns to it); default http://{host}:{port}.")
     zenoh_mode: str = Field(default="router", description="router, peer or client.")
     zenoh_listen: str = Field(
         default="tcp/127.0.0.1:7447",
@@ -34,7 +40,9 @@ class Settings(BaseSettings):
     zenoh_connect: str = Field(default="", description="Comma-separated endpoints to connect to.")
     zenoh_multicast: bool = Field(default=False, description="Zenoh multicast scouting.")
     workers: int = Field(default=2, ge=0, le=64, description="Worker processes of the job pool.")
-    executor: str = "process"
+    executor: str = Field(
+        default="process",
+        description="process (the local pool) or a Dask scheduler's address, tcp://host:port")
     tokens: str = Field(default="", description="Comma-separated role:token pairs.")
     max_body_bytes: int = Field(default=256 * 1024 * 1024, ge=1024,
                                 description="Largest request body accepted.")
@@ -48,6 +56,41 @@ class Settings(BaseSettings):
         if value not in ("router", "peer", "client"):
             raise ValueError("must be router, peer or client")
         return value
+
+    @field_validator("executor")
+    @classmethod
+    def _executor(cls, value: str) -> str:
+        value = value.strip()
+        if value == "process":
+            return value
+        scheme, sep, rest = value.partition("://")
+        if not sep or scheme not in ("tcp", "tls") or not rest:
+            raise ValueError(f"{value!r} is neither process nor a Dask scheduler address "
+                             "(tcp://host:port)")
+        try:
+            import distributed  # noqa: F401
+        except ImportError:
+            raise ValueError(f"{value!r} needs the dask extra: pip install "
+                             "'mdssb[dask]'") from None
+        return value
+
+    @field_validator("advertise_url")
+    @classmethod
+    def _advertise_url(cls, value: str | None) -> str | None:
+        if value is None or not value.strip():
+            return None
+        value = value.strip()
+        parts = urlsplit(value)
+        if parts.scheme not in ("http", "https") or not parts.hostname or parts.query \
+                or parts.fragment:
+            raise ValueError(f"{value!r} is not an http:// or https:// URL with a host and "
+                             "no query, e.g. http://10.0.0.5:8000")
+        try:
+            parts.port  # noqa: B018 -- raises on a port that is not a number
+        except ValueError:
+            raise ValueError(f"{value!r}: the port is not a number") from None
+        # Request paths are appended to it.
+        return value.rstrip("/")
 
     @field_validator("tokens")
     @classmethod
@@ -73,6 +116,15 @@ class Settings(BaseSettings):
         if self.database_url:
             return self.database_url
         return f"sqlite:///{(self.data_dir / 'mdssb.db').resolve()}"
+
+    @property
+    def api_url(self) -> str:
+        """Where other instances reach this one: `advertise_url`, else host and port."""
+        if self.advertise_url:
+            return self.advertise_url
+        # Nobody can connect to a wildcard address; the host's name is the best guess.
+        host = socket.gethostname() if self.host in ("0.0.0.0", "::", "") else self.host
+        return f"http://{f'[{host}]' if ':' in host else host}:{self.port}"
 
     @property
     def loopback_only(self) -> bool:

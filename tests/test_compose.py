@@ -22,7 +22,8 @@ MDSSB_SERVICES = ("migrate", "service", "worker")
 # Variables the file reads; cleared so that the defaults in the file are what is tested.
 _FILE_VARIABLES = ("MDSSB_TOKENS", "POSTGRES_PASSWORD", "MDSSB_PUBLISHED_PORT",
                    "MDSSB_PUBLISHED_ZENOH_PORT", "MDSSB_WORKER_SLOTS", "DASK_DASHBOARD_PORT",
-                   "COMPOSE_FILE", "COMPOSE_PROFILES", "COMPOSE_PROJECT_NAME")
+                   "MDSSB_DASK_JOBS", "COMPOSE_FILE", "COMPOSE_PROFILES",
+                   "COMPOSE_PROJECT_NAME")
 
 
 @pytest.fixture(scope="module")
@@ -96,23 +97,35 @@ def test_the_service_refuses_to_start_without_tokens(compose):
     assert "MDSSB_TOKENS" in result.stderr
 
 
+DASK_SERVICES = ("dask-dispatcher", "dask-scheduler", "dask-worker")
+
+
 def test_the_services_and_the_dask_profile(services):
-    assert set(services) == {"postgres", "migrate", "service", "worker",
-                             "dask-scheduler", "dask-worker"}
+    assert set(services) == {"postgres", "migrate", "service", "worker", *DASK_SERVICES}
     for name in ("postgres", *MDSSB_SERVICES):
         assert not services[name].get("profiles"), name
-    for name in ("dask-scheduler", "dask-worker"):
+    for name in DASK_SERVICES:
         assert services[name]["profiles"] == ["dask"]
     assert command(services["dask-scheduler"])[:2] == ["dask", "scheduler"]
     worker = command(services["dask-worker"])
     assert worker[:2] == ["dask", "worker"] and "tcp://dask-scheduler:8786" in worker
+    assert worker[worker.index("--preload") + 1] == "service.dask_executor"
     assert services["dask-worker"]["deploy"]["replicas"] == 2
 
 
-def test_no_service_is_pointed_at_the_dask_executor_yet(services):
-    # The service reads MDSSB_EXECUTOR but only runs its process pool.
+def test_only_the_dask_dispatcher_sends_jobs_to_the_cluster(services):
+    dispatcher = services["dask-dispatcher"]
+    assert command(dispatcher)[:2] == ["mdssb", "worker"]
+    env = environment(dispatcher)
+    assert env["MDSSB_EXECUTOR"] == "tcp://dask-scheduler:8786"
+    assert int(env["MDSSB_WORKERS"]) >= 1
+    assert env["MDSSB_DATABASE_URL"] == environment(services["service"])["MDSSB_DATABASE_URL"]
+    depends = dispatcher["depends_on"]
+    assert depends["migrate"]["condition"] == "service_completed_successfully"
+    assert "dask-scheduler" in depends
     for name, service in services.items():
-        assert "MDSSB_EXECUTOR" not in environment(service), name
+        if name != "dask-dispatcher":
+            assert "MDSSB_EXECUTOR" not in environment(service), name
 
 
 def test_migrations_run_once_before_the_service_and_the_workers(services):
@@ -188,7 +201,7 @@ def test_data_lives_in_named_volumes(config, services):
 def test_every_mdssb_image_is_built_from_the_project(services):
     dockerfile = (ROOT / "Dockerfile").read_text().splitlines()
     assert "FROM python:3.11-slim" in dockerfile
-    for name in (*MDSSB_SERVICES, "dask-scheduler", "dask-worker"):
+    for name in (*MDSSB_SERVICES, *DASK_SERVICES):
         build = services[name]["build"]
         assert Path(build["context"]).resolve() == ROOT, name
     assert "dask" in services["dask-scheduler"]["build"]["args"]["EXTRAS"].split(",")

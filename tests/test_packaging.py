@@ -7,6 +7,10 @@ import sys
 import zipfile
 from pathlib import Path
 
+from alembic.script import ScriptDirectory
+
+from service import migrate
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -16,8 +20,9 @@ def test_the_wheel_carries_the_migrations_and_migrates_a_database(tmp_path):
                    timeout=300)
     wheel = next((tmp_path / "dist").glob("mdssb-*.whl"))
     names = set(zipfile.ZipFile(wheel).namelist())
-    assert {"migrations/env.py", "migrations/script.py.mako",
-            "migrations/versions/0003_live_sessions.py"} <= names
+    revisions = {f"migrations/versions/{p.name}"
+                 for p in (ROOT / "migrations" / "versions").glob("0*.py")}
+    assert {"migrations/env.py", "migrations/script.py.mako", *revisions} <= names
     site = tmp_path / "site"
     subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target",
                     str(site), str(wheel)], check=True, capture_output=True, timeout=300)
@@ -30,4 +35,5 @@ def test_the_wheel_carries_the_migrations_and_migrates_a_database(tmp_path):
                           str(site)], cwd=tmp_path, env={"PYTHONPATH": str(site)},
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == "0003"
+    head = ScriptDirectory.from_config(migrate.alembic_config("sqlite://")).get_current_head()
+    assert out.stdout.strip() == head

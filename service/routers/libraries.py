@@ -78,7 +78,7 @@ def _model(row) -> MDSSB:
     return _MODELS.get(row.id, lambda: MDSSB.from_dict(json.loads(row.model)))
 
 
-def _unknown_figure(detail: str) -> Problem:
+def unknown_figure(detail: str) -> Problem:
     return Problem(404, "Not found", detail, [{"field": "name", "detail": detail}])
 
 
@@ -217,7 +217,7 @@ def _training_index(row, model, extraction_id: str) -> int | None:
 
 # -- figures -----------------------------------------------------------------------------
 
-_FIGURE_RESPONSES = {
+FIGURE_RESPONSES = {
     200: {
         "description": "The figure as PNG (150 dpi) or SVG.",
         "content": {"image/png": {"schema": {"type": "string", "format": "binary"}},
@@ -232,7 +232,7 @@ _FIGURE_RESPONSES = {
 
 
 @router.get("/{library_id}/figures/{name}", response_class=Response,
-            responses=_FIGURE_RESPONSES)
+            responses=FIGURE_RESPONSES)
 def get_figure(library_id: str,
                name: Annotated[str, Path(max_length=64,
                                          pattern=r"^[a-z]+(-[0-9]+)?(\.(png|svg))?$")],
@@ -242,26 +242,15 @@ def get_figure(library_id: str,
     ``prevalence``, ``fourier`` or ``segmentation-<index>`` (index into the library's
     ``extraction_ids``), with an optional ``.png``/``.svg`` suffix or ``?format=``
     (default PNG; the suffix decides when both are given)."""
-    stem, dot, suffix = name.rpartition(".")
-    if not dot:
-        stem, suffix = name, None
-    elif suffix.lower() not in FIGURE_FORMATS:
-        raise field_problem("name", f"unknown format suffix {suffix!r}; use .png or .svg")
-    else:
-        suffix = suffix.lower()
-    # A suffix in the name decides over ?format= (both are allowed by the contract).
-    fmt = suffix or format or "png"
-    try:
-        from mdssb import plots
-    except ImportError as exc:
-        raise Problem(501, "Not implemented", str(exc)) from None
+    stem, fmt = figure_format(name, format)
+    plots = plotting()
 
     row = _library(session, library_id)
     model = _model(row)
     key = stem.strip().lower()
     valid = plots.available_figures(model, n_extractions=len(row.extraction_ids))
     if key not in valid:
-        raise _unknown_figure(f"no figure {stem!r}; valid names: "
+        raise unknown_figure(f"no figure {stem!r}; valid names: "
                                  f"{_describe_names(valid, len(row.extraction_ids))}")
     kw: dict = {}
     if key == "prevalence":
@@ -279,6 +268,26 @@ def get_figure(library_id: str,
     fig = plots.figure(key, model, features, row.groups, **kw)
     return Response(plots.render(fig, fmt), media_type=FIGURE_FORMATS[fmt],
                     headers={"Cache-Control": "private, max-age=3600"})
+
+
+def figure_format(name: str, format: str | None) -> tuple[str, str]:
+    """A figure name's stem and format: its ``.png``/``.svg`` suffix, else ``format``,
+    else PNG (a suffix decides when both are given: the contract allows both)."""
+    stem, dot, suffix = name.rpartition(".")
+    if not dot:
+        return name, format or "png"
+    if suffix.lower() not in FIGURE_FORMATS:
+        raise field_problem("name", f"unknown format suffix {suffix!r}; use .png or .svg")
+    return stem, suffix.lower()
+
+
+def plotting():
+    """`mdssb.plots`, or 501 when matplotlib (the plots extra) is not installed."""
+    try:
+        from mdssb import plots
+    except ImportError as exc:
+        raise Problem(501, "Not implemented", str(exc)) from None
+    return plots
 
 
 def _describe_names(valid: list[str], n_extractions: int) -> str:

@@ -13,11 +13,14 @@ router = APIRouter(prefix="/v1/live", tags=["sessions"], responses=ERROR_RESPONS
 
 
 class LiveOut(BaseModel):
+    instance: str = Field(description="this service process's name: the owner recorded "
+                                      "with the sessions it labels")
     mode: str
     endpoints: list[str] = Field(description="where rigs connect (Zenoh client mode)")
     active_sessions: int
     stats: dict[str, int] = Field(description="messages and samples taken, and messages "
-                                              "refused: unknown or ended session, unreadable")
+                                              "refused: unknown or ended session, one "
+                                              "another instance labels, unreadable")
     busy: dict[str, float] = Field(description="seconds spent per stage since start")
     lag_s: float = Field(description="longest wait of a sample message between its arrival "
                                      "and its processing since the last call")
@@ -26,7 +29,8 @@ class LiveOut(BaseModel):
 @router.get("", response_model=LiveOut)
 def live_status(request: Request, _: Writer):
     bridge = bridge_of(request)
-    return {"mode": request.app.state.settings.zenoh_mode, "endpoints": bridge.endpoints,
+    return {"instance": bridge.name, "mode": request.app.state.settings.zenoh_mode,
+            "endpoints": bridge.endpoints,
             "active_sessions": bridge.active_count, "stats": dict(bridge.stats),
             "busy": {k: round(v, 3) for k, v in bridge.busy.items()},
             "lag_s": round(bridge.take_lag(), 4)}

@@ -1,11 +1,15 @@
-"""Live student sessions (SPEC 5): start, state, events (SSE), end, promote, list."""
+"""Live student sessions (SPEC 5): start, state, events (SSE), end, promote, list.
+
+Any instance answers for any session: one that another live instance labels is
+forwarded there (`service.instances`).
+"""
 
 from __future__ import annotations
 
 import asyncio
 import json
 import secrets
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from datetime import datetime
 from typing import Annotated, Literal
 
@@ -13,14 +17,16 @@ from fastapi import APIRouter, Depends, Header, Query, Request
 from fastapi.responses import JSONResponse
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 from pydantic import BaseModel, ConfigDict, Field
+from starlette.concurrency import run_in_threadpool
 
 from mdssb import teeth
 
-from .. import idempotency, queries
+from .. import idempotency, instances, queries
 from ..db import transaction
 from ..deps import AnyCaller, Caller, DbSession, token_hash
 from ..errors import ERROR_RESPONSES, Problem, field_problem, found
 from ..ingest import UploadError, metadata_fields, upload_from_arrays
+from ..instances import OwnedElsewhere
 from ..library import Integer
 from ..live import LiveBridge, keys
 from ..schemas import ExtractionOut, ToothFrameIn
@@ -82,6 +88,10 @@ class SessionCreated(SessionSummary):
 
 
 class SessionOut(SessionSummary):
+    endpoints: list[str] = Field(
+        description="where the rig of an active session connects: the Zenoh endpoints of "
+                    "the instance that labels it (after a takeover, the new one's); empty "
+                    "once it has ended")
     counts: Counts
     labels: dict = Field(description="segment_labels (one cluster per window, -1: none) "
                                      "and primitives (instances with start/end samples)")
@@ -131,16 +141,28 @@ def _teacher(caller: Caller) -> None:
 
 
 def _state(bridge: LiveBridge, row) -> dict:
-    """The session as GET returns it: live state when active, the stored summary else."""
+    """The session as GET returns it: live state when active, the stored summary else.
+
+    Raises `OwnedElsewhere` when another live instance labels it.
+    """
     live = bridge.get(row.id) if row.state == "active" else None
     if live is not None:
         with live.lock:
             snapshot = live.snapshot()
-        return {**_summary(row), **snapshot, "state": row.state}
+        return {**_summary(row), **snapshot, "state": row.state,
+                "endpoints": bridge.endpoints}
     summary = row.summary or {}
     return {**_summary(row), "counts": row.counts or {},
             "labels": summary.get("labels") or {"segment_labels": [], "primitives": []},
-            "feedback": summary.get("feedback")}
+            "feedback": summary.get("feedback"), "endpoints": []}
+
+
+def _here_or_forwarded(request: Request, answer: Callable[[], dict]):
+    """``answer()`` when this instance labels the session, else the owner's answer."""
+    try:
+        return answer()
+    except OwnedElsewhere as moved:
+        return request.app.state.forwarder.send(request, moved)
 
 
 @router.post("", status_code=201, response_model=SessionCreated)
@@ -167,7 +189,8 @@ def start_session(body: SessionIn, request: Request, session: DbSession, caller:
         student=body.student, lookahead_s=body.lookahead_s,
         tooth_frame=body.tooth_frame.model_dump() if body.tooth_frame else None,
         token_hash=token_hash(token),
-        owner_hash=caller.token_hash if caller.role == "student" else None, counts={})
+        owner_hash=caller.token_hash if caller.role == "student" else None, counts={},
+        instance=bridge.name)
     try:
         live = bridge.prepare(row)
     except ValueError as e:  # the labeller refused the tooth frame
@@ -196,8 +219,13 @@ def _replayed(session, bridge: LiveBridge, answer: JSONResponse) -> JSONResponse
     row = found(queries.get_live_session(session, out["id"]), "session", out["id"])
     token = secrets.token_urlsafe(32)
     row.token_hash = token_hash(token)
-    # The endpoints of this service process: they change across restarts on port 0.
-    return JSONResponse({**out, "token": token, "endpoints": bridge.endpoints},
+    # Where the session is labelled now: the first answer's endpoints may be those of an
+    # instance that is gone, or of this one before a restart on port 0.
+    owner = instances.live_owner(session, row.instance, bridge.name)
+    if owner is None and row.state == "active":
+        bridge.expect(row.id)
+    return JSONResponse({**out, "token": token,
+                         "endpoints": owner.endpoints if owner else bridge.endpoints},
                         status_code=answer.status_code, headers={"Idempotent-Replayed": "true"})
 
 
@@ -222,7 +250,9 @@ def list_sessions(session: DbSession, caller: AnyCaller,
 def get_session(session_id: str, request: Request, session: DbSession, caller: AnyCaller):
     row = found(queries.get_live_session(session, session_id), "session", session_id)
     _readable(caller, row)
-    return _state(bridge_of(request), row)
+    bridge = bridge_of(request)
+    session.commit()  # a forwarded request holds no database connection while it waits
+    return _here_or_forwarded(request, lambda: _state(bridge, row))
 
 
 @router.post("/{session_id}/end", response_model=SessionOut)
@@ -235,9 +265,13 @@ def end_session(session_id: str, request: Request, session: DbSession, caller: A
     bridge = bridge_of(request)
     # The bridge writes in its own transaction: end ours first (SQLite has one writer).
     session.commit()
-    bridge.end(session_id)
-    session.refresh(row)
-    return _state(bridge, row)
+
+    def end() -> dict:
+        bridge.end(session_id)
+        session.refresh(row)
+        return _state(bridge, row)
+
+    return _here_or_forwarded(request, end)
 
 
 @router.post("/{session_id}/promote", status_code=201, response_model=ExtractionOut)
@@ -271,10 +305,9 @@ def promote_session(session_id: str, body: PromoteIn, session: DbSession, caller
     return extraction
 
 
-def _event_source(session_id: str, request: Request, caller: AnyCaller):
-    """The live session, or the stored log of an ended one; checked before streaming."""
-    bridge = bridge_of(request)
-    with transaction(request.app.state.sessions, read_only=True) as db:
+def _event_source(bridge: LiveBridge, sessions, session_id: str, caller: Caller):
+    """The live session, or the stored log of an ended one (raises `OwnedElsewhere`)."""
+    with transaction(sessions, read_only=True) as db:
         row = found(queries.get_live_session(db, session_id), "session", session_id)
         _readable(caller, row)
         if row.state == "ended":
@@ -283,16 +316,35 @@ def _event_source(session_id: str, request: Request, caller: AnyCaller):
     return live, None if live is not None else []
 
 
+async def _events(session_id: str, request: Request, caller: AnyCaller,
+                  last_event_id: Annotated[str | None, Header(max_length=20)] = None):
+    """The events to stream, here or from the owner; checked before streaming starts, so
+    that an error is an error answer. Held open until the stream ends."""
+    bridge = bridge_of(request)
+    try:
+        live, stored = await run_in_threadpool(_event_source, bridge,
+                                               request.app.state.sessions, session_id, caller)
+    except OwnedElsewhere as moved:
+        async with request.app.state.forwarder.events(request, moved) as events:
+            yield events
+        return
+    start = int(last_event_id) + 1 if last_event_id and last_event_id.isdigit() else 0
+    yield _local_events(request, live, stored, start)
+
+
 @router.get("/{session_id}/events", response_class=EventSourceResponse,
             responses={200: {"description": "The session's events as Server-Sent Events: "
                              "`segment`, `primitive`, `gap`, `duplicate`, `rejected`, "
                              "`feedback` and a last `ended`; `id` counts events from 0."}})
-async def session_events(request: Request,
-                         source: Annotated[tuple, Depends(_event_source)],
-                         last_event_id: Annotated[str | None, Header(max_length=20)] = None,
+async def session_events(events: Annotated[AsyncIterator[ServerSentEvent], Depends(_events)]
                          ) -> AsyncIterator[ServerSentEvent]:
-    live, stored = source
-    start = int(last_event_id) + 1 if last_event_id and last_event_id.isdigit() else 0
+    async for event in events:
+        yield event
+
+
+async def _local_events(request: Request, live, stored: list | None, start: int
+                        ) -> AsyncIterator[ServerSentEvent]:
+    """The events of a session labelled here, or the stored log of an ended one."""
     if live is None:  # ended: the stored log, then the stream closes
         for i, event in enumerate(stored[start:], start):
             yield ServerSentEvent(data=event, event=event["type"], id=str(i))

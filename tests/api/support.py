@@ -86,8 +86,12 @@ def expert_library_over_http(client: httpx.Client, n: int = 12, seed: int = 5) -
 
 
 def start_service(data_dir, port: int, *, workers: int = 2, zenoh_port: int | None = None,
-                  database_url: str | None = None, log=None) -> subprocess.Popen:
-    """`mdssb serve` in a process group of its own, once /readyz answers 200."""
+                  database_url: str | None = None, log=None,
+                  args: tuple[str, ...] = ()) -> subprocess.Popen:
+    """`mdssb serve` in a process group of its own, once /readyz answers 200.
+
+    ``args`` are further `mdssb serve` flags.
+    """
     command = [sys.executable, "-m", "service.cli", "serve", "--host", "127.0.0.1",
                "--port", str(port), "--data-dir", str(data_dir), "--workers", str(workers),
                "--log-level", "warning"]
@@ -95,6 +99,7 @@ def start_service(data_dir, port: int, *, workers: int = 2, zenoh_port: int | No
         command += ["--zenoh-listen", f"tcp/127.0.0.1:{zenoh_port}"]
     if database_url is not None:
         command += ["--database-url", database_url]
+    command += list(args)
     # A session of its own, so one killpg reaches the service and its job processes.
     process = subprocess.Popen(command, start_new_session=True,
                                stdout=log or subprocess.DEVNULL, stderr=log or subprocess.DEVNULL,

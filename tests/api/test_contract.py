@@ -1,9 +1,11 @@
 """The OpenAPI document is the contract: schemathesis checks every operation against it.
 
 All of schemathesis's phases (examples, coverage, fuzzing) and checks run, with one
-exception: for POST /v1/extractions the "schema-valid request accepted" check is left
-out, because what JSON Schema cannot say (arrays of equal length, strictly increasing
-t, unit quaternions) is checked on arrival and refused with a 422 naming the field.
+exception: for POST /v1/extractions and sweep jobs (POST /v1/jobs) the "schema-valid
+request accepted" check is left out, because what JSON Schema cannot say is checked on arrival
+and refused with a 422 naming the field: for an extraction, arrays of equal length,
+strictly increasing t and unit quaternions; for a sweep job, at most 200 grid points
+(the product of the three axes' lengths).
 """
 
 import shutil
@@ -44,6 +46,8 @@ def test_every_phase_is_enabled():
           suppress_health_check=list(HealthCheck))
 def test_every_operation_keeps_its_contract(case):
     excluded = []
-    if (case.method, case.path) == ("POST", "/v1/extractions"):
+    sweep = isinstance(case.body, dict) and case.body.get("kind") == "sweep"
+    if (case.method, case.path) == ("POST", "/v1/extractions") or (
+            (case.method, case.path) == ("POST", "/v1/jobs") and sweep):
         excluded = [positive_data_acceptance]
     case.call_and_validate(excluded_checks=excluded)

@@ -110,5 +110,5 @@ def test_a_worker_does_not_print_the_database_password(tmp_path):
         finally:
             worker.terminate()
             worker.communicate(timeout=60)
-    assert "slots on postgresql+psycopg://postgres:***@" in line, line
+    assert "slots (process) on postgresql+psycopg://postgres:***@" in line, line
     assert "s3cret" not in line

@@ -13,6 +13,7 @@ from mdssb_client import (
     Library,
     NotFound,
     Prevalence,
+    Sweep,
     ValidationFailed,
 )
 from mdssb_client._flow import Request, json_request
@@ -159,6 +160,29 @@ def test_a_job_builds_a_library_and_its_tables(client, library_job, tmp_path):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     svg = client.figure(library.id, f"primitive-{first}", tmp_path / "p.svg")
     assert b"<svg" in svg.read_bytes()[:1000]
+
+
+def test_a_sweep_scores_its_grid_and_draws_it(client, library_job, tmp_path):
+    _, ids = library_job
+    job = client.submit_sweep({"l_seg": [50, 100], "q": [0.3, 0.5]},
+                              params={"n_bootstrap": 0}, filter={"ids": ids})
+    assert job.kind == "sweep" and job.grid["l_seg"] == [50, 100]
+    done = client.wait_for_job(job, progress=False, timeout=120, poll_s=0.1)
+    assert done.sweep_id and done.library_id is None and done.executor == "process"
+    sweep = client.sweep(done.sweep_id)
+    assert isinstance(sweep, Sweep) and sweep.job_id == job.id
+    assert sweep.n_extractions == len(ids)
+    assert [(r.l_seg, r.q) for r in sweep.rows] == [(50, 0.3), (50, 0.5), (100, 0.3),
+                                                    (100, 0.5)]
+    assert all(0 <= r.explained <= 1 and r.stability is None for r in sweep.rows)
+    assert done.sweep_id in {s.id for s in client.sweeps(page_size=1)}
+    png = client.sweep_figure(done.sweep_id, tmp_path / "scores.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    svg = client.sweep_figure(done.sweep_id, tmp_path / "scores.svg")
+    assert b"<svg" in svg.read_bytes()[:1000]
+    with pytest.raises(ValidationFailed) as refused:
+        client.submit_sweep({"q": [2.0]})
+    assert "q" in str(refused.value)
 
 
 def test_a_failing_job_raises_job_failed_with_the_servers_error(client):

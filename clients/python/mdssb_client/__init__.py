@@ -41,6 +41,9 @@ from .models import (
     SessionCreated,
     SessionState,
     SessionSummary,
+    Sweep,
+    SweepScores,
+    SweepSummary,
     Tooth,
     ToothFrame,
 )
@@ -50,6 +53,7 @@ __all__ = [
     "Extraction", "Features", "Fourier", "Health", "Instance", "Job", "JobFailed", "Labels",
     "Library", "LibrarySummary", "LiveStatus", "MDSSBError", "NotFound", "Occurrence", "Page",
     "Prevalence", "Primitive", "PrimitiveSpan", "RateLimited", "Samples", "ServerError",
-    "SessionCreated", "SessionState", "SessionSummary", "StudentSession", "Tooth",
+    "SessionCreated", "SessionState", "SessionSummary", "StudentSession", "Sweep",
+    "SweepScores", "SweepSummary", "Tooth",
     "ToothFrame", "ValidationFailed", "WaitTimeout", "__version__",
 ]

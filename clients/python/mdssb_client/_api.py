@@ -39,6 +39,8 @@ from .models import (
     SessionCreated,
     SessionState,
     SessionSummary,
+    Sweep,
+    SweepSummary,
     Tooth,
 )
 
@@ -304,7 +306,32 @@ class API:
             Which extractions, e.g. ``{"operator_level": "expert", "successful": True}`` or
             ``{"ids": [...]}``; the default is the service's (successful expert ones).
         """
-        body: dict[str, Any] = {}
+        return self._submit({}, params, filter, idempotency_key)
+
+    def submit_sweep(self, grid: dict, params: dict | None = None, filter: dict | None = None,
+                     *, idempotency_key: str | None = None) -> Job:
+        """Queue a parameter sweep (``POST /v1/jobs`` with kind sweep, 202).
+
+        Parameters
+        ----------
+        grid : dict
+            The values to try, e.g. ``{"l_seg": [50, 100], "m_sim": ["auto", 0.01],
+            "q": [0.3, 0.5]}`` (their product; at most 200 points).
+        params : dict, optional
+            What holds at every point; ``n_bootstrap`` sets the resamples behind each
+            point's ``stability``.
+        filter : dict, optional
+            Which extractions, as for `submit_job`.
+
+        Returns
+        -------
+        Job
+            Once it has succeeded, ``sweep_id`` names its `Sweep`.
+        """
+        return self._submit({"kind": "sweep", "grid": _encode.plain(dict(grid))}, params,
+                            filter, idempotency_key)
+
+    def _submit(self, body: dict[str, Any], params, filter, idempotency_key) -> Job:
         if params is not None:
             body["params"] = _encode.plain(dict(params))
         if filter is not None:
@@ -379,6 +406,25 @@ class API:
         finally:
             bar.close()
 
+    # -- sweeps ----------------------------------------------------------------------------
+
+    def sweeps(self, *, page_size: int = 100):
+        """Every sweep, across pages (summaries; `sweep` has the rows)."""
+        return self._list("/v1/sweeps", SweepSummary, {}, page_size)
+
+    def sweep(self, sweep_id: str) -> Sweep:
+        """A sweep: every grid point with its scores, in grid order."""
+        return self._get(f"/v1/sweeps/{_id(sweep_id)}", Sweep)
+
+    def sweep_figure(self, sweep_id: str, path: str | os.PathLike, *,
+                     format: str | None = None) -> Path:
+        """Write a sweep's scores figure (heatmaps over l_seg x m_sim, a row per q).
+
+        The format is ``format``, else ``path``'s suffix (``.svg`` gives SVG), else PNG.
+        """
+        return self._write_figure(f"/v1/sweeps/{_id(sweep_id)}/figures/", "scores", path,
+                                  format)
+
     # -- libraries -------------------------------------------------------------------------
 
     def libraries(self, *, page_size: int = 100):
@@ -420,13 +466,16 @@ class API:
         pathlib.Path
             ``path``.
         """
+        return self._write_figure(f"/v1/libraries/{_id(library_id)}/figures/", name, path,
+                                  format)
+
+    def _write_figure(self, prefix: str, name: str, path, format: str | None) -> Path:
         path = Path(path)
         params = None
         if "." not in name:
             fmt = format or ("svg" if path.suffix.lower() == ".svg" else "png")
             params = {"format": fmt}
-        request = Request("GET", f"/v1/libraries/{_id(library_id)}/figures/{quote(name)}",
-                          params=params)
+        request = Request("GET", prefix + quote(name), params=params)
 
         def write(response: httpx.Response) -> Path:
             path.write_bytes(response.content)

@@ -19,7 +19,7 @@ from collections.abc import Callable, Iterator
 from typing import Any
 
 from . import wire
-from .errors import Conflict, ConnectionFailed, MDSSBError, WaitTimeout
+from .errors import Conflict, ConnectionFailed, MDSSBError, ServerError, WaitTimeout
 from .models import SessionCreated, SessionState
 
 log = logging.getLogger("mdssb_client")
@@ -306,7 +306,9 @@ class StudentSession:
         """Reconnect after a disconnect or a restart of the service, and resend every
         sample it has not stored.
 
-        Waits for the service to be ready, opens a new Zenoh session, reads ``last_seq``
+        Waits for the service to be ready, asks it where the session is labelled now (the
+        ``endpoints`` of its state: after the instance that labelled it is gone, the
+        instance that took it over), opens a new Zenoh session there, reads ``last_seq``
         over REST and resends the rows after it (what it has received but not stored yet
         comes twice, and is dropped there as duplicates).
 
@@ -324,9 +326,9 @@ class StudentSession:
             self._disconnect()
             self.client.wait_until_ready(timeout=max(deadline - time.monotonic(), 0.1))
             if not self._endpoint_given:
-                # A restarted service may listen elsewhere (a port chosen at start-up).
-                endpoints = self.client.live().endpoints
-                self.endpoint = endpoints[0] if endpoints else self.endpoint
+                # A restarted service may listen elsewhere (a port chosen at start-up), and
+                # another instance may have taken the session over.
+                self.endpoint = self._current_endpoint(deadline)
             self._connect(deadline)
             # Read after connecting: rows that reach the service from now on are not lost.
             state = self.client.session(self.created.id)
@@ -335,6 +337,23 @@ class StudentSession:
             self._link.put(missing)
             self._resent += len(missing) // wire.ROW_BYTES
         return len(missing) // wire.ROW_BYTES
+
+    def _current_endpoint(self, deadline: float) -> str:
+        while True:
+            try:
+                state = self.client.session(self.created.id)
+                break
+            except ServerError as exc:
+                # 503: the instance that labelled the session does not answer, and its
+                # lease has not run out yet for another one to take the session over.
+                if exc.status != 503 or time.monotonic() >= deadline:
+                    raise
+                time.sleep(0.5)
+        if "endpoints" in state.model_fields_set:
+            endpoints = state.endpoints
+        else:  # a service from before several instances: its own endpoints
+            endpoints = self.client.live().endpoints
+        return endpoints[0] if endpoints else self.endpoint
 
     def state(self) -> SessionState:
         """The session's state over REST (counts, ``last_seq``, labels, feedback)."""

@@ -107,14 +107,18 @@ class Job(Model):
     """An MDSSB run over a filter of the library."""
 
     id: str
+    kind: str = Field(default="library", description="library or sweep")
     status: str = Field(description="queued, running, succeeded, failed or cancelled")
     progress: float = 0.0
     params: dict[str, Any] = Field(default_factory=dict)
     filter: dict[str, Any] = Field(default_factory=dict)
+    grid: dict[str, Any] | None = None
     library_id: str | None = None
+    sweep_id: str | None = None
     error: str | None = None
-    executor: str | None = None
+    executor: str | None = Field(default=None, description="process or dask")
     worker: str | None = None
+    node: str | None = Field(default=None, description="the Dask worker that computes it")
     attempts: int = 0
     created_at: datetime | None = None
     started_at: datetime | None = None
@@ -161,6 +165,38 @@ class Primitive(Model):
     mean_curve: list[list[float]] = Field(default_factory=list)
     spread: list[list[float]] = Field(default_factory=list)
     instances: list[Instance] = Field(default_factory=list)
+
+
+class SweepScores(Model):
+    """One point of a sweep's grid and its scores."""
+
+    l_seg: int
+    m_sim: float | str
+    q: float
+    m_sim_used: float
+    n_clusters: int
+    n_primitives: int
+    kinds: list[str] = Field(default_factory=list)
+    explained: float
+    compactness: float | None = None
+    stability: float | None = None
+
+
+class SweepSummary(Model):
+    """A sweep as lists show it."""
+
+    id: str
+    job_id: str
+    params: dict[str, Any] = Field(default_factory=dict)
+    grid: dict[str, Any] = Field(default_factory=dict)
+    created_at: datetime | None = None
+
+
+class Sweep(SweepSummary):
+    """The result of a succeeded sweep job: one scored row per grid point."""
+
+    n_extractions: int
+    rows: list[SweepScores]
 
 
 class Library(Model):
@@ -295,8 +331,11 @@ class SessionCreated(SessionSummary):
 
 class SessionState(SessionSummary):
     """A session's state: counts, ``last_seq`` (highest sequence number stored), labels
-    (``segment_labels`` and ``primitives``) and the latest feedback."""
+    (``segment_labels`` and ``primitives``), the latest feedback, and the ``endpoints``
+    of the service instance that labels it (empty once it has ended, and from services
+    that predate several instances)."""
 
+    endpoints: list[str] = Field(default_factory=list)
     counts: Counts = Field(default_factory=Counts)
     labels: dict[str, Any] = Field(default_factory=dict)
     feedback: dict[str, Any] | None = None
@@ -307,6 +346,7 @@ class LiveStatus(Model):
 
     mode: str
     endpoints: list[str]
+    instance: str | None = None
     active_sessions: int = 0
     stats: dict[str, int] = Field(default_factory=dict)
     busy: dict[str, float] = Field(default_factory=dict)

@@ -103,10 +103,25 @@ services:
     stop_grace_period: 30s
     restart: unless-stopped
 
-  # The Dask profile: a scheduler and two workers from the project image with the
-  # `dask` extra, so that they can import mdssb. The Dask job executor is a later
-  # issue: the service reads MDSSB_EXECUTOR but runs every job in its own process
-  # pool, so nothing here points MDSSB_EXECUTOR at the scheduler yet.
+  # The Dask profile: a scheduler, two workers, and a dispatcher that claims jobs from
+  # the table and runs them on the cluster (MDSSB_EXECUTOR). The `worker` replicas keep
+  # claiming too; `--scale worker=0` sends every job to Dask. Dask workers read the
+  # samples from PostgreSQL themselves, so they need the database as much as the rest.
+  dask-dispatcher:
+    <<: *dask
+    command: ["mdssb", "worker"]
+    environment:
+      <<: *mdssb-env
+      MDSSB_EXECUTOR: tcp://dask-scheduler:8786
+      # Jobs on the cluster at a time; each fans out over every Dask worker.
+      MDSSB_WORKERS: ${MDSSB_DASK_JOBS:-2}
+    depends_on:
+      migrate:
+        condition: service_completed_successfully
+      dask-scheduler:
+        condition: service_started
+    stop_grace_period: 30s
+
   dask-scheduler:
     <<: *dask
     command: ["dask", "scheduler", "--port", "8786", "--dashboard-address", ":8787"]
@@ -115,7 +130,9 @@ services:
 
   dask-worker:
     <<: *dask
-    command: ["dask", "worker", "tcp://dask-scheduler:8786", "--nthreads", "1"]
+    # The preload imports the job code when the worker starts, not in its first job.
+    command: ["dask", "worker", "tcp://dask-scheduler:8786", "--nthreads", "1",
+              "--preload", "service.dask_executor"]
     deploy:
       replicas: 2
     depends_on:

@@ -40,7 +40,10 @@ from sqlalchemy.orm import configure_mappers
 from . import queries
 from .db import make_engine, make_sessionmaker, transaction
 from .library import (
+    ANALYSED,
     CHUNK,
+    PREPROCESSED,
+    STAGES,
     JobFilter,
     JobParams,
     SweepGrid,
@@ -428,6 +431,8 @@ class LocalExecutor:
     """How a job in its own process computes: chunk after chunk, sweeps on a pool."""
 
     sessions: object
+    #: Errors that mean the executor lost work (retried), not that the job is wrong.
+    retryable = ()
 
     def features(self, ids: list[str], params: JobParams):
         for lo in range(0, len(ids), CHUNK):
@@ -469,25 +474,30 @@ def compute_job(kind: str, params: JobParams, grid: SweepGrid | None, ids: list[
         found += part_ids
         groups += part_groups
         features += part
-        progress(0.6 * len(found) / len(ids))
+        progress(PREPROCESSED * len(found) / len(ids))
     if not found:
         raise ValueError("filter: no extraction matches (all were deleted)")
     if kind == "sweep":
         fields = score_grid(found, features, params, grid, executor.sweep_map)
-        progress(0.95)
+        progress(ANALYSED)
         return Sweep, fields
     return Library, fit_library(found, groups, features, params, progress, executor.map)
 
 
 def progress_writer(sessions, job_id: str, token: str) -> Callable[[float], None]:
-    """Writes a job's progress (twice a second at most), and raises `Superseded`
-    when the job is no longer this claim's, so a cancelled job stops computing."""
-    last = [0.0]
+    """Writes a job's progress, and raises `Superseded` when the job is no longer this
+    claim's, so that a cancelled job stops computing.
+
+    Within a stage it writes twice a second at most; the end of a stage (`STAGES`) is
+    always written, or a job would show its last chunk's progress all through its fit.
+    """
+    last = {"at": 0.0, "fraction": 0.0}
 
     def progress(fraction: float) -> None:
-        if time.monotonic() - last[0] < 0.5 and fraction < 1:
+        ends_stage = any(last["fraction"] < end <= fraction for end in STAGES)
+        if time.monotonic() - last["at"] < 0.5 and fraction < 1 and not ends_stage:
             return
-        last[0] = time.monotonic()
+        last.update(at=time.monotonic(), fraction=fraction)
         with transaction(sessions) as s:
             done = s.execute(update(Job).where(Job.id == job_id, Job.worker == token,
                                                Job.status == "running")
@@ -565,6 +575,8 @@ def run_job(engine: Engine, job_id: str, token: str, memory_mb: int = 0,
         if isinstance(executor, LocalExecutor):
             os._exit(75)
         raise
+    except executor.retryable:
+        raise  # the executor lost part of the work, not the job's fault: its dispatcher retries
     except Exception as exc:
         log.exception("job %s failed", job_id)
         _finish(sessions, job_id, token, status="failed",

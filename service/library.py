@@ -115,6 +115,10 @@ class JobFilter(BaseModel):
 #: operations (see mdssb.preprocess_many), few enough to keep progress moving, the
 #: samples in flight bounded, and the chunks many enough to spread over a cluster.
 CHUNK = 50
+#: A job's progress at the end of each stage: the extractions read and preprocessed, the
+#: model fitted, the analyses done (the result's write brings it to 1).
+PREPROCESSED, FITTED, ANALYSED = 0.6, 0.85, 0.95
+STAGES = (PREPROCESSED, FITTED, ANALYSED)
 #: Below this many extractions ``n_shards="auto"`` keeps the paper's single pass.
 SHARD_FROM = 2000
 #: Extractions per shard of ``n_shards="auto"`` above that.
@@ -153,7 +157,8 @@ def fit_library(ids: list[str], groups: list[str], features: list, params: JobPa
         Each extraction's features (`chunk_features`).
     params : JobParams
     progress : callable
-        Called with the fraction done (0.6 .. 0.95: preprocessing is the first 0.6).
+        Called with the fraction done (`FITTED`, then `ANALYSED`: preprocessing is the
+        part up to `PREPROCESSED`).
     map_ : callable
         Runs the shards of a sharded fit (an executor's map: in parallel).
     """
@@ -162,7 +167,7 @@ def fit_library(ids: list[str], groups: list[str], features: list, params: JobPa
                   n_bootstrap=params.n_bootstrap, n_shards=shards_for(params, len(features)))
     model.fit(features, channels=params.channels, preprocessing=params.preprocessing(),
               map_=map_)
-    progress(0.85)
+    progress(FITTED)
     n = len(model.primitives_)
     result = {
         "params": params.model_dump(),
@@ -173,7 +178,7 @@ def fit_library(ids: list[str], groups: list[str], features: list, params: JobPa
         "occurrence": analysis.occurrence(model.primitives_, groups),
         "fourier": analysis.fourier_baseline(features, groups, params.channels),
     }
-    progress(0.95)
+    progress(ANALYSED)
     return result
 
 
@@ -207,6 +212,6 @@ def build_library(recordings, params: JobParams,
     features = []
     for lo in range(0, len(recordings), CHUNK):
         features.extend(chunk_features(recordings[lo:lo + CHUNK], params))
-        progress(0.6 * min(lo + CHUNK, len(recordings)) / len(recordings))
+        progress(PREPROCESSED * min(lo + CHUNK, len(recordings)) / len(recordings))
     return fit_library([r[0] for r in recordings], [r[1] for r in recordings], features,
                        params, progress)

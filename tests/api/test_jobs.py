@@ -7,7 +7,9 @@ from fastapi.testclient import TestClient
 
 from mdssb import synthetic
 from service.app import create_app
-from service.models import Library
+from service.jobs import Superseded, progress_writer
+from service.library import FITTED, PREPROCESSED
+from service.models import Job, Library
 from service.settings import Settings
 
 
@@ -116,3 +118,28 @@ def test_the_channel_names_of_the_api_are_the_librarys():
     from service.library import Channel
 
     assert list(get_args(Channel)) == list(CHANNELS)
+
+
+def test_progress_keeps_the_end_of_every_stage_and_stops_a_superseded_job(client):
+    # `client` has migrated its database; this job row is claimed by hand.
+    sessions = client.app.state.sessions
+    with sessions.begin() as session:
+        job = Job(params={}, filter={}, status="running", worker="test-claim")
+        session.add(job)
+        session.flush()
+        job_id = job.id
+
+    def stored() -> float:
+        with sessions() as session:
+            return session.get(Job, job_id).progress
+
+    progress = progress_writer(sessions, job_id, "test-claim")
+    progress(0.3)
+    progress(0.45)  # within half a second of the last write: not worth a write
+    assert stored() == 0.3
+    progress(PREPROCESSED)  # the end of a stage is written however soon it comes
+    assert stored() == PREPROCESSED
+    with sessions.begin() as session:
+        session.get(Job, job_id).status = "cancelled"
+    with pytest.raises(Superseded):
+        progress(FITTED)

@@ -30,6 +30,7 @@ import functools
 import logging
 import time
 import uuid
+from concurrent.futures import CancelledError
 from dataclasses import dataclass
 
 from distributed import Client, Future, get_worker, worker_client
@@ -174,6 +175,9 @@ class DaskExecutor:
     """How a job's task computes on the cluster: every chunk, shard and point a task."""
 
     url: str
+    #: A sub-task whose workers kept dying, or that the scheduler dropped: the job's
+    #: task fails with it and its dispatcher re-queues the job (an attempt).
+    retryable = (KilledWorker, CancelledError)
 
     def features(self, ids: list[str], params: JobParams):
         # The job's task leaves the worker's thread pool while it waits, so its own

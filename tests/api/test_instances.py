@@ -312,7 +312,9 @@ def test_after_its_instance_is_killed_a_session_moves_on_and_loses_nothing(pair)
             final = live.end()
         finally:
             live.close()
-        assert took < instances.LEASE_S + 8, took
+        # Not before the lease of A's last heartbeat ran out: B never takes a session
+        # from an instance it cannot tell from a slow one.
+        assert took >= instances.LEASE_S - instances.HEARTBEAT_S - 0.5, took
         assert final.state == "ended" and final.last_seq == n - 1
         assert final.counts.stored == n and final.counts.segments == windows_of(e.t)
         extraction = via_b.promote_session(live.id, successful=True)

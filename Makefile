@@ -31,6 +31,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/validate_watch.py
 	$(BIN)/python benchmarks/bench_api.py
 	$(BIN)/python benchmarks/bench_live.py --sessions 50,100,150,200,250,300,350,400 --duration 60
+	$(BIN)/python benchmarks/bench_scale.py --scales 10,100
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

@@ -115,10 +115,15 @@ def consolidate(means, counts, m_sim: float, min_cluster_size: int = 3):
         d = pairwise_mse(means)
         np.fill_diagonal(d, np.inf)
         active = np.ones(k, dtype=bool)
+        # Each row's smallest distance and its first column: the closest pair is then
+        # found in O(k), not O(k^2), per merge. Ties go to the first row, then the first
+        # column, as a row-major argmin over the whole matrix would have them.
+        nearest = np.argmin(d, axis=1)
+        closest = d[np.arange(k), nearest]
         while True:
-            flat = int(np.argmin(d))
-            i, j = divmod(flat, k)
-            if not d[i, j] < m_sim:
+            i = int(np.argmin(closest))
+            j = int(nearest[i])
+            if not closest[i] < m_sim:
                 break
             i, j = min(i, j), max(i, j)
             total = counts[i] + counts[j]
@@ -131,6 +136,19 @@ def consolidate(means, counts, m_sim: float, min_cluster_size: int = 3):
             d[i, active] = row
             d[active, i] = row
             d[i, i] = np.inf
+            closest[j] = np.inf
+            # Rows whose nearest was j, or was i and is now farther, search again; every
+            # other row only compares its nearest with the merged cluster.
+            column = d[:, i]
+            stale = active & ((nearest == j) | ((nearest == i) & (column > closest)))
+            stale[i] = True
+            rows = np.flatnonzero(stale)
+            nearest[rows] = np.argmin(d[rows], axis=1)
+            closest[rows] = d[rows, nearest[rows]]
+            better = active & ~stale & ((column < closest)
+                                        | ((column == closest) & (i < nearest)))
+            nearest[better] = i
+            closest[better] = column[better]
     survivors = [c for c in range(k) if owner[c] == c and counts[c] >= min_cluster_size]
     new_index = np.full(k, -1, dtype=np.int64)
     new_index[survivors] = np.arange(len(survivors))

@@ -112,3 +112,39 @@ def mine(S, q=0.5, max_primitives=None, deadline=None, collapse_first=True):
         MP.append(tuple(best))
         S_star = delete(S_star, best)
     return MP
+
+
+def consolidate(means, counts, m_sim, min_cluster_size=3):
+    """The consolidation rule as written: search the whole distance matrix for the
+    closest pair (row-major first on ties), merge it, repeat while it is under m_sim."""
+    import numpy as np
+
+    from mdssb._segment import pairwise_mse
+
+    means = np.array(means, dtype=np.float64)
+    counts = np.array(counts, dtype=np.float64)
+    k = len(means)
+    owner = np.arange(k)
+    if k > 1:
+        d = pairwise_mse(means)
+        np.fill_diagonal(d, np.inf)
+        active = np.ones(k, dtype=bool)
+        while True:
+            i, j = divmod(int(np.argmin(d)), k)
+            if not d[i, j] < m_sim:
+                break
+            i, j = min(i, j), max(i, j)
+            total = counts[i] + counts[j]
+            means[i] = (counts[i] * means[i] + counts[j] * means[j]) / total
+            counts[i], counts[j] = total, 0
+            active[j] = False
+            owner[owner == j] = i
+            d[j, :] = d[:, j] = np.inf
+            row = pairwise_mse(means[i:i + 1], means[active])[0]
+            d[i, active] = row
+            d[active, i] = row
+            d[i, i] = np.inf
+    survivors = [c for c in range(k) if owner[c] == c and counts[c] >= min_cluster_size]
+    new_index = np.full(k, -1, dtype=np.int64)
+    new_index[survivors] = np.arange(len(survivors))
+    return means[survivors], counts[survivors].astype(np.int64), new_index[owner]

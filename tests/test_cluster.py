@@ -1,4 +1,5 @@
 import numpy as np
+import oracle
 import pytest
 
 from mdssb._cluster import assign, consolidate, leader_cluster
@@ -74,6 +75,27 @@ def test_consolidation_merges_closest_pair_first():
     merged, sizes, mapping = consolidate(means, [1, 1, 1], m_sim=0.01, min_cluster_size=1)
     # 0.2 and 0.25 merge (distance 0.0025) first; 0.0 is then 0.05 away: stays apart.
     assert mapping.tolist() == [0, 1, 1] and sizes.tolist() == [1, 2]
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_consolidation_merges_exactly_as_the_whole_matrix_search(seed):
+    # The consolidation keeps each row's nearest cluster instead of searching the whole
+    # matrix per merge; it must merge the same pairs in the same order, ties included.
+    rng = np.random.default_rng(seed)
+    k = int(rng.integers(1, 80))
+    if seed % 3 == 0:  # a few distinct values: many equal distances
+        means = rng.integers(0, 4, size=(k, 3, 2)).astype(float)
+    elif seed % 3 == 1:  # groups of near copies, as shards of one library give
+        means = (np.repeat(rng.normal(size=(k // 4 + 1, 3, 2)), 4, axis=0)[:k]
+                 + rng.normal(size=(k, 3, 2)) * 0.05)
+    else:
+        means = rng.normal(size=(k, 3, 2))
+    counts = rng.integers(1, 6, size=k)
+    m_sim = float(rng.choice([0.01, 0.1, 0.5, 1.0, 5.0]))
+    got = consolidate(means, counts, m_sim, min_cluster_size=2)
+    want = oracle.consolidate(means, counts, m_sim, min_cluster_size=2)
+    for a, b in zip(got, want, strict=True):
+        np.testing.assert_array_equal(a, b)
 
 
 def test_assign_marks_far_segments_as_outliers():

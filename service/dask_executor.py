@@ -33,12 +33,21 @@ import uuid
 from concurrent.futures import CancelledError
 from dataclasses import dataclass
 
-from distributed import Client, Future, get_worker, worker_client
+from distributed import Client, Future, as_completed, get_worker, worker_client
 from distributed.scheduler import KilledWorker
 from sqlalchemy import Engine
 
 from .db import make_engine, make_sessionmaker, transaction
-from .jobs import CHUNK, Dispatcher, _now, claimed_job, load_chunk_features, run_job
+from .jobs import (
+    CHUNK,
+    Dispatcher,
+    Superseded,
+    _now,
+    claimed_job,
+    load_chunk_features,
+    lock_job,
+    run_job,
+)
 from .library import JobParams
 
 log = logging.getLogger("mdssb.jobs.dask")
@@ -102,13 +111,22 @@ class DaskDispatcher(Dispatcher):
         client = self._connected()
         if client is None:
             return False
+        # A task submitted to a cluster without workers would wait, its job "running",
+        # for as long as there are none; the job waits in the queue instead.
+        if not client.scheduler_info(n_workers=1)["workers"]:
+            return False
         token = f"{self.name}:{uuid.uuid4().hex[:8]}"
         job_id = self._take_job(token)
         if job_id is None:
             return False
-        future = client.submit(run_on_dask, self.url, job_id, token, self.max_attempts,
-                               key=f"mdssb-job-{job_id}-{token.rsplit(':', 1)[1]}",
-                               pure=False)
+        try:
+            future = client.submit(run_on_dask, self.url, job_id, token, self.max_attempts,
+                                   key=f"mdssb-job-{job_id}-{token.rsplit(':', 1)[1]}",
+                                   pure=False)
+        except Exception as exc:  # the client closed in the meantime: nothing started
+            self._give_back(job_id, token)
+            log.warning("job %s back in the queue: could not submit it (%s)", job_id, exc)
+            return False
         self.running[job_id] = (future, token)
         log.info("job %s claimed by %s, submitted to %s", job_id, token, self.scheduler)
         return True
@@ -151,18 +169,19 @@ def run_on_dask(url: str, job_id: str, token: str, max_attempts: int) -> None:
     node = get_worker().address
     sessions = make_sessionmaker(_engine(url))
     with transaction(sessions) as session:
+        lock_job(session, job_id)
         job = claimed_job(session, job_id, token)
         if job is None:
             return
         if job.node is not None:
-            job.attempts += 1
-            if job.attempts > max_attempts:
+            if job.attempts >= max_attempts:
                 job.status, job.finished_at = "failed", _now()
                 job.error = (f"the Dask worker running it ({job.node}) was lost; gave up "
-                             f"after {job.attempts - 1} attempts")
+                             f"after {job.attempts} attempts")
                 return
+            job.attempts += 1
         job.node, job.heartbeat_at = node, _now()
-    run_job(_engine(url), job_id, token, executor=DaskExecutor(url))
+    run_job(_engine(url), job_id, token, executor=DaskExecutor(url, job_id, token))
 
 
 def _chunk_on_dask(url: str, ids: list[str], params: dict):
@@ -175,6 +194,8 @@ class DaskExecutor:
     """How a job's task computes on the cluster: every chunk, shard and point a task."""
 
     url: str
+    job_id: str
+    token: str
     #: A sub-task whose workers kept dying, or that the scheduler dropped: the job's
     #: task fails with it and its dispatcher re-queues the job (an attempt).
     retryable = (KilledWorker, CancelledError)
@@ -194,7 +215,21 @@ class DaskExecutor:
                 del future
 
     def map(self, function, *iterables):
+        """``function`` over the items as tasks, results in order; the tasks not yet
+        done are cancelled once the job is no longer this claim's (cancelled, say)."""
         with worker_client() as client:
-            return client.gather(client.map(function, *iterables, pure=False))
+            futures = client.map(function, *iterables, pure=False)
+            try:
+                for _ in as_completed(futures):
+                    self._check_claim()
+                return client.gather(futures)
+            except Superseded:
+                client.cancel(futures)
+                raise
 
     sweep_map = map
+
+    def _check_claim(self) -> None:
+        with transaction(make_sessionmaker(_engine(self.url)), read_only=True) as session:
+            if claimed_job(session, self.job_id, self.token) is None:
+                raise Superseded(self.job_id)

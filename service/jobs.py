@@ -29,6 +29,7 @@ import traceback
 import uuid
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from multiprocessing.connection import Connection
@@ -171,18 +172,20 @@ class Dispatcher:
             self._thread.join(timeout=10)
         for job_id, (run, token) in list(self.running.items()):
             self._halt(run)
-            with transaction(self.sessions) as session:
-                # A shutdown is not the job's fault: the attempt is given back.
-                session.execute(update(Job).where(Job.id == job_id, Job.worker == token,
-                                                  Job.status == "running")
-                                .values(status="queued", worker=None,
-                                        attempts=Job.attempts - 1))
+            self._give_back(job_id, token)
         self.running.clear()
         for spare in self.spares:
             spare.assignments.close()
             _end(spare.process)
         self.spares.clear()
         self.engine.dispose()
+
+    def _give_back(self, job_id: str, token: str) -> None:
+        """Put a claimed job back in the queue; not the job's fault, so no attempt."""
+        with transaction(self.sessions) as session:
+            session.execute(update(Job).where(Job.id == job_id, Job.worker == token,
+                                              Job.status == "running")
+                            .values(status="queued", worker=None, attempts=Job.attempts - 1))
 
     def wake(self) -> None:
         """Look for queued jobs now instead of at the next poll (one was just submitted)."""
@@ -431,8 +434,9 @@ class LocalExecutor:
     """How a job in its own process computes: chunk after chunk, sweeps on a pool."""
 
     sessions: object
-    #: Errors that mean the executor lost work (retried), not that the job is wrong.
-    retryable = ()
+    #: Errors that mean the executor lost work (retried), not that the job is wrong: a
+    #: sweep's pool process killed (out of memory, say), as its job process would be.
+    retryable = (BrokenProcessPool,)
 
     def features(self, ids: list[str], params: JobParams):
         for lo in range(0, len(ids), CHUNK):
@@ -443,7 +447,7 @@ class LocalExecutor:
 
     def sweep_map(self, function, *iterables):
         items = list(zip(*iterables, strict=True))
-        workers = min(len(items), os.cpu_count() or 1)
+        workers = min(len(items), len(os.sched_getaffinity(0)))
         if workers < 2:
             return map(function, *iterables)
         # Its processes leave with the job's: a cancelled sweep stops whole.
@@ -508,6 +512,13 @@ def progress_writer(sessions, job_id: str, token: str) -> Callable[[float], None
     return progress
 
 
+def lock_job(session, job_id: str) -> None:
+    """Hold the job's row until the transaction ends (PostgreSQL; SQLite has one writer
+    at a time anyway), so that a claim checked next stays true while it writes."""
+    if session.bind.dialect.name == "postgresql":
+        session.execute(text("SELECT 1 FROM jobs WHERE id = :id FOR UPDATE"), {"id": job_id})
+
+
 def claimed_job(session, job_id: str, token: str) -> Job | None:
     """The job if it is still running under this claim."""
     job = session.get(Job, job_id)
@@ -552,9 +563,7 @@ def run_job(engine: Engine, job_id: str, token: str, memory_mb: int = 0,
         except Superseded:
             return
         with transaction(sessions) as session:
-            if session.bind.dialect.name == "postgresql":
-                session.execute(text("SELECT 1 FROM jobs WHERE id = :id FOR UPDATE"),
-                                {"id": job_id})
+            lock_job(session, job_id)
             job = claimed_job(session, job_id, token)
             if job is None:
                 return  # cancelled or handed to another worker meanwhile: write nothing

@@ -63,8 +63,9 @@ class Settings(BaseSettings):
         value = value.strip()
         if value == "process":
             return value
+        # tcp only: TLS to the scheduler would need certificates, which are not wired.
         scheme, sep, rest = value.partition("://")
-        if not sep or scheme not in ("tcp", "tls") or not rest:
+        if not sep or scheme != "tcp" or not rest:
             raise ValueError(f"{value!r} is neither process nor a Dask scheduler address "
                              "(tcp://host:port)")
         try:

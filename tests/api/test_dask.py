@@ -196,17 +196,27 @@ def test_a_sweep_job_on_dask_is_served_as_a_table_and_a_figure(running, database
     assert client.get("/v1/sweeps").json()["total"] >= 1
 
 
+#: A sweep that keeps both workers busy for tens of seconds (36 points, each refitted 10
+#: times for its stability score).
+LONG_SWEEP = {"kind": "sweep", "params": {"n_bootstrap": 10},
+              "grid": {"l_seg": [30, 40, 50, 60, 70, 80], "q": [0.2, 0.3, 0.4, 0.5, 0.6, 0.7]}}
+
+
 @pytest.mark.timeout(300)
-def test_a_cancelled_dask_job_stops_and_writes_nothing(running, database):
+def test_a_cancelled_dask_sweep_stops_its_points_and_writes_nothing(running, database):
     cluster, client, ids = running
-    job_id = submit(client, {"params": SLOW, "filter": {"ids": ids}})
-    computing(client, job_id)
-    assert client.post(f"/v1/jobs/{job_id}/cancel").status_code == 200
-    assert settled(client, job_id)["status"] == "cancelled"
-    # The task stops at its next progress report: the cluster goes idle.
+    job_id = submit(client, {**LONG_SWEEP, "filter": {"ids": ids}})
     with Client(cluster.address, timeout=10, set_as_default=False) as dask:
+        # Preprocessing done: the points are tasks on the cluster.
+        wait_until(lambda: client.get(f"/v1/jobs/{job_id}").json()["progress"] >= 0.6
+                   and sum(map(len, dask.processing().values())) > 1,
+                   "the sweep's points to run", timeout=120)
+        assert client.post(f"/v1/jobs/{job_id}/cancel").status_code == 200
+        assert settled(client, job_id)["status"] == "cancelled"
+        # The points not yet done are cancelled with the job: the cluster is idle once
+        # the ones already running end (seconds), not after the whole grid.
         wait_until(lambda: not any(dask.processing().values()), "the cluster to go idle",
-                   timeout=60)
+                   timeout=15)
     assert results_of(database, job_id) == (0, 0)
 
 

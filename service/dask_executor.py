@@ -29,7 +29,6 @@ from __future__ import annotations
 import functools
 import logging
 import time
-import uuid
 from concurrent.futures import CancelledError
 from dataclasses import dataclass
 
@@ -108,6 +107,9 @@ class DaskDispatcher(Dispatcher):
         return self.client
 
     def claim(self) -> bool:
+        # The queue first: this runs on every tick, and the rest asks the scheduler.
+        if not self._any_queued():
+            return False
         client = self._connected()
         if client is None:
             return False
@@ -115,7 +117,7 @@ class DaskDispatcher(Dispatcher):
         # for as long as there are none; the job waits in the queue instead.
         if not client.scheduler_info(n_workers=1)["workers"]:
             return False
-        token = f"{self.name}:{uuid.uuid4().hex[:8]}"
+        token = self._new_token()
         job_id = self._take_job(token)
         if job_id is None:
             return False
@@ -160,6 +162,11 @@ def _engine(url: str) -> Engine:
     return make_engine(url)
 
 
+@functools.lru_cache(maxsize=4)
+def _sessions(url: str):
+    return make_sessionmaker(_engine(url))
+
+
 def run_on_dask(url: str, job_id: str, token: str, max_attempts: int) -> None:
     """The task of one job on a Dask worker: note where it runs, then compute it.
 
@@ -167,7 +174,7 @@ def run_on_dask(url: str, job_id: str, token: str, max_attempts: int) -> None:
     scheduler ran the task again): it counts as an attempt, like a dead job process.
     """
     node = get_worker().address
-    sessions = make_sessionmaker(_engine(url))
+    sessions = _sessions(url)
     with transaction(sessions) as session:
         lock_job(session, job_id)
         job = claimed_job(session, job_id, token)
@@ -185,7 +192,7 @@ def run_on_dask(url: str, job_id: str, token: str, max_attempts: int) -> None:
 
 
 def _chunk_on_dask(url: str, ids: list[str], params: dict):
-    return load_chunk_features(make_sessionmaker(_engine(url)), ids,
+    return load_chunk_features(_sessions(url), ids,
                                JobParams.model_validate(params))
 
 
@@ -230,6 +237,6 @@ class DaskExecutor:
     sweep_map = map
 
     def _check_claim(self) -> None:
-        with transaction(make_sessionmaker(_engine(self.url)), read_only=True) as session:
+        with transaction(_sessions(self.url), read_only=True) as session:
             if claimed_job(session, self.job_id, self.token) is None:
                 raise Superseded(self.job_id)

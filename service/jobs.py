@@ -41,16 +41,13 @@ from sqlalchemy.orm import configure_mappers
 from . import queries
 from .db import make_engine, make_sessionmaker, transaction
 from .library import (
-    ANALYSED,
     CHUNK,
-    PREPROCESSED,
     STAGES,
     JobFilter,
     JobParams,
     SweepGrid,
-    chunk_features,
-    fit_library,
-    score_grid,
+    compute,
+    preprocessed_chunk,
 )
 from .models import Job, Library, Sweep
 
@@ -220,7 +217,7 @@ class Dispatcher:
             if not self._any_queued():
                 return False
             spare = self._spawn()  # a cold start, as slow as a job's start used to be
-        token = f"{self.name}:{uuid.uuid4().hex[:8]}"
+        token = self._new_token()
         job_id = self._take_job(token)
         if job_id is None:
             self.spares.insert(0, spare)
@@ -235,6 +232,10 @@ class Dispatcher:
         self.running[job_id] = (spare.process, token)
         log.info("job %s claimed by %s (pid %s)", job_id, token, spare.process.pid)
         return True
+
+    def _new_token(self) -> str:
+        """A claim: this dispatcher and the attempt."""
+        return f"{self.name}:{uuid.uuid4().hex[:8]}"
 
     def _take_job(self, token: str) -> str | None:
         """Mark the oldest queued job running under ``token``; its id, or None."""
@@ -442,8 +443,8 @@ class LocalExecutor:
         for lo in range(0, len(ids), CHUNK):
             yield load_chunk_features(self.sessions, ids[lo:lo + CHUNK], params)
 
-    def map(self, function, *iterables):
-        return map(function, *iterables)
+    #: Shards one after the other, in this process.
+    map = staticmethod(map)
 
     def sweep_map(self, function, *iterables):
         items = list(zip(*iterables, strict=True))
@@ -464,28 +465,7 @@ def load_chunk_features(sessions, ids: list[str], params: JobParams):
     """
     with transaction(sessions, read_only=True) as session:
         recordings = queries.recordings(session, ids)
-    return ([r[0] for r in recordings], [r[1] for r in recordings],
-            chunk_features(recordings, params))
-
-
-def compute_job(kind: str, params: JobParams, grid: SweepGrid | None, ids: list[str],
-                executor, progress: Callable[[float], None]) -> tuple[type, dict]:
-    """The work of a job, wherever it runs: the result's table and its fields."""
-    if not ids:
-        raise ValueError("filter: no extraction matches")
-    found, groups, features = [], [], []
-    for part_ids, part_groups, part in executor.features(ids, params):
-        found += part_ids
-        groups += part_groups
-        features += part
-        progress(PREPROCESSED * len(found) / len(ids))
-    if not found:
-        raise ValueError("filter: no extraction matches (all were deleted)")
-    if kind == "sweep":
-        fields = score_grid(found, features, params, grid, executor.sweep_map)
-        progress(ANALYSED)
-        return Sweep, fields
-    return Library, fit_library(found, groups, features, params, progress, executor.map)
+    return preprocessed_chunk(recordings, params)
 
 
 def progress_writer(sessions, job_id: str, token: str) -> Callable[[float], None]:
@@ -555,8 +535,10 @@ def run_job(engine: Engine, job_id: str, token: str, memory_mb: int = 0,
             filter = JobFilter.model_validate(job.filter).model_dump(exclude_none=True)
             ids = queries.matching_extraction_ids(session, filter)
         try:
-            table, fields = compute_job(kind, params, grid, ids, executor,
-                                        progress_writer(sessions, job_id, token))
+            fields = compute(kind, params, grid, ids, executor.features(ids, params),
+                             progress_writer(sessions, job_id, token), executor.map,
+                             executor.sweep_map)
+            table = Sweep if kind == "sweep" else Library
         except ValueError as exc:  # the job's own input: retrying cannot help
             _finish(sessions, job_id, token, status="failed", error=str(exc))
             return

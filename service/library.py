@@ -144,6 +144,12 @@ def chunk_features(recordings, params: JobParams) -> list:
                             for _, _, frame, arrays in recordings], **params.preprocessing())
 
 
+def preprocessed_chunk(recordings, params: JobParams) -> tuple[list, list, list]:
+    """``(ids, groups, features)`` of some recordings: one chunk as `compute` takes it."""
+    return ([r[0] for r in recordings], [r[1] for r in recordings],
+            chunk_features(recordings, params))
+
+
 def fit_library(ids: list[str], groups: list[str], features: list, params: JobParams,
                 progress: Callable[[float], None] = lambda fraction: None,
                 map_=map) -> dict:
@@ -195,6 +201,45 @@ def score_grid(ids: list[str], features: list, params: JobParams, grid: SweepGri
             "extraction_ids": list(ids), "rows": rows}
 
 
+def compute(kind: str, params: JobParams, grid: SweepGrid | None, ids: list[str], chunks,
+            progress: Callable[[float], None] = lambda fraction: None, map_=map,
+            sweep_map=map) -> dict:
+    """The work of a job wherever it runs: the fields of its `Library` or `Sweep` row.
+
+    Parameters
+    ----------
+    kind : "library" or "sweep"
+    params : JobParams
+    grid : SweepGrid or None
+        A sweep's grid.
+    ids : list of str
+        The extractions asked for, in fit order.
+    chunks : iterable of (ids, groups, features)
+        Those extractions preprocessed, chunk by chunk and in order (ones deleted since
+        may be missing).
+    progress : callable
+        Called with the fraction done as the work goes.
+    map_, sweep_map : callable
+        Run the shards of a sharded fit and the points of a sweep (an executor's map:
+        in parallel).
+    """
+    if not ids:
+        raise ValueError("filter: no extraction matches")
+    found, groups, features = [], [], []
+    for part_ids, part_groups, part in chunks:
+        found += part_ids
+        groups += part_groups
+        features += part
+        progress(PREPROCESSED * len(found) / len(ids))
+    if not found:
+        raise ValueError("filter: no extraction matches (all were deleted)")
+    if kind == "sweep":
+        fields = score_grid(found, features, params, grid, sweep_map)
+        progress(ANALYSED)
+        return fields
+    return fit_library(found, groups, features, params, progress, map_)
+
+
 def build_library(recordings, params: JobParams,
                   progress: Callable[[float], None] = lambda fraction: None) -> dict:
     """Preprocess, fit and analyse recordings held in memory (`fit_library`'s fields).
@@ -207,11 +252,6 @@ def build_library(recordings, params: JobParams,
     progress : callable
         Called with the fraction done (0..1) as the work goes.
     """
-    if not recordings:
-        raise ValueError("filter: no extraction matches")
-    features = []
-    for lo in range(0, len(recordings), CHUNK):
-        features.extend(chunk_features(recordings[lo:lo + CHUNK], params))
-        progress(PREPROCESSED * min(lo + CHUNK, len(recordings)) / len(recordings))
-    return fit_library([r[0] for r in recordings], [r[1] for r in recordings], features,
-                       params, progress)
+    chunks = (preprocessed_chunk(recordings[lo:lo + CHUNK], params)
+              for lo in range(0, len(recordings), CHUNK))
+    return compute("library", params, None, [r[0] for r in recordings], chunks, progress)

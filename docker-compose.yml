@@ -132,7 +132,7 @@ services:
     <<: *dask
     # The preload imports the job code when the worker starts, not in its first job.
     command: ["dask", "worker", "tcp://dask-scheduler:8786", "--nthreads", "1",
-              "--preload", "service.dask_executor"]
+              "--preload", "service.jobs.dask_executor"]
     deploy:
       replicas: 2
     depends_on:

@@ -40,8 +40,8 @@ import psycopg
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from mdssb import synthetic  # noqa: E402
-from service.library import FITTED, PREPROCESSED  # noqa: E402
-from service.live import free_port  # noqa: E402
+from service.jobs.compute import FITTED, PREPROCESSED  # noqa: E402
+from service.live.bridge import free_port  # noqa: E402
 
 PAPER_EXTRACTIONS = 110
 PG_ADMIN = "host=127.0.0.1 port=5432 user=postgres dbname=postgres"
@@ -109,7 +109,7 @@ def dask_cluster(n_workers: int = 2):
     time.sleep(2)
     processes += [spawn(str(BIN / "dask"), "worker", address, "--nthreads", "1",
                         "--no-nanny", "--no-dashboard", "--host", "127.0.0.1",
-                        "--memory-limit", "0", "--preload", "service.dask_executor")
+                        "--memory-limit", "0", "--preload", "service.jobs.dask_executor")
                   for _ in range(n_workers)]
     from distributed import Client
 

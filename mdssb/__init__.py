@@ -12,8 +12,17 @@ and mine the recurring label sequences as movement primitives.
 
 from . import analysis, mining, synthetic, teeth
 from ._auto import adjusted_rand_index
+from ._errors import InputError
 from ._model import MDSSB
-from ._preprocess import CHANNELS, DEFAULT_CHANNELS, preprocess, preprocess_many
+from ._preprocess import (
+    CHANNELS,
+    DEFAULT_CHANNELS,
+    SAMPLE_ARRAYS,
+    Recording,
+    preprocess,
+    preprocess_many,
+    validate_recording,
+)
 from ._primitive import Instance, Primitive
 from ._sweep import sweep
 
@@ -22,7 +31,10 @@ __all__ = [
     "CHANNELS",
     "DEFAULT_CHANNELS",
     "Instance",
+    "InputError",
     "Primitive",
+    "Recording",
+    "SAMPLE_ARRAYS",
     "adjusted_rand_index",
     "analysis",
     "mining",
@@ -31,6 +43,7 @@ __all__ = [
     "sweep",
     "synthetic",
     "teeth",
+    "validate_recording",
 ]
 
 __version__ = "0.1.0"

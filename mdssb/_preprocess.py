@@ -37,6 +37,9 @@ __all__ = [
 CHANNELS = ("rx", "ry", "rz", "px", "py", "pz", "fx", "fy", "fz", "tx", "ty", "tz")
 #: The study's channels: rotation since the first sample, in the tooth frame's axes.
 DEFAULT_CHANNELS = ("rx", "ry", "rz")
+#: The arrays of a raw recording and the values in each of their rows: seconds, metres,
+#: a unit quaternion (w, x, y, z), newtons and newton metres.
+SAMPLE_ARRAYS = {"t": 1, "position": 3, "quaternion": 4, "force": 3, "torque": 3}
 
 # Below half a unit the "quaternion" is more likely a dropped or garbled reading than a
 # rotation that merely lost precision, so normalising it would invent an orientation.

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
+from ._errors import InputError
+
 __all__ = ["GROUPS", "MOVEMENTS", "Tooth", "tooth", "all_teeth", "group_of"]
 
 GROUPS = ("incisor", "canine", "premolar", "molar")
@@ -111,10 +113,10 @@ _DECIDUOUS_NAMES = {
 
 def _parse_code(code) -> tuple[int, int]:
     if isinstance(code, bool):
-        raise ValueError(f"tooth: {code!r} is not an FDI code")
+        raise InputError("tooth", f"{code!r} is not an FDI code")
     if isinstance(code, int | float) and not isinstance(code, bool):
         if isinstance(code, float) and not code.is_integer():
-            raise ValueError(f"tooth: {code!r} is not an FDI code (two digits, e.g. 11)")
+            raise InputError("tooth", f"{code!r} is not an FDI code (two digits, e.g. 11)")
         text = str(int(code))
     elif isinstance(code, str):
         text = code.strip()
@@ -122,19 +124,17 @@ def _parse_code(code) -> tuple[int, int]:
         try:  # numpy integers and the like
             text = str(int(code))
         except (TypeError, ValueError):
-            raise ValueError(f"tooth: {code!r} is not an FDI code") from None
+            raise InputError("tooth", f"{code!r} is not an FDI code") from None
     if len(text) != 2 or not text.isdigit():
-        raise ValueError(f"tooth: {code!r} is not an FDI code (two digits, e.g. 11)")
+        raise InputError("tooth", f"{code!r} is not an FDI code (two digits, e.g. 11)")
     quadrant, position = int(text[0]), int(text[1])
     if not 1 <= quadrant <= 8:
-        raise ValueError(f"tooth: {code!r} has quadrant {quadrant}; FDI quadrants are 1-8")
+        raise InputError("tooth", f"{code!r} has quadrant {quadrant}; FDI quadrants are 1-8")
     limit = 8 if quadrant <= 4 else 5
     if not 1 <= position <= limit:
         kind = "permanent" if quadrant <= 4 else "deciduous"
-        raise ValueError(
-            f"tooth: {code!r} has position {position}; {kind} quadrant {quadrant} "
-            f"holds positions 1-{limit}"
-        )
+        raise InputError("tooth", f"{code!r} has position {position}; {kind} quadrant "
+                         f"{quadrant} holds positions 1-{limit}")
     return quadrant, position
 
 

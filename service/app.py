@@ -10,13 +10,14 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI
 from starlette.concurrency import run_in_threadpool
 
-from . import errors, migrate
-from .db import make_engine, make_sessionmaker
-from .instances import Forwarder
-from .jobs import make_dispatcher
-from .live import LiveBridge
-from .routers import extractions, health, jobs, libraries, live, sessions, sweeps, teeth
-from .settings import Settings
+from service.api import errors
+from service.api.forwarding import Forwarder
+from service.api.routers import extractions, health, jobs, libraries, live, sessions, sweeps, teeth
+from service.jobs.process import make_dispatcher
+from service.live.bridge import LiveBridge
+from service.settings import Settings
+from service.store import migrate
+from service.store.engine import make_engine, make_sessionmaker
 
 log = logging.getLogger("mdssb.service")
 

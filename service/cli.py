@@ -8,7 +8,7 @@ import logging
 import os
 import sys
 
-from .settings import Settings
+from service.settings import Settings
 
 log = logging.getLogger("mdssb.service")
 
@@ -27,7 +27,7 @@ def _settings(args) -> Settings:
 def serve(args) -> int:
     import uvicorn
 
-    from .app import create_app
+    from service.app import create_app
 
     settings = _settings(args)
     warning = settings.check_bind()
@@ -45,8 +45,8 @@ def worker(args) -> int:
 
     from sqlalchemy.engine import make_url
 
-    from . import migrate as migrations
-    from .jobs import make_dispatcher
+    from service.jobs.process import make_dispatcher
+    from service.store import migrate as migrations
 
     settings = _settings(args)
     if settings.workers < 1:
@@ -70,7 +70,7 @@ def worker(args) -> int:
 
 
 def migrate(args) -> int:
-    from . import migrate as migrations
+    from service.store import migrate as migrations
 
     settings = _settings(args)
     settings.data_dir.mkdir(parents=True, exist_ok=True)
@@ -85,7 +85,7 @@ def _lazy(module: str):
         from importlib import import_module
 
         try:
-            return import_module(f".{module}", __package__).run(args)
+            return import_module(f"service.tools.{module}").run(args)
         except ImportError as e:
             if "mdssb_client" not in str(e):
                 raise

@@ -109,7 +109,7 @@ def test_the_services_and_the_dask_profile(services):
     assert command(services["dask-scheduler"])[:2] == ["dask", "scheduler"]
     worker = command(services["dask-worker"])
     assert worker[:2] == ["dask", "worker"] and "tcp://dask-scheduler:8786" in worker
-    assert worker[worker.index("--preload") + 1] == "service.dask_executor"
+    assert worker[worker.index("--preload") + 1] == "service.jobs.dask_executor"
     assert services["dask-worker"]["deploy"]["replicas"] == 2
 
 

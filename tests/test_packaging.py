@@ -9,7 +9,7 @@ from pathlib import Path
 
 from alembic.script import ScriptDirectory
 
-from service import migrate
+from service.store import migrate
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -28,7 +28,7 @@ def test_the_wheel_carries_the_migrations_and_migrates_a_database(tmp_path):
                     str(site), str(wheel)], check=True, capture_output=True, timeout=300)
     # Run from elsewhere with the installed copy first on the path, so neither the
     # source tree nor the editable install can supply the migrations.
-    code = ("import service, sys; from service import migrate; "
+    code = ("import service, sys; from service.store import migrate; "
             "assert service.__file__.startswith(sys.argv[2]), service.__file__; "
             "migrate.upgrade(sys.argv[1]); print(migrate.current(sys.argv[1]))")
     out = subprocess.run([sys.executable, "-c", code, f"sqlite:///{tmp_path / 'x.db'}",

@@ -7,13 +7,13 @@ import subprocess
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "api"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "service"))
 
 from mdssb_client import Client  # noqa: E402
 from support import kill_all, start_service  # noqa: E402
 
 from mdssb import synthetic  # noqa: E402
-from service.live import free_port  # noqa: E402
+from service.live.bridge import free_port  # noqa: E402
 
 LIBRARY_SIZE = 8
 

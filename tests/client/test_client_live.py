@@ -13,8 +13,8 @@ from mdssb_client import Conflict, ConnectionFailed, StudentSession
 from support import wait_until
 
 from mdssb import synthetic
-from service.live import free_port
-from service.replay import paced
+from service.live.bridge import free_port
+from service.tools.replay import paced
 
 
 def windows_of(t, l_seg=100, fs=100.0) -> int:

@@ -1,0 +1,151 @@
+"""Requests for live sessions that another instance labels, sent on to that instance.
+
+Every instance answers for every session (see `service.live.ownership`): a request for
+one that another live instance owns is forwarded to the owner once, and its answer,
+or its event stream, is passed back as it came.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from collections.abc import AsyncIterator
+from contextlib import AsyncExitStack, asynccontextmanager
+
+import httpx
+from fastapi import Request, Response
+from fastapi.sse import ServerSentEvent
+
+from service import clock
+from service.api.errors import Problem
+from service.live.ownership import LEASE_S, OwnedElsewhere
+from service.store.models import Instance
+
+log = logging.getLogger("mdssb.instances")
+
+#: Set on a forwarded request: the instance it reaches must answer it itself.
+FORWARDED_BY = "X-MDSSB-Forwarded-By"
+#: The request headers a forwarded request keeps (the routes forwarded take no body).
+_PASSED_ON = ("authorization", "last-event-id", "accept")
+#: The answer's headers passed back besides its content type.
+_PASSED_BACK = ("retry-after", "www-authenticate")
+# Connecting is quick or the owner is gone; ending a session labels what is left.
+_TIMEOUT = httpx.Timeout(15.0, connect=2.0)
+# An event stream is quiet between events, but FastAPI sends a ping every 15 s.
+_STREAM_TIMEOUT = httpx.Timeout(15.0, connect=2.0, read=60.0)
+
+
+class Forwarder:
+    """Requests for sessions that other instances own, sent on to the owner.
+
+    Parameters
+    ----------
+    name : str
+        This instance's name, sent along so that a request is forwarded once at most.
+    """
+
+    def __init__(self, name: str):
+        self.name = name
+        self._client = httpx.Client(timeout=_TIMEOUT, follow_redirects=False)
+        self._async = httpx.AsyncClient(timeout=_STREAM_TIMEOUT, follow_redirects=False)
+
+    async def aclose(self) -> None:
+        self._client.close()
+        await self._async.aclose()
+
+    def send(self, request: Request, moved: OwnedElsewhere) -> Response:
+        """The owner's answer to ``request``: its status, body and content type."""
+        owner = self._owner(request, moved)
+        url, headers = self._target(request, owner)
+        try:
+            answer = self._client.request(request.method, url, headers=headers)
+        except httpx.HTTPError as e:
+            raise _unreachable(owner, e) from None
+        headers = {k: answer.headers[k] for k in _PASSED_BACK if k in answer.headers}
+        return Response(answer.content, status_code=answer.status_code, headers=headers,
+                        media_type=answer.headers.get("content-type"))
+
+    @asynccontextmanager
+    async def events(self, request: Request, moved: OwnedElsewhere
+                     ) -> AsyncIterator[AsyncIterator[ServerSentEvent]]:
+        """The owner's event stream, event by event; an error answer is raised as the
+        owner's problem before anything is streamed."""
+        owner = self._owner(request, moved)
+        url, headers = self._target(request, owner)
+        async with AsyncExitStack() as stack:
+            try:
+                answer = await stack.enter_async_context(
+                    self._async.stream("GET", url, headers=headers))
+            except httpx.HTTPError as e:
+                raise _unreachable(owner, e) from None
+            if answer.status_code != 200:
+                raise _as_problem(owner, answer.status_code, await answer.aread())
+            yield _relay_events(owner, answer)
+
+    def _owner(self, request: Request, moved: OwnedElsewhere) -> Instance:
+        if moved.owner is None:
+            raise Problem(503, "Service unavailable", f"{moved}; send the request again",
+                          headers={"Retry-After": "1"})
+        if request.headers.get(FORWARDED_BY):
+            # Forwarding on would loop if the owner's advertise URL leads back here.
+            raise Problem(502, "Bad gateway",
+                          f"{request.headers[FORWARDED_BY]} forwarded this request to "
+                          f"{moved.owner.api_url}, the advertise URL of {moved.owner.name}, "
+                          f"but it reached {self.name}: give each instance its own, "
+                          "reachable MDSSB_ADVERTISE_URL")
+        return moved.owner
+
+    def _target(self, request: Request, owner: Instance) -> tuple[str, dict]:
+        url = owner.api_url + request.url.path
+        if request.url.query:
+            url += "?" + request.url.query
+        headers = {k: request.headers[k] for k in _PASSED_ON if k in request.headers}
+        return url, {**headers, FORWARDED_BY: self.name}
+
+
+def _unreachable(owner: Instance, error: Exception) -> Problem:
+    age = (clock.now() - owner.heartbeat_at).total_seconds()
+    return Problem(
+        503, "Service unavailable",
+        f"instance {owner.name} labels this session but does not answer at "
+        f"{owner.api_url} ({type(error).__name__}: {error}); once its heartbeat is "
+        f"{LEASE_S:g} s old another instance takes the session over. If it stays "
+        "unanswered, check that instance's MDSSB_ADVERTISE_URL.",
+        headers={"Retry-After": str(max(1, math.ceil(LEASE_S - age)))})
+
+
+def _as_problem(owner: Instance, status: int, body: bytes) -> Problem:
+    """The owner's error answer as this instance's (its problem details, kept)."""
+    try:
+        problem = json.loads(body)
+        return Problem(status, problem["title"], problem.get("detail"),
+                       problem.get("errors") or [])
+    except (ValueError, KeyError, TypeError):
+        return Problem(502, "Bad gateway",
+                       f"instance {owner.name} answered {status} to a forwarded request")
+
+
+async def _relay_events(owner: Instance, answer: httpx.Response
+                        ) -> AsyncIterator[ServerSentEvent]:
+    """Server-Sent Events read from ``answer``, as they come (comments, pings, dropped)."""
+    fields: dict[str, str] = {}
+    data: list[str] = []
+    try:
+        async for line in answer.aiter_lines():
+            if line == "":
+                if data:
+                    yield ServerSentEvent(raw_data="\n".join(data), event=fields.get("event"),
+                                          id=fields.get("id"))
+                fields, data = {}, []
+                continue
+            name, _, value = line.partition(":")
+            value = value.removeprefix(" ")
+            if name == "data":
+                data.append(value)
+            elif name in ("event", "id"):
+                fields[name] = value
+    except httpx.HTTPError as e:
+        # The owner went away mid-stream: the stream ends here, and a client that
+        # reconnects with Last-Event-ID is served by whoever owns the session then.
+        log.warning("the event stream from instance %s broke off: %s", owner.name, e)

@@ -1,0 +1,368 @@
+"""Live student sessions (SPEC 5): start, state, events (SSE), end, promote, list.
+
+Any instance answers for any session: one that another live instance labels is
+forwarded there (`service.instances`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import secrets
+from collections.abc import AsyncIterator, Callable
+from datetime import datetime
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, Depends, Header, Query, Request
+from fastapi.responses import JSONResponse
+from fastapi.sse import EventSourceResponse, ServerSentEvent
+from pydantic import BaseModel, ConfigDict, Field
+from starlette.concurrency import run_in_threadpool
+
+from mdssb import teeth
+from service.api import idempotency
+from service.api.deps import AnyCaller, Caller, DbSession, token_hash
+from service.api.errors import ERROR_RESPONSES, Problem, field_problem, found
+from service.api.schemas import ExtractionOut, ToothFrameIn
+from service.ingest import UploadError, metadata_fields, upload_from_arrays
+from service.jobs.compute import Integer
+from service.live import ownership
+from service.live.bridge import LiveBridge
+from service.live.ownership import OwnedElsewhere
+from service.live.wire import keys
+from service.store import queries
+from service.store.engine import transaction
+
+router = APIRouter(prefix="/v1/sessions", tags=["sessions"], responses=ERROR_RESPONSES)
+
+_POLL_S = 0.05
+_ROUTE = "POST /v1/sessions"
+#: Every valid FDI code, so the OpenAPI document says exactly which teeth exist.
+_FDI_CODES = sorted(t.fdi for t in teeth.all_teeth())
+
+
+class SessionIn(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    library_id: str = Field(min_length=1, max_length=64)
+    tooth: Integer = Field(ge=11, le=85, description="FDI code",
+                           json_schema_extra={"enum": _FDI_CODES})
+    student: str = Field(min_length=1, max_length=200)
+    tooth_frame: ToothFrameIn | None = None
+    lookahead_s: float = Field(default=1.0, ge=0.1, le=10.0,
+                               description="signal needed past a window before it is "
+                                           "labelled (the zero-phase filter's look-ahead)")
+
+
+class Counts(BaseModel):
+    received: int = 0
+    stored: int = 0
+    duplicates: int = 0
+    reordered: int = 0
+    late: int = 0
+    gaps: int = 0
+    missing: int = 0
+    rejected: int = 0
+    segments: int = 0
+    primitives: int = 0
+
+
+class SessionSummary(BaseModel):
+    id: str
+    library_id: str
+    tooth: int
+    group: str
+    student: str
+    state: Literal["active", "ended"]
+    lookahead_s: float
+    last_seq: int | None
+    samples_key: str
+    labels_key: str
+    feedback_key: str
+    extraction_id: str | None
+    created_at: datetime
+    ended_at: datetime | None
+
+
+class SessionCreated(SessionSummary):
+    token: str = Field(description="good for this session only; shown once")
+    endpoints: list[str] = Field(description="where the service's Zenoh session listens")
+
+
+class SessionOut(SessionSummary):
+    endpoints: list[str] = Field(
+        description="where the rig of an active session connects: the Zenoh endpoints of "
+                    "the instance that labels it (after a takeover, the new one's); empty "
+                    "once it has ended")
+    counts: Counts
+    labels: dict = Field(description="segment_labels (one cluster per window, -1: none) "
+                                     "and primitives (instances with start/end samples)")
+    feedback: dict | None
+
+
+class SessionPage(BaseModel):
+    items: list[SessionSummary]
+    total: int
+
+
+class PromoteIn(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    successful: bool
+    specimen: str = Field(default="", max_length=200)
+    notes: str = Field(default="", max_length=10_000)
+
+
+def bridge_of(request: Request) -> LiveBridge:
+    bridge = request.app.state.live
+    if bridge is None or not bridge.is_open:
+        raise Problem(503, "Service unavailable", "the live bridge (Zenoh) is not running")
+    return bridge
+
+
+def _summary(row) -> dict:
+    return {
+        "id": row.id, "library_id": row.library_id, "tooth": row.tooth, "group": row.group,
+        "student": row.student, "state": row.state, "lookahead_s": row.lookahead_s,
+        "last_seq": row.last_seq, "extraction_id": row.extraction_id,
+        "created_at": row.created_at, "ended_at": row.ended_at, **keys(row.id),
+    }
+
+
+def _readable(caller: Caller, row) -> None:
+    if caller.teacher or (caller.role == "session" and caller.session_id == row.id):
+        return
+    if caller.role == "student" and row.owner_hash == caller.token_hash:
+        return
+    raise Problem(403, "Forbidden", "this session belongs to someone else")
+
+
+def _teacher(caller: Caller) -> None:
+    if not caller.teacher:
+        raise Problem(403, "Forbidden", f"the {caller.role} role may not do this")
+
+
+def _state(bridge: LiveBridge, row) -> dict:
+    """The session as GET returns it: live state when active, the stored summary else.
+
+    Raises `OwnedElsewhere` when another live instance labels it.
+    """
+    live = bridge.get(row.id) if row.state == "active" else None
+    if live is not None:
+        with live.lock:
+            snapshot = live.snapshot()
+        return {**_summary(row), **snapshot, "state": row.state,
+                "endpoints": bridge.endpoints}
+    summary = row.summary or {}
+    return {**_summary(row), "counts": row.counts or {},
+            "labels": summary.get("labels") or {"segment_labels": [], "primitives": []},
+            "feedback": summary.get("feedback"), "endpoints": []}
+
+
+def _here_or_forwarded(request: Request, answer: Callable[[], dict]):
+    """``answer()`` when this instance labels the session, else the owner's answer."""
+    try:
+        return answer()
+    except OwnedElsewhere as moved:
+        return request.app.state.forwarder.send(request, moved)
+
+
+@router.post("", status_code=201, response_model=SessionCreated)
+def start_session(body: SessionIn, request: Request, session: DbSession, caller: AnyCaller,
+                  idempotency_key: Annotated[str | None, Header(max_length=200)] = None):
+    if caller.role == "session":
+        raise Problem(403, "Forbidden", "a session token cannot start another session")
+    bridge = bridge_of(request)
+    # The caller is part of the request: another caller reusing a key must not be handed
+    # this caller's session.
+    print_ = idempotency.fingerprint(json.dumps(body.model_dump(), sort_keys=True).encode(),
+                                     (caller.token_hash or caller.role).encode())
+    answer = idempotency.replay(session, idempotency_key, _ROUTE, print_)
+    if answer is not None:
+        return _replayed(session, bridge, answer)
+    try:
+        tooth = teeth.tooth(body.tooth)
+    except ValueError as e:
+        raise field_problem("tooth", str(e).removeprefix("tooth: ")) from None
+    found(queries.get_library(session, body.library_id), "library", body.library_id)
+    token = secrets.token_urlsafe(32)
+    row = queries.add_live_session(
+        session, library_id=body.library_id, tooth=tooth.fdi, group=tooth.group,
+        student=body.student, lookahead_s=body.lookahead_s,
+        tooth_frame=body.tooth_frame.model_dump() if body.tooth_frame else None,
+        token_hash=token_hash(token),
+        owner_hash=caller.token_hash if caller.role == "student" else None, counts={},
+        instance=bridge.name)
+    try:
+        live = bridge.prepare(row)
+    except ValueError as e:  # the labeller refused the tooth frame
+        raise field_problem("tooth_frame", str(e)) from None
+    # Stored without its token: the service keeps only the token's hash.
+    out = SessionCreated.model_validate(
+        {**_summary(row), "token": "", "endpoints": bridge.endpoints}).model_dump(mode="json")
+    answer = idempotency.respond(session, idempotency_key, _ROUTE, print_, 201, out)
+    if answer.headers.get("Idempotent-Replayed"):
+        # A concurrent request with the same key stored its session first; this row was
+        # rolled back with the transaction.
+        return _replayed(session, bridge, answer)
+    # Committed before the bridge knows it, so stored samples never precede their row.
+    session.commit()
+    bridge.register(row.id, live)
+    return {**out, "token": token}
+
+
+def _replayed(session, bridge: LiveBridge, answer: JSONResponse) -> JSONResponse:
+    """The first answer to a repeated request, with a new token for its session.
+
+    The first token was never stored, so it cannot be shown again; a retry is sent
+    because its answer was lost, so the token it replaces was never seen either.
+    """
+    out = json.loads(answer.body)
+    row = found(queries.get_live_session(session, out["id"]), "session", out["id"])
+    token = secrets.token_urlsafe(32)
+    row.token_hash = token_hash(token)
+    # Where the session is labelled now: the first answer's endpoints may be those of an
+    # instance that is gone, or of this one before a restart on port 0.
+    owner = ownership.live_owner(session, row.instance, bridge.name)
+    if owner is None and row.state == "active":
+        bridge.expect(row.id)
+    return JSONResponse({**out, "token": token,
+                         "endpoints": owner.endpoints if owner else bridge.endpoints},
+                        status_code=answer.status_code, headers={"Idempotent-Replayed": "true"})
+
+
+@router.get("", response_model=SessionPage)
+def list_sessions(session: DbSession, caller: AnyCaller,
+                  state: Literal["active", "ended"] | None = None,
+                  student: Annotated[str | None, Query(max_length=200)] = None,
+                  library_id: Annotated[str | None, Query(max_length=64)] = None,
+                  tooth: Annotated[int | None, Query(ge=11, le=85)] = None,
+                  limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+                  offset: Annotated[int, Query(ge=0, le=1_000_000_000)] = 0):
+    filters = {"state": state, "student": student, "library_id": library_id, "tooth": tooth}
+    if caller.role == "student":
+        filters["owner_hash"] = caller.token_hash
+    elif caller.role == "session":
+        raise Problem(403, "Forbidden", "a session token reads its own session only")
+    rows, total = queries.list_live_sessions(session, filters, limit, offset)
+    return {"items": [_summary(r) for r in rows], "total": total}
+
+
+@router.get("/{session_id}", response_model=SessionOut)
+def get_session(session_id: str, request: Request, session: DbSession, caller: AnyCaller):
+    row = found(queries.get_live_session(session, session_id), "session", session_id)
+    _readable(caller, row)
+    bridge = bridge_of(request)
+    session.commit()  # a forwarded request holds no database connection while it waits
+    return _here_or_forwarded(request, lambda: _state(bridge, row))
+
+
+@router.post("/{session_id}/end", response_model=SessionOut)
+def end_session(session_id: str, request: Request, session: DbSession, caller: AnyCaller):
+    row = found(queries.get_live_session(session, session_id), "session", session_id)
+    _readable(caller, row)
+    if row.state == "ended":
+        raise Problem(409, "Conflict", "the session has already ended",
+                      [{"field": "session_id", "detail": "state is ended"}])
+    bridge = bridge_of(request)
+    # The bridge writes in its own transaction: end ours first (SQLite has one writer).
+    session.commit()
+
+    def end() -> dict:
+        bridge.end(session_id)
+        session.refresh(row)
+        return _state(bridge, row)
+
+    return _here_or_forwarded(request, end)
+
+
+@router.post("/{session_id}/promote", status_code=201, response_model=ExtractionOut)
+def promote_session(session_id: str, body: PromoteIn, session: DbSession, caller: AnyCaller):
+    """Keep an ended session as a student extraction of the library's recordings."""
+    _teacher(caller)
+    row = found(queries.get_live_session(session, session_id), "session", session_id)
+    if row.state != "ended":
+        raise Problem(409, "Conflict", "end the session before promoting it",
+                      [{"field": "session_id", "detail": f"state is {row.state}"}])
+    if row.extraction_id is not None:
+        raise Problem(409, "Conflict", f"already promoted to extraction {row.extraction_id}",
+                      [{"field": "session_id", "detail": "already promoted"}])
+    rows = queries.live_session_rows(session, session_id)
+    if len(rows) == 0:
+        raise field_problem("session_id", "the session stored no samples", status=409)
+    rows = rows[rows[:, 0].argsort(kind="stable")]
+    try:
+        meta = metadata_fields({"tooth": row.tooth, "operator": row.student,
+                                "operator_level": "student", "successful": body.successful,
+                                "specimen": body.specimen, "notes": body.notes,
+                                "tooth_frame": row.tooth_frame})
+        upload = upload_from_arrays(meta, {
+            "t": rows[:, 1], "position": rows[:, 2:5], "quaternion": rows[:, 5:9],
+            "force": rows[:, 9:12], "torque": rows[:, 12:15]})
+    except UploadError as e:
+        raise Problem(422, "Invalid request", f"the stored samples: {e}",
+                      [e.to_dict()]) from None
+    extraction = queries.add_extraction(session, upload)
+    row.extraction_id = extraction.id
+    return extraction
+
+
+def _event_source(bridge: LiveBridge, sessions, session_id: str, caller: Caller):
+    """The live session, or the stored log of an ended one (raises `OwnedElsewhere`)."""
+    with transaction(sessions, read_only=True) as db:
+        row = found(queries.get_live_session(db, session_id), "session", session_id)
+        _readable(caller, row)
+        if row.state == "ended":
+            return None, row.events or []
+    live = bridge.get(session_id)
+    return live, None if live is not None else []
+
+
+async def _events(session_id: str, request: Request, caller: AnyCaller,
+                  last_event_id: Annotated[str | None, Header(max_length=20)] = None):
+    """The events to stream, here or from the owner; checked before streaming starts, so
+    that an error is an error answer. Held open until the stream ends."""
+    bridge = bridge_of(request)
+    try:
+        live, stored = await run_in_threadpool(_event_source, bridge,
+                                               request.app.state.sessions, session_id, caller)
+    except OwnedElsewhere as moved:
+        async with request.app.state.forwarder.events(request, moved) as events:
+            yield events
+        return
+    start = int(last_event_id) + 1 if last_event_id and last_event_id.isdigit() else 0
+    yield _local_events(request, live, stored, start)
+
+
+@router.get("/{session_id}/events", response_class=EventSourceResponse,
+            responses={200: {"description": "The session's events as Server-Sent Events: "
+                             "`segment`, `primitive`, `gap`, `duplicate`, `rejected`, "
+                             "`feedback` and a last `ended`; `id` counts events from 0."}})
+async def session_events(events: Annotated[AsyncIterator[ServerSentEvent], Depends(_events)]
+                         ) -> AsyncIterator[ServerSentEvent]:
+    async for event in events:
+        yield event
+
+
+async def _local_events(request: Request, live, stored: list | None, start: int
+                        ) -> AsyncIterator[ServerSentEvent]:
+    """The events of a session labelled here, or the stored log of an ended one."""
+    if live is None:  # ended: the stored log, then the stream closes
+        for i, event in enumerate(stored[start:], start):
+            yield ServerSentEvent(data=event, event=event["type"], id=str(i))
+        return
+    sent, feedback = start, None
+    while True:
+        with live.lock:
+            new, latest, state = live.events[sent:], live.feedback, live.state
+        if latest is not None and latest is not feedback:
+            feedback = latest
+            yield ServerSentEvent(data=latest, event="feedback")
+        for i, event in enumerate(new, sent):
+            yield ServerSentEvent(data=event, event=event["type"], id=str(i))
+        sent += len(new)
+        if state != "active" and not new:
+            return
+        if await request.is_disconnected():
+            return
+        await asyncio.sleep(_POLL_S)

@@ -1,0 +1,354 @@
+"""One live student session: put samples in order, keep them once, label, feed back.
+
+`LiveSession` is the transport-independent core of the live path (SPEC 5): the
+bridge in `service.live` hands it decoded rows and publishes what it returns. It
+holds no Zenoh or database code, so every rule below is tested directly.
+
+Rules (documented in docs/live.md):
+
+- Every usable row is kept once, whatever its order: a ``seq`` seen before is a
+  duplicate, counted and reported, never stored twice.
+- Rows are labelled in ``seq`` order. A row whose predecessors are missing waits
+  until they come, at most ``lookahead_s`` (of wall time after it arrived, or of
+  signal after it); then the missing ones are reported as a
+  ``gap`` and labelling goes on. A missing row that turns up later is stored (the
+  recording stays complete) but not labelled: its window has been labelled.
+- A row whose ``t`` does not follow the last labelled sample's is refused for
+  labelling (and reported); it stays stored, since it is what the rig sent.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+
+from mdssb import analysis
+from mdssb.stream import StreamingLabeller
+from service.live.wire import check_rows
+
+#: Largest step of ``t`` between consecutive samples that is taken for labelling.
+MAX_STEP_S = 60.0
+#: Reasons quoted in one ``rejected`` event; the count covers them all.
+_QUOTED_REASONS = 5
+
+
+@dataclass(frozen=True)
+class SessionSetup:
+    """What a session is about, fixed when it starts."""
+
+    id: str
+    tooth: int
+    group: str
+    tooth_name: str
+    lookahead_s: float = 1.0
+    tooth_frame: dict | None = None
+
+
+def _counts() -> dict[str, int]:
+    return {"received": 0, "stored": 0, "duplicates": 0, "reordered": 0, "late": 0,
+            "gaps": 0, "missing": 0, "rejected": 0}
+
+
+class LiveSession:
+    """The state of one live session.
+
+    Not thread-safe by itself: callers hold :attr:`lock` around every call.
+
+    Parameters
+    ----------
+    setup : SessionSetup
+    model : MDSSB
+        The fitted library the session is labelled with.
+    expert_prevalence : dict
+        The library's prevalence table (`mdssb.analysis.prevalence`).
+    """
+
+    def __init__(self, setup: SessionSetup, model, expert_prevalence: dict):
+        self.setup = setup
+        self.model = model
+        self.expert_prevalence = expert_prevalence
+        self.labeller = StreamingLabeller(model, setup.lookahead_s,
+                                          tooth_frame=setup.tooth_frame)
+        self.lock = threading.Lock()
+        self.state = "active"
+        self.counts = _counts()
+        self.last_seq: int | None = None
+        self.events: list[dict] = []  # everything reported, in order: the SSE replay
+        self.feedback: dict | None = None
+        self._seen: set[int] = set()
+        self._max_seen = -1
+        self._next_seq = 0
+        self._waiting: dict[int, tuple[np.ndarray, float]] = {}
+        self._unstored: list[np.ndarray] = []  # blocks of rows not yet stored
+        self._in_order: list[np.ndarray] = []  # blocks taken in order, not yet released
+        self._last_t = -np.inf
+        self._unlabelled: list[np.ndarray] = []  # in order, waiting for a window to be ready
+        #: Rows were pushed to the labeller and a window is ready to be labelled.
+        self.label_due = False
+        self._refusals: list[str] = []
+        self._refused = 0
+        self._duplicates: list[int] = []
+        self._labelled_since_feedback = True
+
+    # -- input ------------------------------------------------------------------------
+
+    def receive(self, rows: np.ndarray, now: float, *, usable: bool = False) -> None:
+        """Take decoded rows (n, 15); call :meth:`advance` to get the events.
+
+        ``usable`` says the caller has found every row usable (`service.wire.all_usable`)
+        already, for example in one test over many sessions' rows.
+        """
+        self.counts["received"] += len(rows)
+        if self.state != "active":
+            self.refuse(len(rows), ["the session has ended"])
+            return
+        if not usable:
+            good, problems = check_rows(rows)
+            if problems:
+                self.refuse(len(problems), problems)
+                rows = rows[good]
+        self._accept(rows, now)
+
+    def refuse(self, count: int, reasons: list[str]) -> None:
+        """Count samples (or messages) that could not be used, for the next event."""
+        self.counts["rejected"] += count
+        self._refused += count
+        room = _QUOTED_REASONS - len(self._refusals)
+        self._refusals.extend(reasons[:max(room, 0)])
+
+    def _accept(self, rows: np.ndarray, now: float) -> None:
+        if len(rows) == 0:
+            return
+        seq = rows[:, 0]
+        if (not self._waiting and seq[0] == self._next_seq == self._max_seen + 1
+                and (len(seq) == 1 or (np.diff(seq) == 1).all())):
+            # The usual case, the next rows in order: taken as one block.
+            first, last = self._next_seq, self._next_seq + len(seq)
+            self._seen.update(range(first, last))
+            self._unstored.append(rows)
+            self._in_order.append(rows)
+            self.counts["stored"] += len(rows)
+            self._next_seq = last
+            self._max_seen = self.last_seq = last - 1
+            return
+        for row in rows:
+            seq = int(row[0])
+            if seq in self._seen:
+                self.counts["duplicates"] += 1
+                self._duplicates.append(seq)
+                continue
+            self._seen.add(seq)
+            self._unstored.append(row[None, :])
+            self.counts["stored"] += 1
+            if seq < self._max_seen:
+                self.counts["reordered"] += 1
+            self._max_seen = max(self._max_seen, seq)
+            if seq >= self._next_seq:
+                self._waiting[seq] = (row, now)
+            else:  # its gap was reported already: keep it, its window is labelled
+                self.counts["late"] += 1
+                self.counts["missing"] -= 1
+        if self._max_seen >= 0:
+            self.last_seq = self._max_seen
+
+    # -- work -------------------------------------------------------------------------
+
+    def advance(self, now: float, *, final: bool = False, patient: bool = True,
+                label: bool = True) -> list[dict]:
+        """Put what is in order (or waited long enough) to the labeller; the new events.
+
+        Parameters
+        ----------
+        now : float
+            The caller's monotonic clock, as given to :meth:`receive`.
+        final : bool
+            The session ends: report every hole and label to the end.
+        patient : bool
+            False reports holes at once (used when replaying stored rows).
+        label : bool
+            False leaves the labelling to the caller when :attr:`label_due` (see
+            :meth:`record_labels`), so it can label many sessions in one batch.
+        """
+        events = []
+        released, self._in_order = self._in_order, []
+        while True:
+            while self._next_seq in self._waiting:
+                released.append(self._waiting.pop(self._next_seq)[0][None, :])
+                self._next_seq += 1
+            if not self._waiting:
+                break
+            first = min(self._waiting)
+            if patient and not final and not self._waited_enough(first, now):
+                break
+            events.append({"type": "gap", "from_seq": self._next_seq, "to_seq": first - 1})
+            self.counts["gaps"] += 1
+            self.counts["missing"] += first - self._next_seq
+            self._next_seq = first
+        if released:
+            self._check_order(np.concatenate(released))
+        self._push_ready(final)
+        if final:
+            events.extend(self.labeller.end())
+            self.label_due = False
+        elif label and self.label_due:
+            events.extend(self.labeller.label())
+            self.label_due = False
+        events.extend(self._notices())
+        self.record(events)
+        return events
+
+    def record_labels(self, events: list[dict]) -> list[dict]:
+        """Keep the events of a batch labelling of this session (see ``label=False``)."""
+        self.label_due = False
+        self.record(events)
+        return events
+
+    def record(self, events: list[dict]) -> None:
+        if any(e["type"] in ("segment", "primitive") for e in events):
+            self._labelled_since_feedback = True
+        self.events.extend(events)
+
+    def _waited_enough(self, first: int, now: float) -> bool:
+        row, arrived = self._waiting[first]
+        if now - arrived >= self.setup.lookahead_s:
+            return True
+        newest_t = max(r[1] for r, _ in self._waiting.values())
+        return newest_t - row[1] >= self.setup.lookahead_s
+
+    def _check_order(self, rows: np.ndarray) -> None:
+        t = rows[:, 1]
+        steps = np.diff(t, prepend=self._last_t)  # the first is inf for a first row
+        first_row = not np.isfinite(self._last_t)
+        if steps.min() > 0 and steps[int(first_row):].max(initial=0.0) <= MAX_STEP_S:
+            self._last_t = float(t[-1])
+            self._unlabelled.append(rows)
+            return
+        # Row by row (this is the rare path): a refused row must not become the one the
+        # next is compared with. A step of minutes between samples is a clock or unit
+        # error, not a pause: the labeller would have to fill every window of it.
+        previous, follows, last = np.empty(len(t)), np.zeros(len(t), dtype=bool), self._last_t
+        for i, ti in enumerate(t.tolist()):
+            previous[i] = last
+            follows[i] = ti > last and (not np.isfinite(last) or ti - last <= MAX_STEP_S)
+            if follows[i]:
+                last = ti
+        if not follows.all():
+            bad = np.flatnonzero(~follows)
+            self.refuse(len(bad), [
+                f"seq {int(rows[i, 0])}: t {float(t[i])!r} does not follow the last sample's "
+                f"{float(previous[i])!r}" + ("" if t[i] <= previous[i] else
+                                              f" within {MAX_STEP_S:g} s (wrong units?)")
+                for i in bad[:_QUOTED_REASONS]])
+            rows = rows[follows]
+        if len(rows):
+            self._last_t = float(rows[-1, 1])
+            self._unlabelled.append(rows)
+
+    def _push_ready(self, final: bool) -> None:
+        # Rows wait until a window can be labelled: one push per window instead of one
+        # per message, with the same events at the same moment.
+        ready_at = self.labeller.ready_at
+        if not self._unlabelled or not (final or ready_at is None or self._last_t >= ready_at):
+            return
+        rows = np.concatenate(self._unlabelled)
+        self._unlabelled = []
+        try:
+            self.labeller.push(rows[:, 1], rows[:, 2:5], rows[:, 5:9], rows[:, 9:12],
+                               rows[:, 12:15], label=False)
+        except ValueError as e:  # rows are checked first; this is a last line of defence
+            self.refuse(len(rows), [str(e)])
+            return
+        self.label_due = True
+
+    def _notices(self) -> list[dict]:
+        events = []
+        if self._duplicates:
+            events.append({"type": "duplicate", "count": len(self._duplicates),
+                           "from_seq": min(self._duplicates), "to_seq": max(self._duplicates)})
+            self._duplicates = []
+        if self._refused:
+            events.append({"type": "rejected", "count": self._refused,
+                           "reasons": self._refusals})
+            self._refused, self._refusals = 0, []
+        return events
+
+    # -- results ----------------------------------------------------------------------
+
+    @property
+    def has_waiting(self) -> bool:
+        """Rows wait for a missing predecessor (the caller should advance again)."""
+        return bool(self._waiting)
+
+    def take_unstored(self) -> np.ndarray | None:
+        """Rows received since the last call, to be written to storage."""
+        if not self._unstored:
+            return None
+        rows, self._unstored = np.concatenate(self._unstored), []
+        return rows
+
+    def put_back_unstored(self, rows: np.ndarray) -> None:
+        """Return rows whose write failed, so the next write takes them again."""
+        self._unstored.insert(0, rows)
+
+    def compute_feedback(self, *, force: bool = False) -> dict | None:
+        """The feedback event, or None when nothing new was labelled (unless ``force``)."""
+        if not (force or self._labelled_since_feedback):
+            return None
+        self._labelled_since_feedback = False
+        primitives = self.model.primitives_
+        explained = np.zeros(len(primitives))
+        for event in self.labeller.primitives:
+            explained[event["primitive"]] += event["end"] - event["start"]
+        n = self.labeller.n_segments * self.labeller.l_seg
+        self.feedback = {
+            "type": "feedback", "n_samples": int(n), "seconds": n / self.labeller.fs,
+            **analysis.feedback(explained, n, primitives, self.expert_prevalence,
+                                self.setup.group, self.setup.tooth_name),
+        }
+        return self.feedback
+
+    def end(self, now: float) -> list[dict]:
+        """Label to the end and stop taking samples."""
+        if self.state != "active":
+            return []
+        events = self.advance(now, final=True)
+        self.state = "ended"
+        ended = {"type": "ended", "segments": self.labeller.n_segments,
+                 "last_seq": self.last_seq}
+        self.record([ended])
+        return [*events, ended]
+
+    def labels(self) -> dict:
+        """Segment labels and primitive instances so far."""
+        return {"segment_labels": list(self.labeller.segment_labels),
+                "primitives": list(self.labeller.primitives)}
+
+    def snapshot(self) -> dict:
+        """State, counts, ``last_seq``, labels and feedback (GET /v1/sessions/{id})."""
+        counts = {**self.counts, "segments": self.labeller.n_segments,
+                  "primitives": len(self.labeller.primitives)}
+        return {"state": self.state, "last_seq": self.last_seq, "counts": counts,
+                "labels": self.labels(), "feedback": self.feedback}
+
+    # -- restart ----------------------------------------------------------------------
+
+    def restore(self, rows: np.ndarray, counts: dict | None, now: float) -> None:
+        """Rebuild from stored rows after a restart, without reporting anything anew.
+
+        The labels come out as they did the first time: the labeller sees the same rows
+        in the same order, in pieces of half a window, so that each push readies at
+        most one window as live messages do (a push that readies several filters them
+        in one chunk, which moves labels near the threshold). The counts are the stored
+        ones.
+        """
+        rows = rows[np.argsort(rows[:, 0], kind="stable")]
+        step = max(self.labeller.l_seg // 2, 1)
+        for lo in range(0, len(rows), step):
+            self._accept(rows[lo:lo + step], now)
+            self.advance(now, patient=False)
+        self._unstored = []
+        self._refusals, self._refused, self._duplicates = [], 0, []
+        self.counts.update({k: v for k, v in (counts or {}).items() if k in self.counts})
+        self.events = [e for e in self.events if e["type"] in ("segment", "primitive", "gap")]

@@ -1,0 +1,144 @@
+"""``mdssb import``: a folder of CSV recordings and a metadata file, into the library.
+
+The metadata file (``metadata.csv`` in the folder unless another is named) has one row
+per recording: ``file`` (the CSV's name, relative to the folder), ``tooth``,
+``operator``, ``operator_level``, ``successful`` (true/false), ``specimen`` and,
+optionally, ``notes`` and ``tooth_frame`` (JSON: ``{"position": [..], "quaternion":
+[w, x, y, z]}``). A ``.json`` metadata file holds a list of such objects instead.
+
+Every row and every recording is checked, with the service's own rules, before the
+first upload, so a folder with one bad file stores nothing and the report names every
+problem at once. Each upload carries an ``Idempotency-Key`` made from the file's name,
+bytes and metadata: running the same import again (after an interruption, say) stores
+nothing twice, and a recording deleted since is stored again.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from service.ingest import UploadError, metadata_fields, parse_csv
+
+METADATA_FILES = ("metadata.csv", "metadata.json")
+
+
+@dataclass(frozen=True)
+class Planned:
+    """One recording to upload: its file, its checked metadata and its idempotency key."""
+
+    path: Path
+    metadata: dict
+    key: str
+
+
+def find_metadata(folder: Path, metadata: str | None) -> Path:
+    if metadata is not None:
+        path = Path(metadata)
+        return path if path.is_absolute() or path.exists() else folder / path
+    for name in METADATA_FILES:
+        if (folder / name).exists():
+            return folder / name
+    raise ValueError(f"{folder}: no {' or '.join(METADATA_FILES)}; name one with --metadata")
+
+
+def read_metadata(path: Path) -> list[tuple[str, dict]]:
+    """(where, row) per recording; ``where`` names the line or item for error messages."""
+    if path.suffix.lower() == ".json":
+        items = json.loads(path.read_text(encoding="utf-8"))
+        if not isinstance(items, list) or not all(isinstance(i, dict) for i in items):
+            raise ValueError(f"{path.name}: expected a JSON list of objects, one per recording")
+        # null means "not given", as an empty cell does in the CSV form.
+        return [(f"{path.name}[{k}]", {key: _text(v) for key, v in item.items()
+                                       if v is not None})
+                for k, item in enumerate(items)]
+    with path.open(newline="", encoding="utf-8-sig") as f:
+        reader = csv.DictReader(f)
+        # Line 1 is the header, so the first recording is on line 2.
+        return [(f"{path.name} line {k}", {key: value for key, value in row.items()
+                                           if key is not None and value not in (None, "")})
+                for k, row in enumerate(reader, start=2)]
+
+
+def _text(value) -> str:
+    """JSON metadata as the query-string text the service's checks take."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, dict | list):
+        return json.dumps(value)
+    return str(value)
+
+
+def plan(folder: Path, metadata: str | None = None) -> tuple[list[Planned], list[str]]:
+    """Check everything; the uploads to make, or the problems (then upload nothing)."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return [], [f"{folder}: not a folder"]
+    try:
+        source = find_metadata(folder, metadata)
+        rows = read_metadata(source)
+    except (ValueError, OSError) as e:
+        return [], [str(e)]
+    planned, problems, seen = [], [], set()
+    for where, row in rows:
+        name = row.pop("file", None)
+        if not name:
+            problems.append(f"{where}: file: missing (the recording's CSV, relative to "
+                            "the folder)")
+            continue
+        path = (folder / name).resolve()
+        if path in seen:
+            problems.append(f"{where}: file: {name} is listed twice")
+            continue
+        seen.add(path)
+        if isinstance(row.get("successful"), str):
+            # Spreadsheets and pandas write True/FALSE; the service's form is lower case.
+            row["successful"] = row["successful"].strip().lower()
+        try:
+            meta = metadata_fields(row, from_query=True)
+            body = path.read_bytes()
+            parse_csv(body, row)
+        except UploadError as e:
+            problems.append(f"{where} ({name}): {e.field}: {e.detail}")
+            continue
+        except OSError as e:
+            problems.append(f"{where}: file: {name}: {e.strerror}")
+            continue
+        # The name too: two files with equal bytes and metadata are two recordings.
+        digest = hashlib.sha256(b"\0".join([name.encode(), body, json.dumps(
+            meta, sort_keys=True).encode()])).hexdigest()
+        planned.append(Planned(path, meta, f"mdssb-import-{digest[:48]}"))
+    if not rows:
+        problems.append(f"{source.name}: lists no recording")
+    return planned, problems
+
+
+def run(args) -> int:
+    """``mdssb import FOLDER``: check every recording, then upload them all."""
+    from mdssb_client import Client, MDSSBError
+
+    planned, problems = plan(Path(args.folder), args.metadata)
+    if problems:
+        print(f"mdssb import: nothing was uploaded; {len(problems)} problem(s):",
+              file=sys.stderr)
+        for problem in problems:
+            print(f"  {problem}", file=sys.stderr)
+        return 1
+    failed = 0
+    with Client(args.url, token=args.token) as client:
+        for item in planned:
+            meta = {k: v for k, v in item.metadata.items() if v is not None}
+            try:
+                stored = client.upload_csv(item.path, idempotency_key=item.key, **meta)
+            except MDSSBError as e:
+                failed += 1
+                print(f"  {item.path.name}: refused: {e}", file=sys.stderr)
+                continue
+            print(f"  {item.path.name}: {stored.id} (tooth {stored.tooth}, "
+                  f"{stored.n_samples} samples, {stored.duration_s:.1f} s)", flush=True)
+    print(f"mdssb import: {len(planned) - failed} of {len(planned)} recordings stored")
+    return 1 if failed else 0

@@ -1,0 +1,239 @@
+"""The live session core: order, duplicates, gaps, refusals, restart, feedback."""
+
+import numpy as np
+import pytest
+
+from mdssb import analysis, synthetic, teeth
+from mdssb.stream import StreamingLabeller
+from service.live.core import LiveSession, SessionSetup
+
+
+def rows_of(e) -> np.ndarray:
+    seq = np.arange(len(e.t), dtype=np.float64)
+    return np.column_stack([seq, e.t, e.position, e.quaternion, e.force, e.torque])
+
+
+@pytest.fixture(scope="module")
+def recording():
+    return synthetic.extraction(11, seed=41)
+
+
+@pytest.fixture(scope="module")
+def prevalence(fitted, expert_groups):
+    return analysis.prevalence(fitted.sample_labels_, expert_groups, len(fitted.primitives_),
+                               n_bootstrap=0)
+
+
+def session(fitted, prevalence, e, lookahead_s=1.0):
+    tooth = teeth.tooth(e.tooth)
+    setup = SessionSetup(id="s", tooth=tooth.fdi, group=tooth.group, tooth_name=tooth.name,
+                         lookahead_s=lookahead_s, tooth_frame=e.tooth_frame)
+    return LiveSession(setup, fitted, prevalence)
+
+
+def feed(live, batches, clock=None):
+    """Receive each batch at a clock that moves like the samples' own time."""
+    events = []
+    for batch in batches:
+        now = batch[-1, 1] if clock is None else clock(batch)
+        live.receive(batch, now)
+        events += live.advance(now)
+    return events
+
+
+def batched(rows, rng, largest=30):
+    out, i = [], 0
+    while i < len(rows):
+        j = min(i + int(rng.integers(1, largest)), len(rows))
+        out.append(rows[i:j])
+        i = j
+    return out
+
+
+def reference_labels(fitted, e, batches):
+    """The labels of a plain labeller pushed the same batches in order."""
+    labeller = StreamingLabeller(fitted, 1.0, tooth_frame=e.tooth_frame)
+    events = []
+    for b in batches:
+        events += labeller.push(b[:, 1], b[:, 2:5], b[:, 5:9], b[:, 9:12], b[:, 12:15])
+    events += labeller.end()
+    return [ev["cluster"] for ev in events if ev["type"] == "segment"]
+
+
+def agreement(a, b):
+    assert len(a) == len(b)
+    return np.mean(np.asarray(a) == np.asarray(b))
+
+
+def segments(events):
+    return [ev for ev in events if ev["type"] == "segment"]
+
+
+def stored_seqs(live):
+    rows = live.take_unstored()
+    return [] if rows is None else rows[:, 0].astype(int).tolist()
+
+
+def test_in_order_batches_label_every_window_like_the_labeller(fitted, prevalence, recording):
+    live = session(fitted, prevalence, recording)
+    rows = rows_of(recording)
+    batches = batched(rows, np.random.default_rng(0))
+    events = feed(live, batches)
+    events += live.end(now=1e9)
+    windows = segments(events)
+    assert [ev["segment"] for ev in windows] == list(range(len(windows)))
+    assert [ev["cluster"] for ev in windows] == reference_labels(fitted, recording, batches)
+    assert stored_seqs(live) == list(range(len(rows)))
+    assert live.counts["duplicates"] == live.counts["gaps"] == live.counts["rejected"] == 0
+    assert events[-1]["type"] == "ended" and events[-1]["last_seq"] == len(rows) - 1
+    assert live.snapshot()["labels"]["segment_labels"] == [ev["cluster"] for ev in windows]
+
+
+def test_a_resent_batch_is_a_duplicate_and_is_stored_once(fitted, prevalence, recording):
+    live = session(fitted, prevalence, recording)
+    rows = rows_of(recording)[:600]
+    events = feed(live, [rows[:300], rows[200:400], rows[400:]])
+    assert live.counts["duplicates"] == 100
+    notice = [ev for ev in events if ev["type"] == "duplicate"]
+    assert notice == [{"type": "duplicate", "count": 100, "from_seq": 200, "to_seq": 299}]
+    assert stored_seqs(live) == list(range(600))
+    assert live.counts["stored"] == 600 and live.counts["received"] == 700
+
+
+def test_reordered_batches_within_the_lookahead_are_labelled_in_order(fitted, prevalence,
+                                                                      recording):
+    rows = rows_of(recording)
+    batches = batched(rows, np.random.default_rng(1), largest=20)
+    swapped = list(batches)
+    for i in range(0, len(swapped) - 1, 7):  # every 7th pair arrives the other way round
+        swapped[i], swapped[i + 1] = swapped[i + 1], swapped[i]
+    live = session(fitted, prevalence, recording)
+    # A late batch arrives within 50 ms of wall time and signal: well inside 1 s.
+    events = feed(live, swapped, clock=lambda b: float(b[:, 1].max()))
+    events += live.end(now=1e9)
+    assert not [ev for ev in events if ev["type"] == "gap"]
+    assert live.counts["reordered"] > 0
+    # Released in other batches than they came in, so equal within the filter's edges.
+    labels = [ev["cluster"] for ev in segments(events)]
+    assert agreement(labels, reference_labels(fitted, recording, batches)) >= 0.95
+    assert sorted(stored_seqs(live)) == list(range(len(rows)))
+
+
+def test_missing_rows_become_a_gap_and_a_late_row_is_kept_but_not_labelled(
+        fitted, prevalence, recording):
+    rows = rows_of(recording)[:1500]
+    live = session(fitted, prevalence, recording)
+    events = feed(live, [rows[:500], rows[510:520]])
+    assert not [ev for ev in events if ev["type"] == "gap"]  # still waiting for 500..509
+    events = feed(live, [rows[520:700]])  # 1.8 s of signal past the hole: waited enough
+    assert [ev for ev in events if ev["type"] == "gap"] == [
+        {"type": "gap", "from_seq": 500, "to_seq": 509}]
+    assert live.counts["missing"] == 10
+    feed(live, [rows[500:505], rows[700:]])
+    assert live.counts["late"] == 5 and live.counts["missing"] == 5
+    assert sorted(stored_seqs(live)) == [*range(505), *range(510, 1500)]
+
+
+def test_a_hole_is_reported_after_the_lookahead_of_wall_time(fitted, prevalence, recording):
+    rows = rows_of(recording)[:300]
+    live = session(fitted, prevalence, recording, lookahead_s=0.5)
+    live.receive(rows[:100], now=10.0)
+    live.receive(rows[101:103], now=10.0)
+    assert not [ev for ev in live.advance(now=10.4) if ev["type"] == "gap"]
+    assert [ev for ev in live.advance(now=10.6) if ev["type"] == "gap"] == [
+        {"type": "gap", "from_seq": 100, "to_seq": 100}]
+
+
+def test_bad_rows_are_refused_one_by_one_and_the_good_ones_kept(fitted, prevalence,
+                                                                recording):
+    rows = rows_of(recording)[:400].copy()
+    rows[10, 6] = np.nan          # a NaN in the quaternion
+    rows[20, 5:9] = 0.0           # a zero quaternion
+    rows[30, 0] = 30.5            # a seq that is not whole
+    rows[40, 1] = rows[39, 1]     # a repeated time stamp
+    live = session(fitted, prevalence, recording)
+    events = feed(live, [rows])
+    rejected = [ev for ev in events if ev["type"] == "rejected"]
+    assert sum(ev["count"] for ev in rejected) == 4 == live.counts["rejected"]
+    reasons = " | ".join(r for ev in rejected for r in ev["reasons"])
+    assert "seq 10: qx is not finite" in reasons
+    assert "seq 20: quaternion has norm 0" in reasons
+    assert "seq: 30.5 is not a whole number" in reasons
+    assert "seq 40: t" in reasons and "does not follow" in reasons
+    # The repeated time stamp is what the rig sent: stored, but not labelled.
+    assert stored_seqs(live) == [s for s in range(400) if s not in (10, 20, 30)]
+
+
+def test_an_ended_session_refuses_samples(fitted, prevalence, recording):
+    rows = rows_of(recording)
+    live = session(fitted, prevalence, recording)
+    feed(live, [rows[:300]])
+    live.end(now=5.0)
+    live.receive(rows[300:310], now=6.0)
+    events = live.advance(now=6.0)
+    assert events == [{"type": "rejected", "count": 10, "reasons": ["the session has ended"]}]
+    assert live.end(now=7.0) == []
+
+
+def test_restore_from_stored_rows_continues_where_the_session_was(fitted, prevalence,
+                                                                   recording):
+    rows = rows_of(recording)
+    first = session(fitted, prevalence, recording)
+    feed(first, batched(rows[:2000], np.random.default_rng(2)))
+    stored = first.take_unstored()
+    again = session(fitted, prevalence, recording)
+    again.restore(stored[::-1], first.counts, now=0.0)  # storage order does not matter
+    # The labels the session had before the restart, exactly: what a rig was told
+    # live is what the restored session says.
+    assert again.labels() == first.labels()
+    assert again.last_seq == first.last_seq == 1999 and again.counts == first.counts
+    assert again.take_unstored() is None  # nothing to store twice
+    rest = batched(rows[1990:], np.random.default_rng(3))  # the rig resends a little
+    a = feed(first, rest) + first.end(now=1e9)
+    b = feed(again, rest) + again.end(now=1e9)
+    assert [(ev["segment"], ev["cluster"]) for ev in segments(a)] == [
+        (ev["segment"], ev["cluster"]) for ev in segments(b)]
+    assert again.labels() == first.labels()
+    assert again.counts["duplicates"] == 10
+
+
+@pytest.mark.parametrize("code, seed", [(11, 61), (16, 62), (23, 63), (36, 64), (44, 65),
+                                        (21, 66)])
+def test_a_restored_session_has_exactly_the_labels_it_had_live(fitted, prevalence, code,
+                                                               seed):
+    e = synthetic.extraction(code, seed=seed, duration_s=30.0)
+    rows = rows_of(e)
+    live = session(fitted, prevalence, e)
+    feed(live, [rows[i:i + 5] for i in range(0, 2500, 5)])  # a rig's 50 ms messages
+    again = session(fitted, prevalence, e)
+    again.restore(live.take_unstored(), live.counts, now=0.0)
+    assert again.labels() == live.labels()
+
+
+def test_a_jump_of_minutes_in_t_is_refused_and_labelling_goes_on(fitted, prevalence,
+                                                                 recording):
+    rows = rows_of(recording)[:600].copy()
+    rows[250, 1] += 1e9  # a clock error: one sample 30 years on
+    live = session(fitted, prevalence, recording)
+    events = feed(live, [rows[i:i + 5] for i in range(0, 600, 5)], clock=lambda b: 0.0)
+    events += live.end(now=1e9)
+    rejected = [ev for ev in events if ev["type"] == "rejected"]
+    assert sum(ev["count"] for ev in rejected) == 1
+    assert "seq 250: t" in rejected[0]["reasons"][0]
+    assert "within 60 s (wrong units?)" in rejected[0]["reasons"][0]
+    # The samples after it follow the last good one and are labelled: 6 s, 6 windows.
+    assert [ev["segment"] for ev in segments(events)] == list(range(6))
+
+
+def test_feedback_compares_the_student_with_the_experts(fitted, prevalence, recording):
+    live = session(fitted, prevalence, recording)
+    assert live.compute_feedback()["n_samples"] == 0
+    assert live.compute_feedback() is None  # nothing new labelled
+    feed(live, [rows_of(recording)])
+    live.end(now=1e9)
+    feedback = live.compute_feedback()
+    assert feedback["group"] == "incisor" and feedback["sentences"]
+    assert 0 <= sum(feedback["student"]) <= 1
+    assert feedback["experts"] == [pytest.approx(v) for v in
+                                   prevalence["values"][prevalence["groups"].index("incisor")]]
+    assert feedback["n_samples"] == live.labeller.n_segments * fitted.l_seg

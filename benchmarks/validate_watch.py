@@ -15,7 +15,7 @@ Protocol:
   continuous stream, so the per-sample truth is the exercise of the recording a sample
   came from and the switches between exercises are what has to be found;
 * features: every channel z-scored with its mean and standard deviation over the whole
-  dataset, then a zero-phase 4th-order Butterworth low-pass (``mdssb._preprocess.lowpass``,
+  dataset, then a zero-phase 4th-order Butterworth low-pass (``mdssb.lowpass``,
   2 Hz by default: the repetition rhythm is 0.4-1.2 Hz, so the fundamental and its
   second harmonic pass);
 * ``MDSSB(l_seg, m_sim="auto", fs=50, n_bootstrap=10)`` on the 10 streams; ARI of the
@@ -51,9 +51,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mdssb import MDSSB
-from mdssb._auto import adjusted_rand_index
-from mdssb._preprocess import lowpass
+from mdssb import MDSSB, adjusted_rand_index, lowpass
 
 FS = 50.0
 SEED = 0

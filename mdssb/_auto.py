@@ -7,10 +7,10 @@ two segments are the same movement when what differs between them is smaller tha
 typical segment's whole movement. It scales with the data (ten times the amplitude
 gives a hundred times the threshold, the same clusters), and unlike a threshold picked
 by a clustering score it does not drift with the number of recordings: the median of a
-library's segments is a stable statistic. (An earlier rule, the best silhouette times
-coverage over a grid of thresholds, proved flat over two decades of thresholds on the
-synthetic libraries, so its choice jumped between 3 and 86 clusters with the library;
-see docs/algorithm.md.)
+library's segments is a stable statistic. (A clustering score such as the best
+silhouette times coverage over a grid of thresholds is flat over two decades of
+thresholds on the synthetic libraries, so its choice jumps between 3 and 86 clusters
+with the library; see docs/algorithm.md.)
 
 Stability is reported two ways: the adjusted Rand index between the chosen labelling
 and those at neighbouring thresholds (x0.5, x0.8, x1.25, x2), and between the fit and
@@ -26,6 +26,7 @@ import numpy as np
 from scipy.special import comb
 
 from ._cluster import assign, consolidate, leader_cluster
+from ._errors import InputError
 
 __all__ = [
     "adjusted_rand_index", "cluster_segments", "leader_cluster_shards", "shard_bounds",
@@ -40,11 +41,19 @@ def adjusted_rand_index(a, b) -> float:
     """Adjusted Rand index of two labellings of the same items (1 = identical, ~0 = chance).
 
     Every distinct value is a class, -1 included.
+
+    Examples
+    --------
+    >>> from mdssb import adjusted_rand_index
+    >>> adjusted_rand_index([0, 0, 1, 1], [5, 5, 7, 7])  # the same partition, other names
+    1.0
+    >>> round(adjusted_rand_index([0, 0, 1, 1], [0, 1, 0, 1]), 3)
+    -0.5
     """
     a = np.asarray(a).ravel()
     b = np.asarray(b).ravel()
     if a.shape != b.shape:
-        raise ValueError(f"labels: lengths differ ({a.size} and {b.size})")
+        raise InputError("labels", f"lengths differ ({a.size} and {b.size})")
     n = a.size
     if n < 2:
         return 1.0
@@ -146,15 +155,22 @@ def choose_m_sim(energies) -> tuple[float, dict]:
     m_sim : float
     report : dict
         ``rule``, ``median_energy`` and ``energy_quantiles`` (5, 25, 50, 75, 95%).
+
+    Examples
+    --------
+    >>> from mdssb._auto import choose_m_sim
+    >>> m_sim, report = choose_m_sim([0.1, 0.2, 0.4])
+    >>> m_sim, report["rule"]
+    (0.2, 'median segment energy')
     """
     e = np.asarray(energies, dtype=np.float64)
     if e.size == 0:
         raise ValueError("m_sim='auto': needs at least one segment")
     m_sim = float(np.median(e))
     if not m_sim > 0:
-        raise ValueError(
-            "m_sim='auto': more than half of the segments are perfectly flat; "
-            "set m_sim explicitly"
+        raise InputError(
+            "m_sim", "'auto' cannot choose: more than half of the segments are perfectly "
+            "flat; set m_sim explicitly"
         )
     quantiles = np.percentile(e, [5, 25, 50, 75, 95])
     return m_sim, {

@@ -1,4 +1,7 @@
-"""Leader clustering, consolidation and re-assignment (SPEC section 4, MDSSB steps 3-4)."""
+"""Leader clustering, consolidation and re-assignment: the clustering steps of MDSSB.
+
+The rules, and what the paper leaves open, are in docs/algorithm.md.
+"""
 
 from __future__ import annotations
 
@@ -30,6 +33,15 @@ def leader_cluster(segments, m_sim: float):
     counts : ndarray of int, shape (K,)
     labels : ndarray of int, shape (N,)
         Cluster of each segment at the time it was placed.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from mdssb._cluster import leader_cluster
+    >>> segments = np.array([[[0.0], [0.0]], [[0.05], [0.0]], [[1.0], [-1.0]]])
+    >>> means, counts, labels = leader_cluster(segments, m_sim=0.01)
+    >>> counts.tolist(), labels.tolist()
+    ([2, 1], [0, 0, 1])
     """
     chunks = [segments] if isinstance(segments, np.ndarray) else segments
     state = None
@@ -106,6 +118,15 @@ def consolidate(means, counts, m_sim: float, min_cluster_size: int = 3):
     counts : ndarray of int, shape (K',)
     mapping : ndarray of int, shape (K,)
         New index of each input cluster, -1 if dropped.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from mdssb._cluster import consolidate
+    >>> means = np.array([[[0.0]], [[0.05]], [[1.0]]])
+    >>> merged, counts, mapping = consolidate(means, [2, 2, 1], m_sim=0.01, min_cluster_size=2)
+    >>> counts.tolist(), mapping.tolist()  # the first two merged, the small third dropped
+    ([4], [0, 0, -1])
     """
     means = np.array(means, dtype=np.float64)
     counts = np.array(counts, dtype=np.float64)
@@ -166,6 +187,15 @@ def assign(segments, means, m_sim: float, chunk: int = 4096):
     labels : ndarray of int, shape (N,)
     distances : ndarray, shape (N,)
         MSE to the nearest cluster mean (inf when there are no clusters).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from mdssb._cluster import assign
+    >>> means = np.array([[[0.0], [0.0]]])
+    >>> labels, distances = assign([[[0.0], [0.05]], [[1.0], [-1.0]]], means, m_sim=0.01)
+    >>> labels.tolist(), distances.round(6).tolist()
+    ([0, -1], [0.00125, 1.0])
     """
     s = np.asarray(segments, dtype=np.float64)
     n = len(s)

@@ -1,4 +1,4 @@
-"""The MDSSB estimator: segment, cluster, consolidate, mine (SPEC section 4)."""
+"""The MDSSB estimator: segment, cluster, consolidate, mine (docs/algorithm.md)."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import numpy as np
 from . import mining
 from ._auto import choose_m_sim, cluster_segments, segment_energy, shard_bounds, stability
 from ._cluster import assign
+from ._errors import InputError
 from ._primitive import Instance, Primitive, describe_primitive
 from ._segment import mean_centre, segment
 
@@ -23,15 +24,15 @@ def _check_features(features, n_channels: int | None = None) -> list[np.ndarray]
     if isinstance(features, np.ndarray) and features.ndim == 2:
         features = [features]
     if isinstance(features, np.ndarray) and features.ndim != 3:
-        raise ValueError(
-            f"features: expected a list of (T, D) arrays, got an array of shape {features.shape}"
+        raise InputError(
+            "features", f"expected a list of (T, D) arrays, got an array of shape {features.shape}"
         )
     try:
         features = list(features)
     except TypeError:
-        raise ValueError("features: expected a list of (T, D) arrays") from None
+        raise InputError("features", "expected a list of (T, D) arrays") from None
     if not features:
-        raise ValueError("features: no extractions given")
+        raise InputError("features", "no extractions given")
     out = []
     for k, x in enumerate(features):
         x = np.asarray(x)
@@ -39,15 +40,15 @@ def _check_features(features, n_channels: int | None = None) -> list[np.ndarray]
             try:
                 x = x.astype(np.float64)
             except (TypeError, ValueError):
-                raise ValueError(f"features[{k}]: must be a numeric (T, D) array") from None
+                raise InputError(f"features[{k}]", "must be a numeric (T, D) array") from None
         if x.ndim != 2:
-            raise ValueError(f"features[{k}]: expected shape (T, D), got {x.shape}")
+            raise InputError(f"features[{k}]", f"expected shape (T, D), got {x.shape}")
         finite = np.isfinite(x).all(axis=1)
         if not finite.all():
-            raise ValueError(f"features[{k}]: sample {int(np.argmax(~finite))} is not finite")
+            raise InputError(f"features[{k}]", f"sample {int(np.argmax(~finite))} is not finite")
         width = out[0].shape[1] if out else n_channels
         if width is not None and x.shape[1] != width:
-            raise ValueError(f"features[{k}]: has {x.shape[1]} channels, expected {width}")
+            raise InputError(f"features[{k}]", f"has {x.shape[1]} channels, expected {width}")
         out.append(x)
     return out
 
@@ -98,7 +99,7 @@ class MDSSB:
         Segment length in samples (100 = 1 s at 100 Hz).
     m_sim : float or "auto"
         Similarity threshold on the MSE between mean-centred segments; ``"auto"``
-        chooses it from the data (see :mod:`mdssb._auto`).
+        chooses it from the data: the median segment energy (docs/algorithm.md).
     q : float
         Mining stops once less than ``q`` of the collapsed labels remain unexplained.
     min_cluster_size : int
@@ -140,6 +141,23 @@ class MDSSB:
     stability_ : dict or None
         Label agreement at neighbouring thresholds and over bootstrap resamples
         (``m_sim="auto"`` only).
+
+    Examples
+    --------
+    >>> from mdssb import MDSSB, preprocess_many, synthetic
+    >>> library = synthetic.library(6, seed=1)
+    >>> features = preprocess_many(library)
+    >>> model = MDSSB(m_sim="auto", n_bootstrap=0).fit(features)
+    >>> model.clusters_.shape[1:], len(model.segment_labels_) == len(features)
+    ((100, 3), True)
+    >>> sorted({p.kind for p in model.primitives_})
+    ['rock', 'twist']
+
+    New data is labelled by the same rule, so a training extraction gets its labels back:
+
+    >>> labels = model.predict(features[:1])[0]
+    >>> bool((labels == model.segment_labels_[0]).all())
+    True
     """
 
     def __init__(
@@ -157,6 +175,14 @@ class MDSSB:
         self.n_shards = n_shards
 
     def get_params(self) -> dict:
+        """The constructor's parameters by name, as given (they are checked by `fit`).
+
+        Examples
+        --------
+        >>> from mdssb import MDSSB
+        >>> MDSSB(l_seg=50).get_params()["l_seg"]
+        50
+        """
         return {k: getattr(self, k) for k in (
             "l_seg", "m_sim", "q", "min_cluster_size", "n_iter", "fs", "n_bootstrap",
             "random_state", "n_shards")}
@@ -170,7 +196,7 @@ class MDSSB:
     def _check_params(self):
         def integer(name, value, low):
             if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < low:
-                raise ValueError(f"{name}: must be an integer >= {low}, got {value!r}")
+                raise InputError(name, f"must be an integer >= {low}, got {value!r}")
 
         integer("l_seg", self.l_seg, 2)
         integer("min_cluster_size", self.min_cluster_size, 1)
@@ -180,11 +206,12 @@ class MDSSB:
         if not (isinstance(self.m_sim, str) and self.m_sim == "auto"):
             if (isinstance(self.m_sim, bool) or not isinstance(self.m_sim, numbers.Real)
                     or not np.isfinite(self.m_sim) or self.m_sim <= 0):
-                raise ValueError(f"m_sim: must be a positive number or 'auto', got {self.m_sim!r}")
+                raise InputError("m_sim",
+                                 f"must be a positive number or 'auto', got {self.m_sim!r}")
         if isinstance(self.q, bool) or not isinstance(self.q, numbers.Real) or not 0 <= self.q <= 1:
-            raise ValueError(f"q: must lie in [0, 1], got {self.q!r}")
+            raise InputError("q", f"must lie in [0, 1], got {self.q!r}")
         if not isinstance(self.fs, numbers.Real) or not self.fs > 0:
-            raise ValueError(f"fs: must be a positive rate in Hz, got {self.fs!r}")
+            raise InputError("fs", f"must be a positive rate in Hz, got {self.fs!r}")
 
     def _check_fitted(self):
         if not hasattr(self, "clusters_"):
@@ -212,6 +239,25 @@ class MDSSB:
         Returns
         -------
         self
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from mdssb import MDSSB
+        >>> ramp = np.linspace(-1, 1, 10)[:, None]
+        >>> x = 0.1 * np.concatenate([ramp, -ramp] * 5)  # two shapes taking turns
+        >>> model = MDSSB(l_seg=10, m_sim=1e-4, min_cluster_size=1).fit([x], channels=["rz"])
+        >>> len(model.clusters_), [p.labels for p in model.primitives_]
+        (2, [(0, 1)])
+
+        Parameters are checked here, naming the one at fault:
+
+        >>> from mdssb import InputError
+        >>> try:
+        ...     MDSSB(l_seg=1).fit([x])
+        ... except InputError as error:
+        ...     print(error.field, "|", error.detail)
+        l_seg | must be an integer >= 2, got 1
         """
         self._check_params()
         features = _check_features(features)
@@ -220,12 +266,12 @@ class MDSSB:
             channels = ("rx", "ry", "rz") if d == 3 else tuple(f"c{i}" for i in range(d))
         channels = tuple(str(c) for c in channels)
         if len(channels) != d:
-            raise ValueError(f"channels: {len(channels)} names for {d} feature columns")
+            raise InputError("channels", f"{len(channels)} names for {d} feature columns")
         counts = [len(x) // self.l_seg for x in features]
         if sum(counts) == 0:
             longest = max(len(x) for x in features)
-            raise ValueError(
-                f"features: no extraction is long enough for one segment "
+            raise InputError(
+                "features", f"no extraction is long enough for one segment "
                 f"(l_seg={self.l_seg} samples; the longest has {longest})"
             )
         self.m_sim_search_ = self.stability_ = None
@@ -304,6 +350,16 @@ class MDSSB:
         """Segment labels of new extractions with the learned clusters (-1: none close enough).
 
         Extractions shorter than ``l_seg`` get an empty label array.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from mdssb import MDSSB
+        >>> ramp = np.linspace(-1, 1, 10)[:, None]
+        >>> x = 0.1 * np.concatenate([ramp, -ramp] * 5)  # two shapes taking turns
+        >>> model = MDSSB(l_seg=10, m_sim=1e-4, min_cluster_size=1).fit([x], channels=["rz"])
+        >>> model.predict([x, x[:35]])[1].tolist()  # the tail shorter than l_seg is left out
+        [0, 1, 0]
         """
         self._check_fitted()
         features = _check_features(features, self.n_features_in_)
@@ -321,6 +377,16 @@ class MDSSB:
         -------
         list (one per extraction) of ``{"primitive", "start", "end"}`` dicts in sample
         indices (end exclusive), in time order.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from mdssb import MDSSB
+        >>> ramp = np.linspace(-1, 1, 10)[:, None]
+        >>> x = 0.1 * np.concatenate([ramp, -ramp] * 5)  # two shapes taking turns
+        >>> model = MDSSB(l_seg=10, m_sim=1e-4, min_cluster_size=1).fit([x], channels=["rz"])
+        >>> model.primitive_spans([[0, 1, -1, 0, 1]])
+        [[{'primitive': 0, 'start': 0, 'end': 20}, {'primitive': 0, 'start': 30, 'end': 50}]]
         """
         self._check_fitted()
         library = [p.labels for p in self.primitives_]
@@ -334,7 +400,19 @@ class MDSSB:
         return per_extraction
 
     def sample_labels(self, segment_labels, n_samples) -> list[np.ndarray]:
-        """Per-sample primitive ids (-1 unexplained) from segment labels."""
+        """Per-sample primitive ids (-1 unexplained) from segment labels.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from mdssb import MDSSB
+        >>> ramp = np.linspace(-1, 1, 10)[:, None]
+        >>> x = 0.1 * np.concatenate([ramp, -ramp] * 5)  # two shapes taking turns
+        >>> model = MDSSB(l_seg=10, m_sim=1e-4, min_cluster_size=1).fit([x], channels=["rz"])
+        >>> labels = model.sample_labels([[0, 1, -1]], [35])[0]
+        >>> labels[::5].tolist()  # every fifth sample: the outlier and the tail are -1
+        [0, 0, 0, 0, -1, -1, -1]
+        """
         self._check_fitted()
         return _label_samples(self._spans(segment_labels, [p.labels for p in self.primitives_]),
                               n_samples)
@@ -342,7 +420,19 @@ class MDSSB:
     # -- serialisation ----------------------------------------------------------------
 
     def to_dict(self, include_training: bool = True) -> dict:
-        """A JSON-ready description of the fitted library (lossless for float64)."""
+        """A JSON-ready description of the fitted library (lossless for float64).
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from mdssb import MDSSB
+        >>> ramp = np.linspace(-1, 1, 10)[:, None]
+        >>> x = 0.1 * np.concatenate([ramp, -ramp] * 5)  # two shapes taking turns
+        >>> model = MDSSB(l_seg=10, m_sim=1e-4, min_cluster_size=1).fit([x], channels=["rz"])
+        >>> data = model.to_dict()
+        >>> data["format"], data["channels"], len(data["clusters"])
+        ('mdssb.library.v1', ['rz'], 2)
+        """
         self._check_fitted()
         out = {
             "format": _FORMAT,
@@ -364,9 +454,21 @@ class MDSSB:
 
     @classmethod
     def from_dict(cls, data: dict) -> MDSSB:
-        """Rebuild a fitted model from :meth:`to_dict` output."""
+        """Rebuild a fitted model from :meth:`to_dict` output.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from mdssb import MDSSB
+        >>> ramp = np.linspace(-1, 1, 10)[:, None]
+        >>> x = 0.1 * np.concatenate([ramp, -ramp] * 5)  # two shapes taking turns
+        >>> model = MDSSB(l_seg=10, m_sim=1e-4, min_cluster_size=1).fit([x], channels=["rz"])
+        >>> again = MDSSB.from_dict(model.to_dict(include_training=False))
+        >>> again.predict([x])[0].tolist()
+        [0, 1, 0, 1, 0, 1, 0, 1, 0, 1]
+        """
         if data.get("format") != _FORMAT:
-            raise ValueError(f"library: format {data.get('format')!r} is not {_FORMAT!r}")
+            raise InputError("library", f"format {data.get('format')!r} is not {_FORMAT!r}")
         model = cls(**data["params"])
         model.m_sim_ = float(data["m_sim_"])
         model.channels_ = tuple(data["channels"])
@@ -388,8 +490,33 @@ class MDSSB:
         return model
 
     def to_json(self, include_training: bool = True) -> str:
+        """:meth:`to_dict` as JSON text.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from mdssb import MDSSB
+        >>> ramp = np.linspace(-1, 1, 10)[:, None]
+        >>> x = 0.1 * np.concatenate([ramp, -ramp] * 5)  # two shapes taking turns
+        >>> model = MDSSB(l_seg=10, m_sim=1e-4, min_cluster_size=1).fit([x], channels=["rz"])
+        >>> MDSSB.from_json(model.to_json()).m_sim_ == model.m_sim_
+        True
+        """
         return json.dumps(self.to_dict(include_training))
 
     @classmethod
     def from_json(cls, text: str) -> MDSSB:
+        """Rebuild a fitted model from :meth:`to_json` output.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from mdssb import MDSSB
+        >>> ramp = np.linspace(-1, 1, 10)[:, None]
+        >>> x = 0.1 * np.concatenate([ramp, -ramp] * 5)  # two shapes taking turns
+        >>> model = MDSSB(l_seg=10, m_sim=1e-4, min_cluster_size=1).fit([x], channels=["rz"])
+        >>> again = MDSSB.from_json(model.to_json())
+        >>> [p.labels for p in again.primitives_]
+        [(0, 1)]
+        """
         return cls.from_dict(json.loads(text))

@@ -1,4 +1,4 @@
-"""Preprocessing of one raw recording into MDSSB features (SPEC section 4, steps 1-5).
+"""Preprocessing of raw recordings into MDSSB features (docs/algorithm.md, Preprocessing).
 
 Each step is its own function so a researcher can inspect or replace it; `preprocess`
 chains them in the order the study used.
@@ -15,9 +15,12 @@ from scipy.ndimage import correlate1d
 from scipy.signal import butter, savgol_coeffs, sosfiltfilt
 from scipy.spatial.transform import Rotation
 
+from ._errors import InputError
+
 __all__ = [
     "CHANNELS",
     "DEFAULT_CHANNELS",
+    "SAMPLE_ARRAYS",
     "Recording",
     "validate_recording",
     "to_tooth_frame",
@@ -73,6 +76,18 @@ def slerp(t, quaternion, at) -> np.ndarray:
     The same construction as ``scipy.spatial.transform.Slerp`` (each interval's relative
     rotation scaled along its rotation vector), on N-D rotation stacks for speed;
     ``at`` must lie within ``[t[0], t[-1]]``.
+
+    Examples
+    --------
+    Halfway between no turn and a quarter turn about z is an eighth of a turn:
+
+    >>> import numpy as np
+    >>> from scipy.spatial.transform import Rotation
+    >>> from mdssb._preprocess import slerp
+    >>> q = Rotation.from_rotvec([[0, 0, 0], [0, 0, np.pi / 2]]).as_quat(scalar_first=True)
+    >>> half = Rotation.from_quat(slerp([0.0, 1.0], q, [0.5]), scalar_first=True)
+    >>> round(float(half.magnitude()[0]), 6) == round(np.pi / 4, 6)
+    True
     """
     t = np.asarray(t, dtype=np.float64)
     q = np.asarray(quaternion, dtype=np.float64)
@@ -98,6 +113,13 @@ class Recording:
     """A validated recording: float64 arrays, one row per sample.
 
     ``force`` and ``torque`` are ``None`` when the recording has no wrench.
+
+    Examples
+    --------
+    >>> from mdssb import validate_recording
+    >>> rec = validate_recording([0.0, 0.01], [[0, 0, 0]] * 2, [[2, 0, 0, 0]] * 2)
+    >>> len(rec), rec.quaternion[0].tolist(), rec.force is None
+    (2, [1.0, 0.0, 0.0, 0.0], True)
     """
 
     t: np.ndarray
@@ -113,18 +135,19 @@ class Recording:
         return len(self.t)
 
 
-def _as_rows(name: str, value, width: int, n: int) -> np.ndarray:
+def _as_rows(name: str, value, n: int) -> np.ndarray:
+    width = SAMPLE_ARRAYS[name]
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
-        raise ValueError(f"{name}: must be numbers, shape ({n}, {width})") from None
+        raise InputError(name, f"must be numbers, shape ({n}, {width})") from None
     if arr.ndim != 2 or arr.shape[1] != width:
-        raise ValueError(f"{name}: expected shape ({n}, {width}), got {arr.shape}")
+        raise InputError(name, f"expected shape ({n}, {width}), got {arr.shape}")
     if arr.shape[0] != n:
-        raise ValueError(f"{name}: has {arr.shape[0]} rows but t has {n} samples")
+        raise InputError(name, f"has {arr.shape[0]} rows but t has {n} samples")
     if not np.isfinite(arr).all():
         i = int(np.argmax(~np.isfinite(arr).all(axis=1)))
-        raise ValueError(f"{name}: sample {i} is not finite ({arr[i].tolist()})")
+        raise InputError(name, f"sample {i} is not finite ({arr[i].tolist()})")
     return arr
 
 
@@ -144,49 +167,67 @@ def validate_recording(t, position, quaternion, force=None, torque=None) -> Reco
 
     Raises
     ------
-    ValueError
-        Naming the field and the first offending sample: empty recording, wrong shape
-        or length, non-finite value, time not strictly increasing or apparently in
-        milliseconds, quaternion with a norm below 0.5.
+    InputError
+        Its ``field`` names the array at fault (``"t"``, ``"position"``,
+        ``"quaternion"``, ``"force"`` or ``"torque"``), its ``detail`` the first
+        offending sample: empty recording, wrong shape or length, non-finite value, time
+        not strictly increasing or apparently in milliseconds, quaternion with a norm
+        below 0.5.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from mdssb import InputError, validate_recording
+    >>> t = np.arange(5) / 100
+    >>> rec = validate_recording(t, np.zeros((5, 3)), [[1, 0, 0, 0]] * 5)
+    >>> rec.position.shape, rec.quaternion.shape
+    ((5, 3), (5, 4))
+
+    The error names the array at fault in ``field``, so a caller need not parse the text:
+
+    >>> try:
+    ...     validate_recording(t, np.zeros((4, 3)), [[1, 0, 0, 0]] * 5)
+    ... except InputError as error:
+    ...     print(error.field, "|", error.detail)
+    position | has 4 rows but t has 5 samples
     """
     try:
         t = np.asarray(t, dtype=np.float64)
     except (TypeError, ValueError):
-        raise ValueError("t: must be numbers (seconds)") from None
+        raise InputError("t", "must be numbers (seconds)") from None
     if t.ndim != 1:
-        raise ValueError(f"t: expected a 1-D array of seconds, got shape {t.shape}")
+        raise InputError("t", f"expected a 1-D array of seconds, got shape {t.shape}")
     n = len(t)
     if n == 0:
-        raise ValueError("t: the recording has no samples")
+        raise InputError("t", "the recording has no samples")
     if not np.isfinite(t).all():
-        raise ValueError(f"t: sample {int(np.argmax(~np.isfinite(t)))} is not finite")
+        raise InputError("t", f"sample {int(np.argmax(~np.isfinite(t)))} is not finite")
     steps = np.diff(t)
     if (steps <= 0).any():
         i = int(np.argmax(steps <= 0)) + 1
-        raise ValueError(
-            f"t: must be strictly increasing; t[{i}]={t[i]!r} follows t[{i - 1}]={t[i - 1]!r}"
+        raise InputError(
+            "t", f"must be strictly increasing; t[{i}]={t[i]!r} follows t[{i - 1}]={t[i - 1]!r}"
         )
     # A median needs enough steps to mean anything; a short batch from a live rig may
     # legitimately straddle a pause.
     if n >= _UNIT_CHECK_SAMPLES and np.median(steps) > _MAX_MEDIAN_STEP_S:
-        raise ValueError(
-            f"t: median step is {np.median(steps):g} s; t must be in seconds "
-            "(milliseconds?)"
+        raise InputError(
+            "t", f"median step is {np.median(steps):g} s; t must be in seconds (milliseconds?)"
         )
-    position = _as_rows("position", position, 3, n)
-    quaternion = _as_rows("quaternion", quaternion, 4, n)
+    position = _as_rows("position", position, n)
+    quaternion = _as_rows("quaternion", quaternion, n)
     norms = np.sqrt(np.einsum("ij,ij->i", quaternion, quaternion))
     # An overflowing norm (components near 1e200) would normalise to zero, not a rotation.
     unusable = (norms < _MIN_QUATERNION_NORM) | ~np.isfinite(norms)
     if unusable.any():
         i = int(np.argmax(unusable))
-        raise ValueError(
-            f"quaternion: sample {i} has norm {norms[i]:.3g}; a rotation needs a unit "
+        raise InputError(
+            "quaternion", f"sample {i} has norm {norms[i]:.3g}; a rotation needs a unit "
             "quaternion (w, x, y, z)"
         )
     quaternion = quaternion / norms[:, None]
-    force = None if force is None else _as_rows("force", force, 3, n)
-    torque = None if torque is None else _as_rows("torque", torque, 3, n)
+    force = None if force is None else _as_rows("force", force, n)
+    torque = None if torque is None else _as_rows("torque", torque, n)
     return Recording(t, position, quaternion, force, torque)
 
 
@@ -206,15 +247,15 @@ def _frame(tooth_frame) -> _ToothFrame:
         origin = np.asarray(tooth_frame["position"], dtype=np.float64)
         q = np.asarray(tooth_frame["quaternion"], dtype=np.float64)
     except (KeyError, TypeError, ValueError):
-        raise ValueError(
-            "tooth_frame: expected {'position': [x, y, z], 'quaternion': [w, x, y, z]}"
+        raise InputError(
+            "tooth_frame", "expected {'position': [x, y, z], 'quaternion': [w, x, y, z]}"
         ) from None
     if origin.shape != (3,) or not np.isfinite(origin).all():
-        raise ValueError("tooth_frame.position: expected 3 finite numbers")
+        raise InputError("tooth_frame.position", "expected 3 finite numbers")
     if q.shape != (4,) or not np.isfinite(q).all():
-        raise ValueError("tooth_frame.quaternion: expected 4 finite numbers (w, x, y, z)")
+        raise InputError("tooth_frame.quaternion", "expected 4 finite numbers (w, x, y, z)")
     if np.linalg.norm(q) < _MIN_QUATERNION_NORM:
-        raise ValueError("tooth_frame.quaternion: norm below 0.5, not a rotation")
+        raise InputError("tooth_frame.quaternion", "norm below 0.5, not a rotation")
     return _ToothFrame(origin, Rotation.from_quat(q, scalar_first=True))
 
 
@@ -239,6 +280,21 @@ def to_tooth_frame(recording: Recording, tooth_frame, orientation: bool = True) 
     Recording
         Pose relative to the tooth; force in tooth axes; torque about the tooth's origin
         in tooth axes (the sensor measures it about its own origin).
+
+    Examples
+    --------
+    A forceps held at the tooth's origin, in the tooth's orientation, has the identity
+    pose in the tooth frame:
+
+    >>> import numpy as np
+    >>> from scipy.spatial.transform import Rotation
+    >>> from mdssb import to_tooth_frame, validate_recording
+    >>> pose = Rotation.from_euler("xz", [30, 60], degrees=True).as_quat(scalar_first=True)
+    >>> frame = {"position": [0.01, 0.02, 0.1], "quaternion": pose}
+    >>> rec = validate_recording([0.0], [frame["position"]], [pose])
+    >>> local = to_tooth_frame(rec, frame)
+    >>> bool(np.allclose(local.position, 0)), bool(np.allclose(abs(local.quaternion), [1, 0, 0, 0]))
+    (True, True)
     """
     origin, frame = _frame(tooth_frame)
     inverse = frame.inv()
@@ -272,6 +328,13 @@ def continuous_quaternions(quaternion) -> np.ndarray:
 
     ``q`` and ``-q`` are the same rotation; rigs switch between them freely, which
     would show as jumps in any component-wise processing.
+
+    Examples
+    --------
+    >>> from mdssb import continuous_quaternions
+    >>> q = [[0.5, 0.5, 0.5, 0.5], [-0.5, -0.5, -0.5, -0.5], [0.5, 0.5, 0.5, 0.5]]
+    >>> continuous_quaternions(q).tolist()
+    [[0.5, 0.5, 0.5, 0.5], [0.5, 0.5, 0.5, 0.5], [0.5, 0.5, 0.5, 0.5]]
     """
     q = np.array(quaternion, dtype=np.float64)
     if len(q) < 2:
@@ -313,9 +376,18 @@ def resample_uniform(
         The resampled recording.
     first : int
         Grid index of its first sample (0 unless ``start`` lies before the recording).
+
+    Examples
+    --------
+    >>> from mdssb import resample_uniform, validate_recording
+    >>> t = [0.0, 0.013, 0.031]
+    >>> rec = validate_recording(t, [[x, 0, 0] for x in t], [[1, 0, 0, 0]] * 3)
+    >>> grid, first = resample_uniform(rec, fs=100.0)
+    >>> grid.t.round(6).tolist(), grid.position[:, 0].round(6).tolist(), first
+    ([0.0, 0.01, 0.02, 0.03], [0.0, 0.01, 0.02, 0.03], 0)
     """
     if fs <= 0:
-        raise ValueError(f"fs: must be positive, got {fs!r}")
+        raise InputError("fs", f"must be positive, got {fs!r}")
     grid, first = _grid(recording.t, fs, start)
     t = recording.t
     if len(t) == 1:
@@ -405,6 +477,18 @@ def rotation_features(quaternion, reference=None, frame=None) -> np.ndarray:
     frame : array_like, shape (4,), optional
         Quaternion of the frame whose axes the result is expressed in, when
         ``quaternion`` is not yet in it.
+
+    Examples
+    --------
+    Two samples turned 0.1 and 0.3 rad about z: the second has turned 0.2 rad since
+    the first.
+
+    >>> from scipy.spatial.transform import Rotation
+    >>> from mdssb import rotation_features
+    >>> q = Rotation.from_rotvec([[0, 0, 0.1], [0, 0, 0.3]]).as_quat(scalar_first=True)
+    >>> x = rotation_features(q)
+    >>> x.shape, round(float(x[1, 2]), 6)
+    ((2, 3), 0.2)
     """
     q = np.asarray(quaternion, dtype=np.float64)
     ref = q[0] if reference is None else np.asarray(reference, dtype=np.float64)
@@ -424,8 +508,22 @@ def feature_matrix(recording: Recording, channels=DEFAULT_CHANNELS, reference=No
 
     Raises
     ------
-    ValueError
-        For an unknown channel, or a force/torque channel when the recording has none.
+    InputError
+        For an unknown channel, or a force/torque channel when the recording has none
+        (field ``"channels"``).
+
+    Examples
+    --------
+    >>> from mdssb import InputError, feature_matrix, validate_recording
+    >>> rec = validate_recording([0.0, 0.01], [[0, 0, 0], [0.001, 0, 0.002]],
+    ...                          [[1, 0, 0, 0]] * 2, force=[[0, 0, 5.0]] * 2)
+    >>> feature_matrix(rec, ["px", "pz", "fz"]).tolist()
+    [[0.0, 0.0, 5.0], [0.001, 0.002, 5.0]]
+    >>> try:
+    ...     feature_matrix(rec, ["tz"])
+    ... except InputError as error:
+    ...     print(error)
+    channels: 'tz' needs torque samples, which are missing
     """
     channels = _check_channels(channels)
     rotation = None
@@ -442,7 +540,7 @@ def _stack_channels(channels, rotation, position, force, torque) -> np.ndarray:
         block = blocks[c[0]]
         if block is None:
             field = "force" if c[0] == "f" else "torque"
-            raise ValueError(f"channels: {c!r} needs {field} samples, which are missing")
+            raise InputError("channels", f"{c!r} needs {field} samples, which are missing")
         columns.append(block[:, "xyz".index(c[1])])
     return np.column_stack(columns)
 
@@ -452,12 +550,12 @@ def _check_channels(channels) -> tuple[str, ...]:
         channels = (channels,)
     channels = tuple(channels)
     if not channels:
-        raise ValueError("channels: select at least one channel")
+        raise InputError("channels", "select at least one channel")
     unknown = [c for c in channels if c not in CHANNELS]
     if unknown:
-        raise ValueError(f"channels: unknown {unknown}; choose from {list(CHANNELS)}")
+        raise InputError("channels", f"unknown {unknown}; choose from {list(CHANNELS)}")
     if len(set(channels)) != len(channels):
-        raise ValueError(f"channels: {list(channels)} names a channel twice")
+        raise InputError("channels", f"{list(channels)} names a channel twice")
     return channels
 
 
@@ -466,12 +564,24 @@ def lowpass(x, cutoff: float = 1.0, fs: float = 100.0, order: int = 4) -> np.nda
 
     Signals too short for the filter's padding get the longest padding they allow; a
     single sample is returned unchanged.
+
+    Examples
+    --------
+    A slow movement under fast tremor: the 1 Hz low-pass keeps the movement.
+
+    >>> import numpy as np
+    >>> from mdssb import lowpass
+    >>> t = np.arange(1000) / 100
+    >>> slow, tremor = np.sin(2 * np.pi * 0.2 * t), 0.5 * np.sin(2 * np.pi * 10 * t)
+    >>> y = lowpass((slow + tremor)[:, None], cutoff=1.0, fs=100.0)
+    >>> y.shape, bool(np.abs(y[100:-100, 0] - slow[100:-100]).max() < 0.01)
+    ((1000, 1), True)
     """
     x = np.asarray(x, dtype=np.float64)
     if not 0 < cutoff < fs / 2:
-        raise ValueError(f"cutoff: must lie in (0, {fs / 2:g}) Hz for fs={fs:g}, got {cutoff!r}")
+        raise InputError("cutoff", f"must lie in (0, {fs / 2:g}) Hz for fs={fs:g}, got {cutoff!r}")
     if int(order) != order or order < 1:
-        raise ValueError(f"order: must be a positive integer, got {order!r}")
+        raise InputError("order", f"must be a positive integer, got {order!r}")
     if len(x) < 2:
         return x.copy()
     sos = _butter(int(order), float(cutoff), float(fs)).copy()
@@ -492,13 +602,23 @@ def smooth(x, window: int = 31, polyorder: int = 3) -> np.ndarray:
 
     The window shrinks to the signal's length (kept odd) when the signal is shorter;
     a signal too short for the polynomial is returned unchanged.
+
+    Examples
+    --------
+    A cubic polynomial passes through the order-3 smoothing unchanged:
+
+    >>> import numpy as np
+    >>> from mdssb import smooth
+    >>> x = (np.arange(50.0) ** 3)[:, None]
+    >>> bool(np.allclose(smooth(x, window=11, polyorder=3), x))
+    True
     """
     x = np.asarray(x, dtype=np.float64)
     if int(window) != window or window < 1:
-        raise ValueError(f"savgol_window: must be a positive integer, got {window!r}")
+        raise InputError("savgol_window", f"must be a positive integer, got {window!r}")
     if int(polyorder) != polyorder or polyorder < 0 or polyorder >= window:
-        raise ValueError(
-            f"savgol_order: must be a non-negative integer below the window ({window}), "
+        raise InputError(
+            "savgol_order", f"must be a non-negative integer below the window ({window}), "
             f"got {polyorder!r}"
         )
     window = min(int(window), len(x) if len(x) % 2 else len(x) - 1)
@@ -507,7 +627,7 @@ def smooth(x, window: int = 31, polyorder: int = 3) -> np.ndarray:
     centre, edges = _savgol_plan(window, int(polyorder))
     # Equal to savgol_filter(x, window, polyorder, axis=0, mode="interp"), with the edge
     # fits precomputed: a live labeller smooths a short chunk every second, and refitting
-    # the edge polynomials each time cost more than the smoothing itself.
+    # the edge polynomials each time costs more than the smoothing itself.
     rows = np.ascontiguousarray(x.T)
     out = correlate1d(rows, centre, axis=-1, mode="constant")
     half = window // 2
@@ -575,6 +695,22 @@ def preprocess(
     -------
     ndarray, shape (T', D)
         One row per grid sample, one column per channel.
+
+    Examples
+    --------
+    >>> from mdssb import preprocess, synthetic
+    >>> e = synthetic.extraction(11, seed=0, duration_s=10)
+    >>> x = preprocess(e)  # the recording's own tooth frame is applied
+    >>> x.shape
+    (1000, 3)
+
+    An incisor is twisted about its long axis, which shows in ``rz``:
+
+    >>> ["rx", "ry", "rz"][int(abs(x).max(axis=0).argmax())]
+    'rz'
+    >>> preprocess(e.t, e.position, e.quaternion, e.force, tooth_frame=e.tooth_frame,
+    ...            channels=["rz", "fz"]).shape
+    (1000, 2)
     """
     if position is None and quaternion is None:
         t, position, quaternion, force, torque, frame = _unpack(t)
@@ -589,7 +725,19 @@ def features_of(
     recording: Recording, *, tooth_frame=None, start: float | None = None, reference=None,
     **settings,
 ) -> np.ndarray:
-    """`preprocess` of an already validated recording (see there for the parameters)."""
+    """`preprocess` of an already validated recording (see there for the parameters).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from mdssb import preprocess, synthetic, validate_recording
+    >>> from mdssb._preprocess import features_of
+    >>> e = synthetic.extraction(16, seed=0, duration_s=10)
+    >>> rec = validate_recording(e.t, e.position, e.quaternion)
+    >>> x = features_of(rec, tooth_frame=e.tooth_frame)
+    >>> bool(np.allclose(x, preprocess(e)))
+    True
+    """
     return _features([recording], [tooth_frame], [start], [reference], **settings)[0]
 
 
@@ -613,16 +761,31 @@ def preprocess_many(recordings, *, channels=DEFAULT_CHANNELS, fs: float = 100.0,
 
     Raises
     ------
-    ValueError
-        Naming the recording's index and the field, e.g. ``recordings[3]: position: ...``.
+    InputError
+        For a recording `validate_recording` refuses: ``field`` names its index
+        (``"recordings[3]"``) and ``detail`` is that check's own message
+        (``"position: sample 0 is not finite ([nan, 0.0, 0.0])"``).
+
+    Examples
+    --------
+    >>> from mdssb import InputError, preprocess_many, synthetic
+    >>> library = synthetic.library(3, seed=0)
+    >>> [x.shape[1] for x in preprocess_many(library)]
+    [3, 3, 3]
+    >>> bad = {"t": [0.0, 0.01], "position": [[0, 0, 0]] * 2, "quaternion": [[0, 0, 0, 0]] * 2}
+    >>> try:
+    ...     preprocess_many([library[0], bad])
+    ... except InputError as error:
+    ...     print(error.field, "|", error.detail)
+    recordings[1] | quaternion: sample 0 has norm 0; a rotation needs a unit quaternion (w, x, y, z)
     """
     validated, frames = [], []
     for k, r in enumerate(recordings):
         t, position, quaternion, force, torque, frame = _unpack(r)
         try:
             validated.append(validate_recording(t, position, quaternion, force, torque))
-        except ValueError as exc:
-            raise ValueError(f"recordings[{k}]: {exc}") from None
+        except InputError as exc:
+            raise InputError(f"recordings[{k}]", str(exc)) from None
         frames.append(frame)
     n = len(validated)
     return _features(validated, frames, [None] * n, [None] * n, channels=channels, fs=fs,
@@ -632,7 +795,7 @@ def preprocess_many(recordings, *, channels=DEFAULT_CHANNELS, fs: float = 100.0,
 
 # Rotation operations are batched up to about this many samples: enough to spread
 # scipy's fixed cost per operation, small enough for the temporaries to stay in cache
-# (one batch of a whole library was slower than one recording at a time).
+# (a whole library in one batch is slower than one recording at a time).
 _BATCH_SAMPLES = 50_000
 
 
@@ -674,7 +837,7 @@ def _grid_features(recordings, tooth_frames, starts, references, *,
     """
     channels = _check_channels(channels)
     if fs <= 0:
-        raise ValueError(f"fs: must be positive, got {fs!r}")
+        raise InputError("fs", f"must be positive, got {fs!r}")
     families = {c[0] for c in channels}
     prepared = []
     for recording, tooth_frame, start in zip(recordings, tooth_frames, starts, strict=True):
@@ -740,6 +903,6 @@ def _unpack(obj):
         return getattr(obj, name, None)
 
     if get("t") is None or get("position") is None or get("quaternion") is None:
-        raise ValueError("preprocess: pass t, position and quaternion, or a recording object")
+        raise InputError("preprocess", "pass t, position and quaternion, or a recording object")
     return (get("t"), get("position"), get("quaternion"), get("force"), get("torque"),
             get("tooth_frame"))

@@ -1,4 +1,7 @@
-"""Movement primitives as objects: instances, mean curve, durations, kind (SPEC 4 step 8)."""
+"""Movement primitives as objects: instances, mean curve, durations, kind.
+
+The last step of MDSSB in docs/algorithm.md ("primitive objects", "Kind of a primitive").
+"""
 
 from __future__ import annotations
 
@@ -17,7 +20,14 @@ _DOMINANT_SHARE = 2 / 3
 
 @dataclass(frozen=True)
 class Instance:
-    """One occurrence of a primitive: samples ``[start, end)`` of one extraction."""
+    """One occurrence of a primitive: samples ``[start, end)`` of one extraction.
+
+    Examples
+    --------
+    >>> from mdssb import Instance
+    >>> Instance(extraction=0, start=100, end=300).to_dict()
+    {'extraction': 0, 'start': 100, 'end': 300}
+    """
 
     extraction: int
     start: int
@@ -50,6 +60,20 @@ class Primitive:
     kind : str
         Plain words: ``"twist"``, ``"rock"``, ``"compound"`` (or the dominant channel
         family when rotation channels are not among the features).
+
+    Examples
+    --------
+    Primitives come out of `MDSSB.fit`; here one of two ramps taking turns in ``rz``:
+
+    >>> import numpy as np
+    >>> from mdssb import MDSSB, Primitive
+    >>> ramp = np.linspace(-1, 1, 10)[:, None]
+    >>> x = 0.1 * np.concatenate([ramp, -ramp] * 5)
+    >>> p = MDSSB(l_seg=10, m_sim=1e-4, min_cluster_size=1).fit([x], channels=["rz"]).primitives_[0]
+    >>> p.labels, p.kind, len(p.instances), p.mean_curve.shape
+    ((0, 1), 'twist', 5, (20, 1))
+    >>> Primitive.from_dict(p.to_dict()).labels
+    (0, 1)
     """
 
     id: int
@@ -106,6 +130,14 @@ def motion_kind(energy_share: dict) -> str:
     dominates, ``rock`` when rotation across it (``rx``, ``ry``) dominates, else
     ``compound``. Without them, the dominant channel family (``translation``,
     ``force``, ``torque``) or ``compound``.
+
+    Examples
+    --------
+    >>> from mdssb._primitive import motion_kind
+    >>> motion_kind({"rx": 0.1, "ry": 0.1, "rz": 0.8}), motion_kind({"rx": 0.5, "rz": 0.5})
+    ('twist', 'compound')
+    >>> motion_kind({"fx": 0.9, "tz": 0.1})
+    'force'
     """
     rotation = {c: e for c, e in energy_share.items() if c in ("rx", "ry", "rz")}
     total = sum(rotation.values())

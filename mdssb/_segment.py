@@ -1,4 +1,4 @@
-"""Segmentation and the segment distance (SPEC section 4, MDSSB steps 1-2)."""
+"""Segmentation and the segment distance: the first steps of MDSSB (docs/algorithm.md)."""
 
 from __future__ import annotations
 
@@ -20,6 +20,13 @@ def segment(features, l_seg: int) -> np.ndarray:
     Returns
     -------
     ndarray, shape (T // l_seg, l_seg, D)
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from mdssb._segment import segment
+    >>> segment(np.zeros((250, 3)), 100).shape
+    (2, 100, 3)
     """
     x = np.asarray(features, dtype=np.float64)
     if x.ndim != 2:
@@ -29,7 +36,14 @@ def segment(features, l_seg: int) -> np.ndarray:
 
 
 def mean_centre(segments) -> np.ndarray:
-    """Remove each segment's per-channel mean (axis 1), so only the shape is compared."""
+    """Remove each segment's per-channel mean (axis 1), so only the shape is compared.
+
+    Examples
+    --------
+    >>> from mdssb._segment import mean_centre
+    >>> mean_centre([[[1.0], [3.0]]]).tolist()
+    [[[-1.0], [1.0]]]
+    """
     s = np.asarray(segments, dtype=np.float64)
     return s - s.mean(axis=-2, keepdims=True)
 
@@ -38,6 +52,12 @@ def mse(a, b) -> np.ndarray:
     """The paper's Eq. 1: mean squared difference over all ``D * l_seg`` values.
 
     Broadcasts over leading axes; the last two are (l_seg, D).
+
+    Examples
+    --------
+    >>> from mdssb._segment import mse
+    >>> float(mse([[0.0, 0.0], [0.0, 0.0]], [[1.0, 1.0], [1.0, 3.0]]))
+    3.0
     """
     d = np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64)
     return np.mean(d * d, axis=(-2, -1))
@@ -48,6 +68,14 @@ def pairwise_mse(a, b=None) -> np.ndarray:
 
     Uses ``|x|^2 + |y|^2 - 2 x.y`` so the cost is one matrix product; round-off can
     make tiny distances slightly negative, so they are clipped at zero.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from mdssb._segment import pairwise_mse
+    >>> segments = np.array([[[0.0], [0.0]], [[1.0], [1.0]], [[2.0], [2.0]]])
+    >>> pairwise_mse(segments).round(6).tolist()
+    [[0.0, 1.0, 4.0], [1.0, 0.0, 1.0], [4.0, 1.0, 0.0]]
     """
     a = np.asarray(a, dtype=np.float64)
     fa = a.reshape(len(a), -1)

@@ -21,6 +21,7 @@ import itertools
 import numpy as np
 
 from ._auto import stability
+from ._errors import InputError
 from ._model import MDSSB, _check_features
 
 __all__ = ["sweep", "sweep_point"]
@@ -54,13 +55,26 @@ def sweep(features, *, l_seg=(100,), m_sim=("auto",), q=(0.5,), n_bootstrap: int
 
     Raises
     ------
-    ValueError
-        For an empty grid axis (naming it) or a parameter `MDSSB` refuses.
+    InputError
+        For an empty grid axis or a parameter `MDSSB` refuses, naming it.
+
+    Examples
+    --------
+    >>> from mdssb import preprocess_many, sweep, synthetic
+    >>> features = preprocess_many(synthetic.library(6, seed=1))
+    >>> rows = sweep(features, l_seg=[100], m_sim=[5e-4, 1e-3], n_bootstrap=0)
+    >>> [(r["l_seg"], r["m_sim"]) for r in rows]
+    [(100, 0.0005), (100, 0.001)]
+    >>> sorted(rows[0])  # doctest: +NORMALIZE_WHITESPACE
+    ['compactness', 'explained', 'kinds', 'l_seg', 'm_sim', 'm_sim_used', 'n_clusters',
+     'n_primitives', 'q', 'stability']
+    >>> all(0 <= r["explained"] <= 1 for r in rows)
+    True
     """
     axes = {"l_seg": l_seg, "m_sim": m_sim, "q": q}
     for name, values in axes.items():
         if isinstance(values, str | bytes) or not np.iterable(values) or len(values) == 0:
-            raise ValueError(f"{name}: expected a non-empty list of values, got {values!r}")
+            raise InputError(name, f"expected a non-empty list of values, got {values!r}")
     features = _check_features(features)
     point = functools.partial(sweep_point, features, n_bootstrap=n_bootstrap,
                               min_cluster_size=min_cluster_size, n_iter=n_iter, fs=fs,
@@ -75,7 +89,18 @@ def sweep(features, *, l_seg=(100,), m_sim=("auto",), q=(0.5,), n_bootstrap: int
 
 def sweep_point(features, l_seg, m_sim, q, *, n_bootstrap: int = 5, min_cluster_size: int = 3,
                 n_iter: int = 1, fs: float = 100.0, random_state=0) -> dict:
-    """Fit MDSSB with one set of parameters and score it (see `sweep`)."""
+    """Fit MDSSB with one set of parameters and score it (see `sweep`).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from mdssb._sweep import sweep_point
+    >>> ramp = np.linspace(-1, 1, 10)[:, None]
+    >>> x = 0.1 * np.concatenate([ramp, -ramp] * 5)
+    >>> row = sweep_point([x], 10, 1e-4, 0.5, min_cluster_size=1, n_bootstrap=0)
+    >>> row["n_clusters"], row["n_primitives"], row["explained"]
+    (2, 1, 1.0)
+    """
     model = MDSSB(l_seg=l_seg, m_sim=m_sim, q=q, min_cluster_size=min_cluster_size,
                   n_iter=n_iter, fs=fs, n_bootstrap=0, random_state=random_state)
     model.fit(features)

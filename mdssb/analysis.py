@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.stats import gaussian_kde
 
+from ._errors import InputError
 from .teeth import GROUPS
 
 __all__ = ["explained_samples", "occurrence", "prevalence", "fourier_baseline", "feedback"]
@@ -23,7 +24,7 @@ def _groups_present(groups) -> list[str]:
 def _check_groups(groups, n: int) -> list[str]:
     groups = [str(g) for g in groups]
     if len(groups) != n:
-        raise ValueError(f"groups: {len(groups)} given for {n} extractions")
+        raise InputError("groups", f"{len(groups)} given for {n} extractions")
     return groups
 
 
@@ -39,6 +40,12 @@ def explained_samples(sample_labels, n_primitives: int) -> np.ndarray:
     Returns
     -------
     ndarray of int, shape (n_extractions, n_primitives)
+
+    Examples
+    --------
+    >>> from mdssb.analysis import explained_samples
+    >>> explained_samples([[0, 0, -1, 1], [1, 1, 1, -1]], n_primitives=2).tolist()
+    [[2, 1], [0, 3]]
     """
     out = np.zeros((len(sample_labels), n_primitives), dtype=np.int64)
     for k, labels in enumerate(sample_labels):
@@ -62,12 +69,23 @@ def occurrence(primitives, groups) -> dict:
     dict
         ``groups``, ``primitives`` (ids), ``counts[p][g]`` and ``values[p][g]``
         (shares; a row sums to 1 unless the primitive has no instances).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from mdssb import Instance, Primitive
+    >>> from mdssb.analysis import occurrence
+    >>> twist = Primitive(0, (0, 1), [Instance(0, 0, 200), Instance(0, 300, 500),
+    ...                              Instance(1, 0, 200)])
+    >>> table = occurrence([twist], ["incisor", "molar"])
+    >>> table["groups"], table["counts"], np.round(table["values"], 3).tolist()
+    (['incisor', 'molar'], [[2, 1]], [[0.667, 0.333]])
     """
     groups = [str(g) for g in groups]
     needed = 1 + max((i.extraction for p in primitives for i in p.instances), default=-1)
     if len(groups) < needed:
-        raise ValueError(
-            f"groups: {len(groups)} given, but instances refer to {needed} extractions"
+        raise InputError(
+            "groups", f"{len(groups)} given, but instances refer to {needed} extractions"
         )
     names = _groups_present(groups)
     counts = np.zeros((len(primitives), len(names)), dtype=np.int64)
@@ -112,11 +130,27 @@ def prevalence(
     dict
         ``groups``, ``primitives``, ``values[g][p]``, ``ci_low[g][p]``, ``ci_high[g][p]``,
         ``n_extractions[g]``, ``n_samples[g]``, ``confidence``, ``n_bootstrap``.
+
+    Examples
+    --------
+    Two incisors and a molar, labelled with two primitives (-1: unexplained):
+
+    >>> import numpy as np
+    >>> from mdssb.analysis import prevalence
+    >>> labels = [[0] * 60 + [-1] * 40, [0] * 20 + [1] * 80, [1] * 100]
+    >>> table = prevalence(labels, ["incisor", "incisor", "molar"], 2, n_bootstrap=200)
+    >>> table["groups"], np.round(table["values"], 2).tolist()
+    (['incisor', 'molar'], [[0.4, 0.4], [0.0, 1.0]])
+    >>> table["n_extractions"], table["n_samples"]
+    ([2, 1], [200, 100])
+    >>> low, high = np.array(table["ci_low"]), np.array(table["ci_high"])
+    >>> bool((low <= np.array(table["values"])).all() and (np.array(table["values"]) <= high).all())
+    True
     """
     if not 0 < confidence < 1:
-        raise ValueError(f"confidence: must lie in (0, 1), got {confidence!r}")
+        raise InputError("confidence", f"must lie in (0, 1), got {confidence!r}")
     if n_bootstrap < 0:
-        raise ValueError(f"n_bootstrap: must be >= 0, got {n_bootstrap!r}")
+        raise InputError("n_bootstrap", f"must be >= 0, got {n_bootstrap!r}")
     groups = _check_groups(groups, len(sample_labels))
     names = _groups_present(groups)
     explained = explained_samples(sample_labels, n_primitives).astype(np.float64)
@@ -205,6 +239,18 @@ def fourier_baseline(
         ``density[g][c]`` (integrates to 1 over Hz), ``magnitude[g][c]`` (density scaled
         by the mean kept amplitude per extraction), ``peak_hz[g][c]``, ``peak_rad_s[g][c]``
         and ``n_components[g][c]``.
+
+    Examples
+    --------
+    Two incisors twisted at 0.5 Hz about ``rz``, still about the other axes:
+
+    >>> import numpy as np
+    >>> from mdssb.analysis import fourier_baseline
+    >>> t = np.arange(1000) / 100
+    >>> twist = np.column_stack([0 * t, 0 * t, 0.2 * np.sin(2 * np.pi * 0.5 * t)])
+    >>> table = fourier_baseline([twist, twist], ["incisor", "incisor"], ["rx", "ry", "rz"])
+    >>> round(table["peak_hz"][0][2], 1), table["n_components"][0]
+    (0.5, [0, 0, 2])
     """
     groups = _check_groups(groups, len(features))
     channels = [str(c) for c in channels]
@@ -213,7 +259,7 @@ def fourier_baseline(
     for x, g in zip(features, groups, strict=True):
         x = np.asarray(x, dtype=np.float64)
         if x.ndim != 2 or x.shape[1] != len(channels):
-            raise ValueError(f"features: expected (T, {len(channels)}) arrays, got {x.shape}")
+            raise InputError("features", f"expected (T, {len(channels)}) arrays, got {x.shape}")
         for c in range(len(channels)):
             kept.setdefault((g, c), []).append(_spectrum(x[:, c], fs, threshold))
     all_freq = np.concatenate([f for parts in kept.values() for f, _ in parts] or [np.zeros(0)])
@@ -290,10 +336,24 @@ def feedback(explained, n_samples: int, primitives, expert_prevalence: dict, gro
         ``group``, ``primitives`` (ids), ``kinds``, ``student`` and ``experts`` (shares),
         ``sentences`` (one per primitive the experts or the student use for at least 1%
         of the time) and ``summary`` (the one where the student differs most).
+
+    Examples
+    --------
+    >>> from mdssb import Primitive
+    >>> from mdssb.analysis import feedback
+    >>> library = [Primitive(0, (0, 1), kind="twist"), Primitive(1, (2, 3), kind="rock")]
+    >>> experts = {"groups": ["incisor"], "values": [[0.4, 0.05]]}
+    >>> report = feedback([100, 300], 1000, library, experts, "incisor",
+    ...                   "upper right central incisor")
+    >>> [round(s, 3) for s in report["student"]], report["experts"]
+    ([0.1, 0.3], [0.4, 0.05])
+    >>> print(report["summary"])  # doctest: +NORMALIZE_WHITESPACE
+    The experts twist this upper right central incisor about its long axis for 40% of the
+    time; you have so far twisted for 10%.
     """
     explained = np.asarray(explained, dtype=np.float64)
     if len(explained) != len(primitives):
-        raise ValueError(f"explained: {len(explained)} values for {len(primitives)} primitives")
+        raise InputError("explained", f"{len(explained)} values for {len(primitives)} primitives")
     student = explained / max(int(n_samples), 1)
     if group in expert_prevalence["groups"]:
         experts = np.asarray(expert_prevalence["values"][expert_prevalence["groups"].index(group)])

@@ -18,9 +18,21 @@ from . import MDSSB, analysis, preprocess_many, synthetic
 from .stream import StreamingLabeller
 from .teeth import tooth
 
+__all__ = ["format_table", "main"]
+
 
 def format_table(rows, header, indent: str = "") -> str:
-    """Rows as plain-text columns under a header (also used by ``mdssb demo``)."""
+    """Rows as plain-text columns under a header (also used by ``mdssb demo``).
+
+    Examples
+    --------
+    >>> from mdssb.demo import format_table
+    >>> print(format_table([(0, "twist", 23), (1, "rock", 31)], ("primitive", "kind", "n")))
+    primitive  kind   n
+    ---------  -----  --
+    0          twist  23
+    1          rock   31
+    """
     widths = [max(len(str(r[i])) for r in [header, *rows]) for i in range(len(header))]
     lines = ["  ".join(str(h).ljust(w) for h, w in zip(header, widths, strict=True)),
              "  ".join("-" * w for w in widths)]
@@ -29,6 +41,30 @@ def format_table(rows, header, indent: str = "") -> str:
 
 
 def main(argv=None) -> int:
+    """Run the demo with command-line arguments ``argv`` (default ``sys.argv[1:]``).
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        ``--extractions N`` (110), ``--seed S`` (0), ``--figures FOLDER``
+        (``demo-output``).
+
+    Returns
+    -------
+    int
+        0, the process's exit status.
+
+    Examples
+    --------
+    A whole run takes seconds (a library, a fit with its stability report, five
+    figures and a live session), so it is not run here:
+
+    >>> from mdssb.demo import main
+    >>> main(["--extractions", "24", "--figures", "demo-output"])  # doctest: +SKIP
+    Expert library: 24 synthetic extractions (premolar: 5, incisor: 8, molar: 8, canine: 3)
+    ...
+    0
+    """
     parser = argparse.ArgumentParser(prog="python -m mdssb.demo", description=__doc__)
     parser.add_argument("--extractions", type=int, default=110)
     parser.add_argument("--seed", type=int, default=0)

@@ -8,8 +8,8 @@ cut out of the data, until less than a fraction ``q`` of the labels is left unex
 
 The paper scores every combination of clusters of every prime length, which is exponential in
 the length. Only sequences that occur can score, so this module counts the ``p``-grams that do
-occur instead, and gets the same library (``tests/oracle.py`` keeps the literal loop and the
-tests compare the two).
+occur instead, and gets the same library (``tests/mdssb/oracle.py`` keeps the literal loop and
+the tests compare the two).
 
 Rules the paper leaves open, as implemented here:
 
@@ -38,6 +38,8 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
+
+from ._errors import InputError
 
 __all__ = [
     "OUTLIER",
@@ -76,6 +78,13 @@ class Fragment:
         The collapsed labels, none of them an outlier, no two neighbours equal.
     spans : tuple of (int, int)
         For each label, the segments ``[start, end)`` of its run in the extraction.
+
+    Examples
+    --------
+    >>> from mdssb.mining import split_sequences
+    >>> fragment = split_sequences([[3, 3, 5, -1, 4]])[0]
+    >>> fragment.extraction, fragment.labels, fragment.spans
+    (0, (3, 5), ((0, 2), (2, 3)))
     """
 
     extraction: int
@@ -94,6 +103,13 @@ class Instance(NamedTuple):
         Index of the sequence (or fragment) it occurs in.
     start, end : int
         Positions ``[start, end)`` in the collapsed sequence.
+
+    Examples
+    --------
+    >>> from mdssb.mining import encode
+    >>> instance = encode([[1, 2, 3, 1, 2]], [(1, 2)])[1]
+    >>> instance
+    Instance(primitive=0, sequence=0, start=3, end=5)
     """
 
     primitive: int
@@ -113,6 +129,13 @@ class Span(NamedTuple):
         Index of the extraction.
     start, end : int
         ``[start, end)`` in segments, or in samples when a segment length was given.
+
+    Examples
+    --------
+    >>> from mdssb.mining import encode, instance_spans, split_sequences
+    >>> fragments = split_sequences([[1, 1, 2, 2, 2]])
+    >>> instance_spans(fragments, encode(fragments, [(1, 2)]), l_seg=100)
+    [Span(primitive=0, extraction=0, start=0, end=500)]
     """
 
     primitive: int
@@ -130,6 +153,13 @@ class Mined(NamedTuple):
         The primitives, each a tuple of cluster labels.
     instances : list of Instance
         Every instance, sorted by primitive, then sequence, then start.
+
+    Examples
+    --------
+    >>> from mdssb.mining import mine_passes
+    >>> mined = mine_passes([[1, 2, 3, 1, 2, 3, 4]])
+    >>> mined.primitives, len(mined.instances)
+    ([(1, 2, 3)], 2)
     """
 
     primitives: list[tuple[int, ...]]
@@ -143,31 +173,31 @@ class Mined(NamedTuple):
 def _labels(values, name: str, minimum: int | None) -> np.ndarray:
     """Check one label sequence and return it as a 1-D ``int64`` array."""
     if isinstance(values, (str, bytes)) or not _is_sequence(values):
-        raise ValueError(f"{name} must be a 1-D sequence of integer labels, got {values!r}")
+        raise InputError(name, f"must be a 1-D sequence of integer labels, got {values!r}")
     try:
         array = np.asarray(values)
     except ValueError as error:  # ragged nesting
-        raise ValueError(f"{name} must be a flat 1-D sequence of integer labels") from error
+        raise InputError(name, "must be a flat 1-D sequence of integer labels") from error
     if array.ndim != 1:
-        raise ValueError(
-            f"{name} must be a flat 1-D sequence of integer labels, got shape {array.shape}"
+        raise InputError(
+            name, f"must be a flat 1-D sequence of integer labels, got shape {array.shape}"
         )
     if array.size == 0:
         return np.zeros(0, dtype=np.int64)
     if array.dtype == object:
         if not all(isinstance(v, numbers.Integral) and not isinstance(v, bool) for v in array):
-            raise ValueError(f"{name} must contain integer labels only")
+            raise InputError(name, "must contain integer labels only")
         try:
             array = array.astype(np.int64)
         except OverflowError as error:
-            raise ValueError(f"{name} has labels that do not fit in int64") from error
+            raise InputError(name, "has labels that do not fit in int64") from error
     elif array.dtype.kind not in "iu":
-        raise ValueError(f"{name} must contain integer labels, got dtype {array.dtype}")
+        raise InputError(name, f"must contain integer labels, got dtype {array.dtype}")
     if array.dtype.kind == "u" and array.max() > np.iinfo(np.int64).max:
-        raise ValueError(f"{name} has labels that do not fit in int64")
+        raise InputError(name, "has labels that do not fit in int64")
     array = array.astype(np.int64)
     if minimum is not None and array.min() < minimum:
-        raise ValueError(f"{name} must contain labels >= {minimum}, got {int(array.min())}")
+        raise InputError(name, f"must contain labels >= {minimum}, got {int(array.min())}")
     return array
 
 
@@ -178,16 +208,16 @@ def _is_sequence(values) -> bool:
 def _label_lists(items, name: str, minimum: int | None) -> list[np.ndarray]:
     """Check a list of label sequences (or Fragments) and return their labels as arrays."""
     if isinstance(items, (str, bytes)) or not isinstance(items, Iterable):
-        raise ValueError(f"{name} must be a list of label sequences, got {items!r}")
+        raise InputError(name, f"must be a list of label sequences, got {items!r}")
     if isinstance(items, np.ndarray) and items.ndim < 2 and items.dtype != object:
-        raise ValueError(f"{name} must be a list of label sequences, not one flat sequence")
+        raise InputError(name, "must be a list of label sequences, not one flat sequence")
     out = []
     for i, item in enumerate(items):
         if isinstance(item, Fragment):
             item = item.labels
         elif not _is_sequence(item):
-            raise ValueError(
-                f"{name} must be a list of label sequences; {name}[{i}] is {item!r}"
+            raise InputError(
+                name, f"must be a list of label sequences; {name}[{i}] is {item!r}"
                 " (pass [[...]] for a single sequence)"
             )
         out.append(_labels(item, f"{name}[{i}]", minimum))
@@ -205,7 +235,7 @@ def _collapsed(items, name: str) -> list[np.ndarray]:
 
 def _nonempty(pattern: np.ndarray, name: str) -> np.ndarray:
     if pattern.size == 0:
-        raise ValueError(f"{name} must not be empty")
+        raise InputError(name, "must not be empty")
     return pattern
 
 
@@ -215,7 +245,7 @@ def _pattern(c, name: str) -> np.ndarray:
 
 def _fraction(q) -> float:
     if isinstance(q, bool) or not isinstance(q, numbers.Real) or not 0.0 <= q <= 1.0:
-        raise ValueError(f"q must be a number in [0, 1], got {q!r}")
+        raise InputError("q", f"must be a number in [0, 1], got {q!r}")
     return float(q)
 
 
@@ -224,7 +254,7 @@ def _count(value, name: str, minimum: int, optional: bool = False) -> int | None
         return None
     if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
         allowed = "None or an" if optional else "an"
-        raise ValueError(f"{name} must be {allowed} integer >= {minimum}, got {value!r}")
+        raise InputError(name, f"must be {allowed} integer >= {minimum}, got {value!r}")
     return int(value)
 
 
@@ -657,17 +687,29 @@ def instance_spans(fragments, instances, l_seg: int = 1) -> list[Span]:
     list of Span
         ``(primitive, extraction, start, end)``: from the first segment of the instance's
         first run to the end of its last run, times `l_seg`.
+
+    Examples
+    --------
+    Segment labels of one extraction, an outlier in the middle; with ``l_seg=100`` the
+    spans are in samples:
+
+    >>> from mdssb.mining import encode, instance_spans, split_sequences
+    >>> fragments = split_sequences([[0, 0, 1, -1, 0, 1, 1]])
+    >>> spans = instance_spans(fragments, encode(fragments, [(0, 1)]), l_seg=100)
+    >>> spans  # doctest: +NORMALIZE_WHITESPACE
+    [Span(primitive=0, extraction=0, start=0, end=300),
+     Span(primitive=0, extraction=0, start=400, end=700)]
     """
     l_seg = _count(l_seg, "l_seg", 1)
     fragments = list(fragments)
     if not all(isinstance(f, Fragment) for f in fragments):
-        raise ValueError("fragments must be a list of Fragment (from split_sequences)")
+        raise InputError("fragments", "must be a list of Fragment (from split_sequences)")
     spans = []
     for i, (primitive, sequence, start, end) in enumerate(instances):
         if not 0 <= sequence < len(fragments) or not 0 <= start < end <= len(
             fragments[sequence].labels
         ):
-            raise ValueError(f"instances[{i}] does not lie within fragments")
+            raise InputError(f"instances[{i}]", "does not lie within the fragments")
         runs_ = fragments[sequence].spans
         spans.append(
             Span(
@@ -717,6 +759,18 @@ def mine_passes(
         ``primitives`` (tuples of cluster labels) and ``instances`` (positions in the
         collapsed sequences, sorted by primitive, sequence, start). With ``n_iter=1`` the
         primitives are those of `mine_primitives`.
+
+    Examples
+    --------
+    ``(1, 2)`` and ``(3, 4)`` are mined first; ``3, 4`` always follows ``1, 2``, so the
+    second pass merges them, and ``(1, 2)`` stays for its occurrences alone:
+
+    >>> from mdssb.mining import mine_passes
+    >>> S = [[1, 2, 3, 4, 10, 1, 2, 11, 1, 2, 3, 4, 12, 1, 2, 13, 1, 2, 3, 4, 14]]
+    >>> mine_passes(S, q=0.0, n_iter=1).primitives
+    [(1, 2), (3, 4)]
+    >>> mine_passes(S, q=0.0, n_iter=2).primitives
+    [(1, 2, 3, 4), (1, 2)]
     """
     collapsed = _collapsed(sequences, "sequences")
     q = _fraction(q)

@@ -9,12 +9,14 @@ Colours are fixed functions of an id, so one primitive (or cluster, or tooth gro
 the same colour in every figure: :func:`primitive_color`, :func:`cluster_color`,
 :func:`group_color`. Unlabelled samples and outlier segments are light grey.
 
->>> from mdssb import MDSSB, preprocess, synthetic, plots      # doctest: +SKIP
->>> lib = synthetic.library(40, seed=0)                        # doctest: +SKIP
->>> features = [preprocess(e) for e in lib]                    # doctest: +SKIP
->>> model = MDSSB(m_sim="auto").fit(features)                  # doctest: +SKIP
->>> fig = plots.figure("library", model, features, [e.group for e in lib])  # doctest: +SKIP
->>> plots.save(fig, "library.png")                             # doctest: +SKIP
+Examples
+--------
+>>> from mdssb import MDSSB, plots, preprocess_many, synthetic
+>>> lib = synthetic.library(6, seed=1)
+>>> features = preprocess_many(lib)
+>>> model = MDSSB(m_sim="auto", n_bootstrap=0).fit(features)
+>>> fig = plots.figure("library", model, features, [e.group for e in lib])
+>>> plots.save(fig, "library.png")  # doctest: +SKIP
 """
 
 from __future__ import annotations
@@ -41,12 +43,14 @@ except ImportError as exc:  # pragma: no cover - exercised with matplotlib hidde
     ) from exc
 
 from . import analysis
+from ._errors import InputError
 from .teeth import GROUPS
 
 __all__ = [
     "FIGURE_NAMES",
     "UNLABELLED_COLOR",
     "available_figures",
+    "describe_figures",
     "cluster_color",
     "figure",
     "fourier_grid",
@@ -155,6 +159,12 @@ def primitive_color(pid: int) -> str:
 
     Ids 0-9 get tab10's colours (grey excepted), 10-17 tab20's lighter shades, 18-35
     the same hues darker; then colours repeat.
+
+    Examples
+    --------
+    >>> from mdssb import plots
+    >>> plots.primitive_color(0), plots.primitive_color(10), plots.primitive_color(-1)
+    ('#1f77b4', '#ffbb78', '#d3d3d3')
     """
     pid = int(pid)
     return UNLABELLED_COLOR if pid < 0 else _cycled(_PRIMITIVE_COLORS, pid)
@@ -164,13 +174,26 @@ def cluster_color(cid: int) -> str:
     """Colour of cluster ``cid`` in every figure (hex); light grey for ``-1`` (outlier).
 
     Drawn from tab20b/tab20c, a palette apart from the primitives' (72 distinct colours).
+
+    Examples
+    --------
+    >>> from mdssb import plots
+    >>> plots.cluster_color(0), plots.cluster_color(-1) == plots.UNLABELLED_COLOR
+    ('#5254a3', True)
     """
     cid = int(cid)
     return UNLABELLED_COLOR if cid < 0 else _cycled(_CLUSTER_COLORS, cid)
 
 
 def group_color(group: str) -> str:
-    """Colour of a tooth group (hex): the groups of :data:`mdssb.teeth.GROUPS` in order."""
+    """Colour of a tooth group (hex): the groups of :data:`mdssb.teeth.GROUPS` in order.
+
+    Examples
+    --------
+    >>> from mdssb import plots
+    >>> plots.group_color("incisor"), plots.group_color("molar")
+    ('#66c2a5', '#e78ac3')
+    """
     group = str(group)
     if group in GROUPS:
         return _GROUP_COLORS[GROUPS.index(group)]
@@ -191,7 +214,7 @@ def _format_of(path_or_file, format) -> str:
         format = suffix or "png"
     format = str(format).lower()
     if format not in _FORMATS:
-        raise ValueError(f"format: {format!r} is not supported; choose from {list(_FORMATS)}")
+        raise InputError("format", f"{format!r} is not supported; choose from {list(_FORMATS)}")
     return format
 
 
@@ -204,6 +227,19 @@ def save(fig: Figure, path_or_file, format: str | None = None) -> None:
     path_or_file : str, path-like or binary file object
     format : {"png", "svg"}, optional
         Default: the path's suffix, else PNG.
+
+    Examples
+    --------
+    >>> from matplotlib.figure import Figure
+    >>> from mdssb import plots
+    >>> fig = Figure(figsize=(2, 1))
+    >>> _ = fig.add_subplot().plot([0, 1], [1, 0])
+    >>> import io
+    >>> buffer = io.BytesIO()
+    >>> plots.save(fig, buffer, format="svg")
+    >>> b"<svg" in buffer.getvalue()
+    True
+    >>> plots.save(fig, "figure.png")  # doctest: +SKIP
     """
     format = _format_of(path_or_file, format)
     options = {"dpi": _PNG_DPI} if format == "png" else {"metadata": {"Date": None}}
@@ -211,7 +247,19 @@ def save(fig: Figure, path_or_file, format: str | None = None) -> None:
 
 
 def render(fig: Figure, format: str = "png") -> bytes:
-    """The bytes of ``fig`` as PNG (150 dpi) or SVG."""
+    """The bytes of ``fig`` as PNG (150 dpi) or SVG.
+
+    Examples
+    --------
+    >>> from matplotlib.figure import Figure
+    >>> from mdssb import plots
+    >>> fig = Figure(figsize=(2, 1))
+    >>> _ = fig.add_subplot().plot([0, 1], [1, 0])
+    >>> plots.render(fig)[:8]
+    b'\\x89PNG\\r\\n\\x1a\\n'
+    >>> b"<svg" in plots.render(fig, "svg")
+    True
+    """
     buffer = io.BytesIO()
     save(fig, buffer, format=_format_of(buffer, format))
     return buffer.getvalue()
@@ -252,7 +300,7 @@ def _check_unit(unit: str) -> str:
     aliases = {"rad": "rad", "radian": "rad", "radians": "rad",
                "deg": "deg", "degree": "deg", "degrees": "deg"}
     if unit not in aliases:
-        raise ValueError(f"unit: {unit!r} is not supported; choose 'rad' or 'deg'")
+        raise InputError("unit", f"{unit!r} is not supported; choose 'rad' or 'deg'")
     return aliases[unit]
 
 
@@ -301,14 +349,14 @@ def _fs(model) -> float:
 def _channels(model) -> tuple[str, ...]:
     channels = getattr(model, "channels_", None)
     if channels is None:
-        raise ValueError("model: not fitted (no channels_); call fit() first")
+        raise InputError("model", "not fitted (no channels_); call fit() first")
     return tuple(channels)
 
 
 def _primitives(model) -> list:
     primitives = getattr(model, "primitives_", None)
     if primitives is None:
-        raise ValueError("model: not fitted (no primitives_); call fit() first")
+        raise InputError("model", "not fitted (no primitives_); call fit() first")
     return list(primitives)
 
 
@@ -318,18 +366,18 @@ def _primitive(model, primitive):
     try:
         pid = int(pid)
     except (TypeError, ValueError):
-        raise ValueError(f"primitive: expected an id or a Primitive, got {primitive!r}") from None
+        raise InputError("primitive", f"expected an id or a Primitive, got {primitive!r}") from None
     by_id = {p.id: p for p in primitives}
     if pid not in by_id:
         valid = f"0..{len(primitives) - 1}" if primitives else "none, the model has no primitives"
-        raise ValueError(f"primitive: no primitive {pid} (valid ids: {valid})")
+        raise InputError("primitive", f"no primitive {pid} (valid ids: {valid})")
     return by_id[pid]
 
 
 def _check_features(features, model, needed: bool = True):
     if features is None:
         if needed:
-            raise ValueError("features: the extractions' features are needed for this figure")
+            raise InputError("features", "the extractions' features are needed for this figure")
         return None
     if isinstance(features, np.ndarray) and features.ndim == 2:
         features = [features]
@@ -338,7 +386,7 @@ def _check_features(features, model, needed: bool = True):
     for k, x in enumerate(features):
         shape = np.shape(x)
         if len(shape) != 2 or shape[1] != width:
-            raise ValueError(f"features[{k}]: expected shape (T, {width}), got {shape}")
+            raise InputError(f"features[{k}]", f"expected shape (T, {width}), got {shape}")
     return features
 
 
@@ -488,6 +536,16 @@ def primitive_overlay(model, primitive, features=None, *, unit: str = "rad",
     -------
     Figure
         ``D + 1`` axes: one per channel and a combined one, sharing the y range.
+
+    Examples
+    --------
+    >>> from mdssb import MDSSB, plots, preprocess_many, synthetic
+    >>> library = synthetic.library(6, seed=1)
+    >>> features, groups = preprocess_many(library), [e.group for e in library]
+    >>> model = MDSSB(m_sim="auto", n_bootstrap=0).fit(features)
+    >>> fig = plots.primitive_overlay(model, 0, features)
+    >>> len(fig.axes) == len(model.channels_) + 1  # one panel per channel and a combined one
+    True
     """
     unit = _check_unit(unit)
     p = _primitive(model, primitive)
@@ -511,8 +569,8 @@ def _occurrence(model, groups):
     groups = [str(g) for g in groups]
     needed = max((i.extraction for p in primitives for i in p.instances), default=-1) + 1
     if len(groups) < needed:
-        raise ValueError(
-            f"groups: {len(groups)} given, but the primitives index {needed} extractions"
+        raise InputError(
+            "groups", f"{len(groups)} given, but the primitives index {needed} extractions"
         )
     return analysis.occurrence(primitives, groups)
 
@@ -572,10 +630,20 @@ def primitive_library(model, features=None, groups=None, *, unit: str = "rad",
     Figure
         ``rows * (D + 2)`` axes with pies, ``rows * (D + 1)`` without; a single note when
         the model found no primitives.
+
+    Examples
+    --------
+    >>> from mdssb import MDSSB, plots, preprocess_many, synthetic
+    >>> library = synthetic.library(6, seed=1)
+    >>> features, groups = preprocess_many(library), [e.group for e in library]
+    >>> model = MDSSB(m_sim="auto", n_bootstrap=0).fit(features)
+    >>> fig = plots.primitive_library(model, features, groups, max_primitives=2)
+    >>> len(fig.axes) == 2 * (len(model.channels_) + 2)  # two rows: channels, combined, pie
+    True
     """
     unit = _check_unit(unit)
     if int(max_primitives) < 1:
-        raise ValueError(f"max_primitives: must be >= 1, got {max_primitives!r}")
+        raise InputError("max_primitives", f"must be >= 1, got {max_primitives!r}")
     primitives = _primitives(model)
     channels = _channels(model)
     features = _check_features(features, model, needed=False)
@@ -633,13 +701,23 @@ def occurrence_pies(model, groups, *, ncols: int | None = None,
     -------
     Figure
         One axes per primitive drawn; a single note when the model found no primitives.
+
+    Examples
+    --------
+    >>> from mdssb import MDSSB, plots, preprocess_many, synthetic
+    >>> library = synthetic.library(6, seed=1)
+    >>> features, groups = preprocess_many(library), [e.group for e in library]
+    >>> model = MDSSB(m_sim="auto", n_bootstrap=0).fit(features)
+    >>> fig = plots.occurrence_pies(model, groups)
+    >>> len(fig.axes) == len(model.primitives_)
+    True
     """
     primitives = _primitives(model)
     title = "Occurrence: share of each primitive's instances per tooth group"
     if groups is None:
-        raise ValueError("groups: the tooth group of each extraction is needed for the pies")
+        raise InputError("groups", "the tooth group of each extraction is needed for the pies")
     if int(max_primitives) < 1:
-        raise ValueError(f"max_primitives: must be >= 1, got {max_primitives!r}")
+        raise InputError("max_primitives", f"must be >= 1, got {max_primitives!r}")
     if not primitives:
         return _empty_figure(title, "The model found no movement primitives.")
     table = _occurrence(model, groups)
@@ -692,13 +770,22 @@ def prevalence_heatmap(prevalence_table: dict, *, kinds=None, title: str | None 
     -------
     Figure
         The heatmap axes and its colour bar.
+
+    Examples
+    --------
+    >>> from mdssb import analysis, plots
+    >>> labels = [[0] * 60 + [-1] * 40, [0] * 20 + [1] * 80, [1] * 100]
+    >>> table = analysis.prevalence(labels, ["incisor", "incisor", "molar"], 2, n_bootstrap=50)
+    >>> fig = plots.prevalence_heatmap(table, kinds=["twist", "rock"])
+    >>> len(fig.axes)  # the heatmap and its colour bar
+    2
     """
     names = list(prevalence_table.get("groups", []))
     pids = list(prevalence_table.get("primitives", []))
     values = np.asarray(prevalence_table.get("values", []), dtype=np.float64) * 100
     title = title or "Prevalence: share of each tooth group's samples explained"
     if int(max_primitives) < 1:
-        raise ValueError(f"max_primitives: must be >= 1, got {max_primitives!r}")
+        raise InputError("max_primitives", f"must be >= 1, got {max_primitives!r}")
     if not names or not pids or values.size == 0:
         return _empty_figure(title, "Nothing to show: the model found no movement primitives."
                              if names else "Nothing to show: no tooth groups.")
@@ -709,7 +796,7 @@ def prevalence_heatmap(prevalence_table: dict, *, kinds=None, title: str | None 
     if kinds is not None:
         kinds = [str(k) for k in kinds]
         if len(kinds) != len(pids):
-            raise ValueError(f"kinds: {len(kinds)} given for {len(pids)} primitives")
+            raise InputError("kinds", f"{len(kinds)} given for {len(pids)} primitives")
     labels = [f"P{i}" + (f"\n{kinds[j]}" if kinds is not None else "")
               for j, i in enumerate(pids)]
     colours = [_text_color(primitive_color(i)) for i in pids]
@@ -793,10 +880,20 @@ def fourier_grid(fourier_table: dict, *, unit: str = "rad/s",
     -------
     Figure
         ``groups x channels`` axes sharing both axes.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from mdssb import analysis, plots
+    >>> t = np.arange(1000) / 100
+    >>> twist = np.column_stack([0 * t, 0 * t, 0.2 * np.sin(2 * np.pi * 0.5 * t)])
+    >>> table = analysis.fourier_baseline([twist], ["incisor"], ["rx", "ry", "rz"])
+    >>> len(plots.fourier_grid(table, unit="Hz").axes)  # one group, three channels
+    3
     """
     key = {"rad/s": "rad_s", "hz": "hz"}.get(str(unit).lower())
     if key is None:
-        raise ValueError(f"unit: {unit!r} is not supported; choose 'rad/s' or 'Hz'")
+        raise InputError("unit", f"{unit!r} is not supported; choose 'rad/s' or 'Hz'")
     label = "rad/s" if key == "rad_s" else "Hz"
     names = list(fourier_table.get("groups", []))
     channels = list(fourier_table.get("channels", []))
@@ -929,6 +1026,17 @@ def segmentation(model, features, extraction: int, *, truth=None, truth_names=No
     -------
     Figure
         Two axes (primitives, clusters), three with ``truth``.
+
+    Examples
+    --------
+    >>> from mdssb import MDSSB, plots, preprocess_many, synthetic
+    >>> library = synthetic.library(6, seed=1)
+    >>> features, groups = preprocess_many(library), [e.group for e in library]
+    >>> model = MDSSB(m_sim="auto", n_bootstrap=0).fit(features)
+    >>> fig = plots.segmentation(model, features, 0, truth=library[0].truth[:len(features[0])],
+    ...                          truth_names=synthetic.MOTIONS)
+    >>> len(fig.axes)  # primitives, clusters, ground truth
+    3
     """
     unit = _check_unit(unit)
     features = _check_features(features, model)
@@ -936,9 +1044,9 @@ def segmentation(model, features, extraction: int, *, truth=None, truth_names=No
     try:
         extraction = int(extraction)
     except (TypeError, ValueError):
-        raise ValueError(f"extraction: expected an index, got {extraction!r}") from None
+        raise InputError("extraction", f"expected an index, got {extraction!r}") from None
     if not 0 <= extraction < len(features):
-        raise ValueError(f"extraction: {extraction} is out of range "
+        raise InputError("extraction", f"{extraction} is out of range "
                          f"(0..{len(features) - 1})")
     x = np.asarray(features[extraction], dtype=np.float64)
     fs, l_seg = _fs(model), int(model.l_seg)
@@ -1075,6 +1183,15 @@ def sweep_scores(rows, *, title: str | None = None) -> Figure:
     Returns
     -------
     Figure
+
+    Examples
+    --------
+    >>> from mdssb import plots
+    >>> rows = [{"l_seg": 100, "m_sim": m, "q": 0.5, "explained": e, "stability": None,
+    ...          "compactness": 0.4, "n_primitives": 3} for m, e in ((5e-4, 0.6), (1e-3, 0.7))]
+    >>> fig = plots.sweep_scores(rows)
+    >>> [ax.get_title() for ax in fig.axes][:2]
+    ['share of samples explained', 'label stability (bootstrap ARI)']
     """
     rows = list(rows)
     title = title or "Parameter sweep: what each setting of MDSSB finds"
@@ -1125,7 +1242,19 @@ _FOURIER_ARGS = ("threshold", "n_grid", "max_hz")
 
 
 def available_figures(model, n_extractions: int | None = None) -> list[str]:
-    """The concrete figure names :func:`figure` accepts for ``model``."""
+    """The concrete figure names :func:`figure` accepts for ``model``.
+
+    Examples
+    --------
+    >>> from mdssb import MDSSB, plots, preprocess_many, synthetic
+    >>> library = synthetic.library(6, seed=1)
+    >>> features, groups = preprocess_many(library), [e.group for e in library]
+    >>> model = MDSSB(m_sim="auto", n_bootstrap=0).fit(features)
+    >>> plots.available_figures(model, n_extractions=2)[:4]
+    ['library', 'occurrence', 'prevalence', 'fourier']
+    >>> plots.available_figures(model, n_extractions=2)[-2:]
+    ['segmentation-0', 'segmentation-1']
+    """
     names = ["library", "occurrence", "prevalence", "fourier"]
     names += [f"primitive-{p.id}" for p in _primitives(model)]
     if n_extractions is None:
@@ -1134,19 +1263,37 @@ def available_figures(model, n_extractions: int | None = None) -> list[str]:
     return names
 
 
-def _unknown(name, model, n_extractions) -> ValueError:
-    valid = ["library", "occurrence", "prevalence", "fourier"]
-    pids = [p.id for p in getattr(model, "primitives_", []) or []]
-    valid.append(f"primitive-<id> (id in 0..{max(pids)})" if pids
-                 else "primitive-<id> (none: the model has no primitives)")
-    valid.append(f"segmentation-<index> (index in 0..{n_extractions - 1})" if n_extractions
-                 else "segmentation-<index>")
-    return ValueError(f"figure: unknown name {name!r}; valid names: {', '.join(valid)}")
+def describe_figures(model, n_extractions: int) -> str:
+    """The figure names :func:`figure` accepts for ``model``, in words, for a message.
+
+    Examples
+    --------
+    >>> from mdssb import MDSSB, preprocess_many, synthetic
+    >>> model = MDSSB(m_sim=0.02, n_bootstrap=0).fit(
+    ...     preprocess_many(synthetic.library(4, seed=1)))
+    >>> text = describe_figures(model, 4)
+    >>> text.startswith("library, occurrence, prevalence, fourier, primitive-<id>")
+    True
+    >>> text.endswith("segmentation-<index> (index in 0..3)")
+    True
+    """
+    pids = [str(p.id) for p in getattr(model, "primitives_", []) or []]
+    valid = ["library", "occurrence", "prevalence", "fourier",
+             f"primitive-<id> (id in {', '.join(pids)})" if pids
+             else "primitive-<id> (none: the model has no primitives)"]
+    if n_extractions:
+        valid.append(f"segmentation-<index> (index in 0..{n_extractions - 1})")
+    return ", ".join(valid)
+
+
+def _unknown(name, model, n_extractions) -> InputError:
+    return InputError("figure", f"unknown name {name!r}; valid names: "
+                                f"{describe_figures(model, n_extractions)}")
 
 
 def _need(value, what: str, name: str):
     if value is None:
-        raise ValueError(f"figure {name!r}: needs {what}")
+        raise InputError(what, f"needed by figure {name!r}")
     return value
 
 
@@ -1173,12 +1320,29 @@ def figure(name: str, model, features=None, groups=None, **kw) -> Figure:
 
     Raises
     ------
-    ValueError
-        For an unknown name (the message lists the valid ones), a primitive id or
-        extraction index out of range, or missing inputs.
+    InputError
+        For an unknown name (field ``"figure"``; the detail lists the valid ones), a
+        primitive id (``"primitive"``) or extraction index (``"figure"``) out of range,
+        or a missing input (``"features"``, ``"groups"``).
+
+    Examples
+    --------
+    >>> from mdssb import MDSSB, plots, preprocess_many, synthetic
+    >>> library = synthetic.library(6, seed=1)
+    >>> features, groups = preprocess_many(library), [e.group for e in library]
+    >>> model = MDSSB(m_sim="auto", n_bootstrap=0).fit(features)
+    >>> fig = plots.figure("prevalence", model, features, groups, n_bootstrap=50)
+    >>> type(fig).__name__
+    'Figure'
+    >>> from mdssb import InputError
+    >>> try:
+    ...     plots.figure("fourier", model)
+    ... except InputError as error:
+    ...     print(error)
+    features: needed by figure 'fourier'
     """
     if not isinstance(name, str):
-        raise ValueError(f"figure: name must be a string, got {name!r}")
+        raise InputError("figure", f"name must be a string, got {name!r}")
     n_extractions = len(features) if features is not None else len(
         getattr(model, "n_samples_", []) or [])
     key = name.strip().lower()
@@ -1211,8 +1375,8 @@ def figure(name: str, model, features=None, groups=None, **kw) -> Figure:
         index = int(match.group(1))
         features = _need(features, "features", name)
         if index >= len(features):
-            raise ValueError(f"figure {name!r}: extraction {index} is out of range "
-                             f"(0..{len(features) - 1})")
+            raise InputError("figure", f"{name!r} names extraction {index}, which is out of "
+                             f"range (0..{len(features) - 1})")
         if "title" not in kw and groups is not None and index < len(groups):
             kw["title"] = f"Extraction {index} ({groups[index]}): segmentation"
         return segmentation(model, features, index, **kw)

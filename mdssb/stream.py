@@ -1,4 +1,4 @@
-"""Labelling a recording while it is made (SPEC section 5).
+"""Labelling a recording while it is made (docs/live.md; the rule in docs/algorithm.md).
 
 `StreamingLabeller` takes raw samples in any batch size and at irregular times, and
 emits an event for every completed window and every primitive instance. It computes
@@ -22,6 +22,7 @@ import json
 import numpy as np
 
 from ._cluster import assign
+from ._errors import InputError
 from ._model import MDSSB
 from ._preprocess import Recording, _filtered, _frame, _grid_features, validate_recording
 from ._segment import mean_centre
@@ -43,7 +44,7 @@ def _load(model_or_library) -> MDSSB:
     elif isinstance(model_or_library, str | bytes):
         model = MDSSB.from_dict(json.loads(model_or_library))
     else:
-        raise ValueError("model_or_library: expected a fitted MDSSB, its to_dict() or JSON")
+        raise InputError("model_or_library", "expected a fitted MDSSB, its to_dict() or JSON")
     model._check_fitted()
     return model
 
@@ -75,18 +76,38 @@ class StreamingLabeller:
         Cluster of each labelled window (-1: none close enough).
     primitives : list of dict
         Primitive instances reported so far.
+
+    Examples
+    --------
+    >>> from mdssb import MDSSB, preprocess_many, synthetic
+    >>> from mdssb.stream import StreamingLabeller
+    >>> features = preprocess_many(synthetic.library(6, seed=1))
+    >>> model = MDSSB(m_sim="auto", n_bootstrap=0).fit(features)
+    >>> e = synthetic.student_session(11, seed=2, duration_s=12)
+    >>> labeller = StreamingLabeller(model, tooth_frame=e.tooth_frame)
+    >>> events = []
+    >>> for i in range(0, len(e.t), 10):  # ten samples a message, as a rig sends them
+    ...     rows = slice(i, i + 10)
+    ...     events += labeller.push(e.t[rows], e.position[rows], e.quaternion[rows])
+    >>> events += labeller.end()
+    >>> [ev["segment"] for ev in events if ev["type"] == "segment"]
+    [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10]
+    >>> sorted(events[0])  # doctest: +NORMALIZE_WHITESPACE
+    ['cluster', 'distance', 'end', 'segment', 'start', 't_end', 't_start', 'type']
+    >>> labeller.n_samples == len(e.t), labeller.n_segments
+    (True, 11)
     """
 
     def __init__(self, model_or_library, lookahead_s: float = 1.0, *, tooth_frame=None,
                  preprocessing=None, context_s: float = 2.0):
         self.model = _load(model_or_library)
         if not lookahead_s >= 0:
-            raise ValueError(f"lookahead_s: must be >= 0, got {lookahead_s!r}")
+            raise InputError("lookahead_s", f"must be >= 0, got {lookahead_s!r}")
         if not context_s >= 0:
-            raise ValueError(f"context_s: must be >= 0, got {context_s!r}")
+            raise InputError("context_s", f"must be >= 0, got {context_s!r}")
         self.lookahead_s = float(lookahead_s)
         self.context_s = float(context_s)
-        # A bad frame is refused now, not at the first window.
+        # A bad frame is refused here, when the session starts, not at its first window.
         self._tooth_frame = None if tooth_frame is None else _frame(tooth_frame)
         self.tooth_frame = tooth_frame
         params = dict(getattr(self.model, "preprocessing_", None) or {})
@@ -94,10 +115,10 @@ class StreamingLabeller:
         params.update(preprocessing or {})
         unknown = set(params) - set(_PREPROCESS_KEYS)
         if unknown:
-            raise ValueError(f"preprocessing: unknown settings {sorted(unknown)}")
+            raise InputError("preprocessing", f"unknown settings {sorted(unknown)}")
         if tuple(params["channels"]) != tuple(self.model.channels_):
-            raise ValueError(
-                f"preprocessing.channels: {list(params['channels'])} differ from the "
+            raise InputError(
+                "preprocessing.channels", f"{list(params['channels'])} differ from the "
                 f"library's {list(self.model.channels_)}"
             )
         self.preprocessing = params
@@ -138,28 +159,35 @@ class StreamingLabeller:
 
         Raises
         ------
+        InputError
+            For invalid samples (as :func:`mdssb.validate_recording`, with the same
+            fields), or a time not after the last sample's (field ``"t"``).
         ValueError
-            For invalid samples (as :func:`mdssb._preprocess.validate_recording`), a
-            time not after the last sample's, or a push after :meth:`end`.
+            For a push after :meth:`end`.
         """
         if self._ended:
             raise ValueError("push: the session has ended")
-        t = np.atleast_1d(np.asarray(t, dtype=np.float64))
-        rows = [None if a is None else np.atleast_2d(np.asarray(a, dtype=np.float64))
-                for a in (position, quaternion, force, torque)]
+        try:
+            t = np.atleast_1d(np.asarray(t, dtype=np.float64))
+            rows = [None if a is None else np.atleast_2d(np.asarray(a, dtype=np.float64))
+                    for a in (position, quaternion, force, torque)]
+        except (TypeError, ValueError):
+            # Something is not numbers: the recording check names the array at fault.
+            validate_recording(t, position, quaternion, force, torque)
+            raise
         if len(t) == 0:
             return []
         recording = validate_recording(t, *rows)
         if self._parts and t[0] <= self._parts[-1][0][-1]:
-            raise ValueError(
-                f"t: {t[0]!r} does not follow the last sample ({self._parts[-1][0][-1]!r})"
+            raise InputError(
+                "t", f"{t[0]!r} does not follow the last sample ({self._parts[-1][0][-1]!r})"
             )
         # Every window of a gap is filled and labelled, so a clock or unit error of
         # hours would mean millions of windows; no rig pauses that long mid-extraction.
         steps = np.diff(t, prepend=self._parts[-1][0][-1] if self._parts else t[0])
         if steps.max() > MAX_GAP_S:
             i = int(np.argmax(steps))
-            raise ValueError(f"t: jumps by {steps[i]:.6g} s at sample {i}; gaps of more "
+            raise InputError("t", f"jumps by {steps[i]:.6g} s at sample {i}; gaps of more "
                              f"than {MAX_GAP_S:g} s between samples are refused")
         if self._t0 is None:
             self._t0 = float(recording.t[0])

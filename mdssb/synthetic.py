@@ -2,7 +2,7 @@
 
 The study's recordings (cadaver jaws, forceps on a robot arm, jaw on a force/torque
 sensor) are not public, so demos and tests run on recordings generated here. They
-follow SPEC section 4's reading of Table I by tooth group: incisors are twisted about
+follow docs/algorithm.md's reading of Table I by tooth group: incisors are twisted about
 the tooth's long axis (tooth-frame z), molars are rocked buccal/lingual (about the
 tooth-frame mesio-distal axis x), canines and premolars get alternating bouts of both,
 and the amplitude grows as the tooth loosens. This is the group rule, coarser than the
@@ -44,8 +44,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from mdssb.teeth import GROUPS
-from mdssb.teeth import tooth as _tooth  # the public functions take `tooth` as an argument
+from ._errors import InputError
+from .teeth import GROUPS
+from .teeth import tooth as _tooth  # the public functions take `tooth` as an argument
 
 __all__ = [
     "MOTIONS",
@@ -91,9 +92,9 @@ _JITTER_MAX = 0.3
 # Mean samples between quaternion sign flips of the simulated rig.
 _FLIP_EVERY = 400
 
-# Paper-like library composition (SPEC: "about the paper's balance"). The paper does not
-# print per-group counts; it notes more molars and incisors than canines, and 71 upper
-# to 61 lower extractions over all 132 successful ones.
+# Paper-like library composition. The paper does not print per-group counts; it notes
+# more molars and incisors than canines, and 71 upper to 61 lower extractions over all
+# 132 successful ones.
 _GROUP_SHARE = {"incisor": 0.33, "canine": 0.13, "premolar": 0.20, "molar": 0.34}
 _UPPER_SHARE = 71 / 132
 # Most extractions were made by one surgeon (the paper's noted bias).
@@ -159,6 +160,17 @@ class Extraction:
     Instances compare by identity (arrays make field-wise equality ambiguous). The
     noise-free rotation used to generate the recording is kept privately and read with
     :func:`local_rotation`.
+
+    Examples
+    --------
+    >>> import json
+    >>> from mdssb import synthetic
+    >>> e = synthetic.extraction(11, seed=0, duration_s=10)
+    >>> e.group, e.jaw, e.t.shape, e.position.shape, e.quaternion.shape
+    ('incisor', 'upper', (1000,), (1000, 3), (1000, 4))
+    >>> body = json.loads(json.dumps(e.to_dict()))  # the body of an upload
+    >>> sorted(body["samples"])
+    ['force', 'position', 'quaternion', 't', 'torque']
     """
 
     tooth: int
@@ -302,13 +314,13 @@ def _student_style(skill: float) -> _Style:
 
 def _check_seed(seed) -> int:
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
-        raise ValueError(f"seed: must be a non-negative integer, got {seed!r}")
+        raise InputError("seed", f"must be a non-negative integer, got {seed!r}")
     return int(seed)
 
 
 def _check_count(name: str, value, minimum: int) -> int:
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < minimum:
-        raise ValueError(f"{name}: must be an integer >= {minimum}, got {value!r}")
+        raise InputError(name, f"must be an integer >= {minimum}, got {value!r}")
     return int(value)
 
 
@@ -316,9 +328,9 @@ def _check_positive(name: str, value) -> float:
     try:
         number = float(value)
     except (TypeError, ValueError):
-        raise ValueError(f"{name}: must be a positive number, got {value!r}") from None
+        raise InputError(name, f"must be a positive number, got {value!r}") from None
     if not math.isfinite(number) or number <= 0:
-        raise ValueError(f"{name}: must be a positive number, got {value!r}")
+        raise InputError(name, f"must be a positive number, got {value!r}")
     return number
 
 
@@ -327,8 +339,8 @@ def _check_duration(duration_s) -> float | None:
         return None
     duration = _check_positive("duration_s", duration_s)
     if duration < _MIN_DURATION_S:
-        raise ValueError(
-            f"duration_s: {duration_s!r} s is too short; a recording needs at least "
+        raise InputError(
+            "duration_s", f"{duration_s!r} s is too short; a recording needs at least "
             f"{_MIN_DURATION_S:g} s for the grip, a few strokes and the pull"
         )
     return duration
@@ -336,7 +348,7 @@ def _check_duration(duration_s) -> float | None:
 
 def _check_operator(operator) -> str:
     if not isinstance(operator, str) or not operator.strip():
-        raise ValueError(f"operator: must be a non-empty string, got {operator!r}")
+        raise InputError("operator", f"must be a non-empty string, got {operator!r}")
     return operator
 
 
@@ -489,7 +501,7 @@ def _generate(code, *, seed: int, operator: str, level: str, skill: float | None
         duration_s = float(np.clip(rng.lognormal(np.log(median), 0.3), *_DURATION_RANGE_S))
     n = int(round(duration_s * fs))
     if n < 10:
-        raise ValueError(f"fs: {fs!r} Hz gives {n} samples over {duration_s:g} s; need >= 10")
+        raise InputError("fs", f"{fs!r} Hz gives {n} samples over {duration_s:g} s; need >= 10")
     span = n / fs
 
     grip = min(float(rng.uniform(*style.grip_s)), 0.1 * span)
@@ -696,14 +708,26 @@ def extraction(tooth, *, seed=0, operator="surgeon-a", operator_level="expert",
 
     Raises
     ------
-    ValueError
+    InputError
         For an invalid tooth code (the error of :func:`mdssb.teeth.tooth`) or an
         invalid argument, naming it.
+
+    Examples
+    --------
+    >>> from mdssb import synthetic
+    >>> e = synthetic.extraction(11, seed=0, duration_s=10)
+    >>> e.tooth, e.group, e.operator, e.successful
+    (11, 'incisor', 'surgeon-a', True)
+
+    An incisor is twisted, so its ground truth holds rests and twists only:
+
+    >>> [synthetic.MOTIONS[k] for k in sorted(set(e.truth.tolist()))]
+    ['rest', 'twist+', 'twist-']
     """
     info = _tooth(tooth)
     if operator_level not in ("expert", "student"):
-        raise ValueError(
-            f"operator_level: must be 'expert' or 'student', got {operator_level!r}"
+        raise InputError(
+            "operator_level", f"must be 'expert' or 'student', got {operator_level!r}"
         )
     return _generate(
         info.fdi,
@@ -742,14 +766,21 @@ def student_session(tooth, *, seed=0, skill=0.3, duration_s=40.0) -> Extraction:
     -------
     Extraction
         ``operator="student"``, ``operator_level="student"``.
+
+    Examples
+    --------
+    >>> from mdssb import synthetic
+    >>> s = synthetic.student_session(11, seed=0, duration_s=10)
+    >>> s.operator, s.operator_level, round(s.duration_s)
+    ('student', 'student', 10)
     """
     info = _tooth(tooth)
     try:
         level = float(skill)
     except (TypeError, ValueError):
-        raise ValueError(f"skill: must be a number in [0, 1], got {skill!r}") from None
+        raise InputError("skill", f"must be a number in [0, 1], got {skill!r}") from None
     if not 0.0 <= level <= 1.0:
-        raise ValueError(f"skill: must be a number in [0, 1], got {skill!r}")
+        raise InputError("skill", f"must be a number in [0, 1], got {skill!r}")
     return _generate(
         info.fdi,
         seed=_check_seed(seed),
@@ -828,6 +859,15 @@ def library(n=110, *, seed=0, operators=("surgeon-a", "surgeon-b", "surgeon-c"),
     list of Extraction
         ``n + students`` recordings. Groups follow roughly 33% incisors, 13% canines,
         20% premolars and 34% molars; upper to lower jaw about 71:61.
+
+    Examples
+    --------
+    >>> from mdssb import synthetic
+    >>> lib = synthetic.library(6, seed=1)
+    >>> [e.group for e in lib]
+    ['molar', 'molar', 'premolar', 'incisor', 'incisor', 'canine']
+    >>> [e.operator_level for e in synthetic.library(2, seed=1, students=1)]
+    ['expert', 'expert', 'student']
     """
     n = _check_count("n", n, 1)
     students = _check_count("students", students, 0)
@@ -836,7 +876,7 @@ def library(n=110, *, seed=0, operators=("surgeon-a", "surgeon-b", "surgeon-c"),
         operators = (operators,)
     operators = tuple(operators)
     if not operators:
-        raise ValueError("operators: must name at least one operator")
+        raise InputError("operators", "must name at least one operator")
     for name in operators:
         _check_operator(name)
     # A stream apart from extraction()'s, so library(seed=0) is not extraction(seed=0).
@@ -886,14 +926,22 @@ def local_rotation(ext: Extraction) -> np.ndarray:
     -------
     ndarray, shape (T, 3)
         Rotation vector of ``R(t) R(0)^T`` in tooth-frame axes (rad), noise-free: the
-        channels SPEC section 4 uses as features, before filtering.
+        default feature channels (``rx, ry, rz``, docs/algorithm.md) before filtering.
 
     Raises
     ------
-    ValueError
+    InputError
         If ``ext`` was not generated here and so carries no ground truth.
+
+    Examples
+    --------
+    >>> from mdssb import synthetic
+    >>> e = synthetic.extraction(11, seed=0, duration_s=10)
+    >>> rotation = synthetic.local_rotation(e)
+    >>> rotation.shape, ["rx", "ry", "rz"][int(abs(rotation).max(axis=0).argmax())]
+    ((1000, 3), 'rz')
     """
     rotvec = getattr(ext, "_rotvec", None)
     if rotvec is None:
-        raise ValueError("ext: carries no ground truth (not generated by mdssb.synthetic)")
+        raise InputError("ext", "carries no ground truth (not generated by mdssb.synthetic)")
     return np.array(rotvec, copy=True)

@@ -82,6 +82,15 @@ class Tooth:
         Direction of that movement in words.
     in_table : bool
         Whether the paper's Table I lists the tooth itself.
+
+    Examples
+    --------
+    >>> from mdssb.teeth import tooth
+    >>> t = tooth(36)
+    >>> t.name, t.roots, t.movement, t.direction
+    ('lower left first molar', 'two flat roots', 'rock', 'mostly lingual')
+    >>> sorted(t.to_dict())[:4]
+    ['direction', 'fdi', 'group', 'in_table']
     """
 
     fdi: int
@@ -139,7 +148,14 @@ def _parse_code(code) -> tuple[int, int]:
 
 
 def group_of(quadrant: int, position: int) -> str:
-    """Tooth group of a quadrant and position (deciduous 4-5 are molars)."""
+    """Tooth group of a quadrant and position (deciduous 4-5 are molars).
+
+    Examples
+    --------
+    >>> from mdssb.teeth import group_of
+    >>> group_of(1, 3), group_of(2, 5), group_of(5, 4)
+    ('canine', 'premolar', 'molar')
+    """
     if position <= 2:
         return "incisor"
     if position == 3:
@@ -159,8 +175,24 @@ def tooth(code) -> Tooth:
 
     Raises
     ------
-    ValueError
-        If ``code`` is not a valid FDI code (e.g. ``19``, ``09``, ``91``, ``"ab"``).
+    InputError
+        If ``code`` is not a valid FDI code (e.g. ``19``, ``09``, ``91``, ``"ab"``);
+        its field is ``"tooth"``.
+
+    Examples
+    --------
+    >>> from mdssb import InputError
+    >>> from mdssb.teeth import tooth
+    >>> t = tooth(11)
+    >>> t.name, t.group, t.movement, t.direction
+    ('upper right central incisor', 'incisor', 'twist', 'about the long axis')
+    >>> tooth("46").movement, tooth(55).name
+    ('rock', 'upper right deciduous second molar')
+    >>> try:
+    ...     tooth(19)
+    ... except InputError as error:
+    ...     print(error.field, "|", error.detail)
+    tooth | 19 has position 9; permanent quadrant 1 holds positions 1-8
     """
     quadrant, position = _parse_code(code)
     permanent = quadrant <= 4
@@ -184,7 +216,14 @@ def tooth(code) -> Tooth:
 
 
 def all_teeth(permanent: bool | None = None) -> list[Tooth]:
-    """Every valid tooth, in FDI order; ``permanent`` filters when given."""
+    """Every valid tooth, in FDI order; ``permanent`` filters when given.
+
+    Examples
+    --------
+    >>> from mdssb.teeth import all_teeth
+    >>> len(all_teeth()), len(all_teeth(permanent=True)), all_teeth()[0].fdi
+    (52, 32, 11)
+    """
     out = []
     for quadrant in range(1, 9):
         for position in range(1, (8 if quadrant <= 4 else 5) + 1):

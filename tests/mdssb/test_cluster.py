@@ -94,6 +94,9 @@ def test_consolidation_merges_exactly_as_the_whole_matrix_search(seed):
     m_sim = float(rng.choice([0.01, 0.1, 0.5, 1.0, 5.0]))
     got = consolidate(means, counts, m_sim, min_cluster_size=2)
     want = oracle.consolidate(means, counts, m_sim, min_cluster_size=2)
+    # Bit for bit: both compute every distance and merged mean with the same calls on
+    # arrays of the same shapes; only the search for the closest pair differs, so equal
+    # merges in equal order give equal numbers.
     for a, b in zip(got, want, strict=True):
         np.testing.assert_array_equal(a, b)
 

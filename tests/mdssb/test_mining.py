@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import oracle
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -23,13 +24,8 @@ from mdssb.mining import (
     split_sequences,
 )
 
-try:
-    import oracle
-except ImportError:  # tests/ collected as a package
-    from tests import oracle
-
 # ---------------------------------------------------------------------------------------------
-# The worked examples of the paper (section II-C) and SPEC section 4
+# The worked examples of the paper (section II-C)
 
 
 def test_collapse_paper_example():

@@ -141,6 +141,7 @@ def test_auto_threshold_follows_the_data_scale_and_not_the_library_size():
 def test_json_round_trip_keeps_the_library(fitted, expert_features):
     text = fitted.to_json()
     again = MDSSB.from_json(text)
+    # Bit for bit: JSON keeps every float64, and nothing is computed on the way.
     np.testing.assert_array_equal(again.clusters_, fitted.clusters_)
     assert again.m_sim_ == fitted.m_sim_
     assert [p.to_dict() for p in again.primitives_] == [p.to_dict() for p in fitted.primitives_]

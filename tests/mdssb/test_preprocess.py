@@ -2,10 +2,11 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from mdssb import preprocess
-from mdssb._preprocess import (
+from mdssb import (
     continuous_quaternions,
+    feature_matrix,
     lowpass,
+    preprocess,
     resample_uniform,
     rotation_features,
     smooth,
@@ -179,8 +180,6 @@ def test_slerp_matches_scipy():
 
 
 def test_tooth_frame_with_or_without_composing_orientations_gives_the_same_features():
-    from mdssb._preprocess import feature_matrix
-
     t, p, q, f, tau = recording()
     frame = Rotation.from_euler("xyz", [10, 50, -30], degrees=True)
     sensor_q = (frame * Rotation.from_quat(q, scalar_first=True)).as_quat(scalar_first=True)
@@ -193,8 +192,6 @@ def test_tooth_frame_with_or_without_composing_orientations_gives_the_same_featu
 
 @pytest.mark.parametrize("with_frame", [False, True])
 def test_preprocess_equals_its_steps_one_by_one(with_frame):
-    from mdssb._preprocess import feature_matrix
-
     t, p, q, f, tau = recording(n=900, seed=5)
     q = (Rotation.from_rotvec(np.random.default_rng(1).normal(0, 0.3, 3))
          * Rotation.from_quat(q, scalar_first=True)).as_quat(scalar_first=True)
@@ -253,4 +250,12 @@ def test_recordings_of_one_length_are_filtered_together_to_the_same_numbers():
     for e, features in zip([*same, other], many, strict=True):
         alone = preprocess(e, channels=channels)
         assert features.flags.c_contiguous and features.shape == alone.shape
-        np.testing.assert_array_equal(features, alone)
+        # Filtered side by side, the blocks go through array operations of other shapes
+        # than alone, which may take other SIMD paths, so the last bits can differ: up to
+        # 1e-17, 2e-16 of the channel's peak, on a machine of this kind. 1e-12 of each
+        # channel's peak (channels differ in unit and scale) leaves that rounding a margin
+        # of thousands, while a real error (a block filtered with its neighbour's samples,
+        # another cutoff or window) moves features by far more than 1e-9 of their peak.
+        for c, peak in enumerate(np.abs(alone).max(axis=0)):
+            np.testing.assert_allclose(features[:, c], alone[:, c], rtol=0,
+                                       atol=1e-12 * peak, err_msg=channels[c])

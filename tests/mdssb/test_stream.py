@@ -20,6 +20,26 @@ def stream(labeller, e, rng, max_batch=40):
     return events + labeller.end()
 
 
+def assert_same_events(got, want, m_sim):
+    """The same events, their ``distance`` to rounding.
+
+    Batched differently, a window's grid points and its filtered chunk come out of array
+    operations of other shapes, which may take other SIMD paths, so a distance can differ
+    in its last bits (1e-16 of the features' scale, a far smaller share of the distance).
+    Everything else (windows, clusters, primitives, sample indices and times) must agree
+    exactly; distances to 1e-9 relative, or 1e-12 of m_sim near zero. A window filtered
+    with other samples still fails that by far: 0.1 s less context moves a distance by
+    1e-3 of itself (median over a recording).
+    """
+    def without_distance(events):
+        return [{k: v for k, v in ev.items() if k != "distance"} for ev in events]
+
+    assert without_distance(got) == without_distance(want)
+    np.testing.assert_allclose([ev.get("distance", 0.0) for ev in got],
+                               [ev.get("distance", 0.0) for ev in want],
+                               rtol=1e-9, atol=1e-12 * m_sim)
+
+
 def test_live_labels_agree_with_batch_labels(fitted):
     agree = total = 0
     for code, seed in RECORDINGS:
@@ -88,12 +108,9 @@ def test_a_window_label_does_not_depend_on_how_its_samples_were_batched(fitted):
     for max_batch, seed in ((2, 1), (60, 2), (60, 3)):
         events = stream(StreamingLabeller(fitted, tooth_frame=e.tooth_frame), e,
                         np.random.default_rng(seed), max_batch)
-        results.append([(ev["segment"], ev["cluster"], ev["distance"])
-                        for ev in events if ev["type"] == "segment"])
+        results.append([ev for ev in events if ev["type"] == "segment"])
     for other in results[1:]:
-        assert [r[:2] for r in other] == [r[:2] for r in results[0]]
-        np.testing.assert_allclose([r[2] for r in other], [r[2] for r in results[0]],
-                                   rtol=1e-9, atol=1e-12)
+        assert_same_events(other, results[0], fitted.m_sim_)
 
 
 def test_labeller_accepts_a_library_as_json(fitted):
@@ -103,6 +120,8 @@ def test_labeller_accepts_a_library_as_json(fitted):
     from_model = StreamingLabeller(fitted, tooth_frame=e.tooth_frame)
     a = from_json.push(e.t, e.position, e.quaternion, e.force, e.torque) + from_json.end()
     b = from_model.push(e.t, e.position, e.quaternion, e.force, e.torque) + from_model.end()
+    # The same pushes through the same operations; the clusters read back from JSON are
+    # the same numbers (JSON keeps every float64), so the events are equal to the bit.
     assert a == b and a
     assert from_json.n_samples == len(e.t) and from_json.n_segments == len(e.t) // 100
 
@@ -166,7 +185,7 @@ def test_holding_batches_until_ready_at_gives_the_same_events(fitted):
             waiting, pushes = [], pushes + 1
     if waiting:
         b += held.push(*(np.concatenate(column) for column in zip(*waiting, strict=True)))
-    assert b + held.end() == a + eager.end()
+    assert_same_events(b + held.end(), a + eager.end(), fitted.m_sim_)
     assert pushes <= held.n_segments + 2  # about one push per window
 
 
@@ -182,6 +201,6 @@ def test_label_many_gives_each_labeller_its_own_events(fitted):
             assert together[k].push(*rows, label=False) == []
         for k, events in enumerate(StreamingLabeller.label_many(together)):
             b[k] += events
-    assert [x + lb.end() for x, lb in zip(a, alone, strict=True)] == \
-        [x + lb.end() for x, lb in zip(b, together, strict=True)]
+    for x, lb_alone, y, lb_together in zip(a, alone, b, together, strict=True):
+        assert_same_events(y + lb_together.end(), x + lb_alone.end(), fitted.m_sim_)
     assert all(lb.n_segments >= 10 for lb in together)

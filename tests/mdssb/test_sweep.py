@@ -49,6 +49,8 @@ def test_points_run_in_parallel_give_the_same_rows(fitted, expert_features):
     alone = sweep(expert_features[:20], **grid)
     with ProcessPoolExecutor(2) as pool:
         parallel = sweep(expert_features[:20], **grid, map_=pool.map)
+    # Bit for bit: each point runs the same function on the same arrays, only in another
+    # process of the same machine.
     assert parallel == alone
 
 

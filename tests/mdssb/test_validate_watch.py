@@ -11,9 +11,9 @@ Why the floor is 0.05: on subjects 1-3 the measured segment ARI is 0.108 (0.083-
 five three-subject subsets, 0.100 on all ten subjects), so 0.05 is half the measured value.
 Degenerate thresholds land below it (second test): a threshold at the 1st percentile of the
 segment energies (77% outliers) gives 0.026, at the 90th (one flat cluster holds 88% of the
-segments) 0.003, one cluster or all segments apart 0; the earlier silhouette rule of
-mdssb._auto (a flat cluster held 73-85% of the segments) gave 0.003-0.040. The
-permutation bound is about 10 x 0.003.
+segments) 0.003, one cluster or all segments apart 0; a threshold chosen by the best
+silhouette times coverage (a flat cluster holds 73-85% of the segments) gives
+0.003-0.040. The permutation bound is about 10 x 0.003.
 """
 
 from __future__ import annotations
@@ -24,9 +24,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mdssb import MDSSB
-from mdssb._auto import adjusted_rand_index
-from mdssb._preprocess import lowpass
+from mdssb import MDSSB, adjusted_rand_index, lowpass
 
 SUBJECTS = (1, 2, 3)
 L_SEG = 50  # 1 s at 50 Hz

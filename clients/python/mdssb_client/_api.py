@@ -87,7 +87,8 @@ def _key(idempotency_key: str | None) -> dict[str, str]:
 
 
 class API:
-    """The calls of the MDSSB REST API (SPEC 6). See `Client` for the parameters."""
+    """The calls of the MDSSB REST API (the service's ``docs/api.md``). See `Client` for the
+    parameters."""
 
     _policy: RetryPolicy
 

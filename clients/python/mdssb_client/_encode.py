@@ -75,8 +75,8 @@ def recording(meta: dict, arrays: dict[str, Any], format: str) -> tuple[bytes, s
     """The body and content type of an upload.
 
     ``format`` is ``"npz"`` (float64 arrays and the metadata in one archive, bit for
-    bit), ``"json"`` (the SPEC's columnar JSON; Python writes floats so that they read
-    back bit for bit) or ``"auto"`` (npz when numpy can be imported).
+    bit), ``"json"`` (the columnar JSON body of ``POST /v1/extractions``; Python writes
+    floats so that they read back bit for bit) or ``"auto"`` (npz when numpy can be imported).
     """
     if format == "auto":
         format = "npz" if numpy() is not None else "json"

@@ -1,7 +1,7 @@
 """A student's live session: stream samples over Zenoh, get labels and feedback back.
 
 Needs the ``live`` extra (``pip install 'mdssb-client[live]'``, which brings
-eclipse-zenoh). The protocol is SPEC 5 (the service's ``docs/live.md``): samples go to
+eclipse-zenoh). The protocol is the service's ``docs/live.md``: samples go to
 ``mdssb/sessions/{id}/samples`` as ``mdssb.sample.v1`` rows, events come back on
 ``.../labels`` and feedback on ``.../feedback``, both JSON.
 """
@@ -351,7 +351,7 @@ class StudentSession:
                 time.sleep(0.5)
         if "endpoints" in state.model_fields_set:
             endpoints = state.endpoints
-        else:  # a service from before several instances: its own endpoints
+        else:  # a state without endpoints: the answering service labels every session
             endpoints = self.client.live().endpoints
         return endpoints[0] if endpoints else self.endpoint
 

@@ -1,4 +1,4 @@
-"""Typed answers of the service (SPEC 6).
+"""Typed answers of the service's REST API (its ``docs/api.md``).
 
 Every model keeps fields it does not know (``extra="allow"``), so a newer service that
 adds fields does not break an older client; they are reachable as attributes and in
@@ -332,8 +332,8 @@ class SessionCreated(SessionSummary):
 class SessionState(SessionSummary):
     """A session's state: counts, ``last_seq`` (highest sequence number stored), labels
     (``segment_labels`` and ``primitives``), the latest feedback, and the ``endpoints``
-    of the service instance that labels it (empty once it has ended, and from services
-    that predate several instances)."""
+    of the service instance that labels it (empty once it has ended, and when the service
+    does not name them)."""
 
     endpoints: list[str] = Field(default_factory=list)
     counts: Counts = Field(default_factory=Counts)

@@ -1,8 +1,8 @@
 # The project image: `mdssb serve`, `mdssb worker` and `mdssb migrate` all run from it
-# (docker-compose.yml). EXTRAS=postgres,dask gives the image of the Dask profile.
+# (docker-compose.yml). EXTRAS=service,postgres,dask gives the image of the Dask profile.
 FROM python:3.11-slim
 
-ARG EXTRAS=postgres
+ARG EXTRAS=service,postgres
 
 ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \

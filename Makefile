@@ -10,7 +10,7 @@ STAMP := $(VENV)/.installed
 $(STAMP): pyproject.toml clients/python/pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[plots,postgres,dask,dev]'
+	$(BIN)/python -m pip install --quiet -e '.[service,plots,postgres,dask,dev]'
 	$(BIN)/python -m pip install --quiet -e 'clients/python[live]'
 	touch $(STAMP)
 

@@ -23,7 +23,7 @@ x-dask: &dask
   build:
     context: .
     args:
-      EXTRAS: postgres,dask
+      EXTRAS: service,postgres,dask
   image: mdssb-dask:local
   profiles: ["dask"]
   init: true

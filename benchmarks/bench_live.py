@@ -37,7 +37,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from mdssb import synthetic  # noqa: E402
 from service.live.bridge import free_port  # noqa: E402
-from service.tools.replay import Rig, rows_of  # noqa: E402
+from service.tools.rig import Rig, rows_of  # noqa: E402
 
 LOOKAHEAD_S = 1.0
 BATCH = 5

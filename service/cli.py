@@ -1,24 +1,60 @@
 """The ``mdssb`` command: serve, worker, migrate; and demo, import and replay, which talk
-to a running service through the client SDK (``clients/python``)."""
+to a running service through the client SDK (``clients/python``).
+
+Nothing beyond the standard library is imported until a command runs, so ``mdssb
+--help`` works on the library's own install, and a command whose packages are missing
+says what to install instead of failing with a traceback.
+"""
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import logging
 import os
 import sys
 
-from service.settings import Settings
-
-log = logging.getLogger("mdssb.service")
-
+#: The import names of what ``pip install 'mdssb[service]'`` brings.
+SERVICE_EXTRA = ("fastapi", "uvicorn", "sqlalchemy", "alembic", "pydantic",
+                 "pydantic_settings", "httpx", "msgspec", "matplotlib", "zenoh")
+#: The client SDK with its ``live`` extra, which demo, import and replay are written on.
+CLIENT_SDK = ("mdssb_client", "zenoh")
+_INSTALL_SERVICE = "pip install 'mdssb[service]'"
+_INSTALL_SDK = "pip install -e 'clients/python[live]'"
 
 _FLAGS = ("host", "port", "database_url", "data_dir", "workers", "zenoh_mode", "zenoh_listen",
           "zenoh_connect", "executor", "advertise_url")
 
 
-def _settings(args) -> Settings:
+def _installed(name: str) -> bool:
+    try:
+        return importlib.util.find_spec(name) is not None
+    except (ImportError, ValueError):  # a finder that refuses it; a module without a spec
+        return False
+
+
+def _requires(run, sdk: bool = False):
+    """``run``, or a message naming what to install (exit code 2) when the service extra
+    (and, with ``sdk``, the client SDK) is not there. Checked before anything is imported,
+    so a missing package is never reported halfway through a command."""
+    needs = SERVICE_EXTRA + (CLIENT_SDK if sdk else ())
+    install = f"{_INSTALL_SERVICE} and {_INSTALL_SDK}" if sdk else _INSTALL_SERVICE
+    what = "the service extra and the client SDK" if sdk else "the service extra"
+
+    def checked(args) -> int:
+        missing = [name for name in dict.fromkeys(needs) if not _installed(name)]
+        if missing:
+            print(f"mdssb {args.command}: needs {what} ({missing[0]} is not installed): "
+                  f"{install}", file=sys.stderr)
+            return 2
+        return run(args)
+    return checked
+
+
+def _settings(args):
     """Settings from the environment, with the command's flags taking precedence."""
+    from service.settings import Settings
+
     overrides = {name: getattr(args, name) for name in _FLAGS
                  if getattr(args, name, None) is not None}
     return Settings(**overrides)
@@ -79,20 +115,11 @@ def migrate(args) -> int:
     return 0
 
 
-def _lazy(module: str):
-    """The ``run`` of a command module, imported only when that command runs."""
+def _tool(module: str):
+    """The ``run`` of ``service.tools.<module>``, imported only when that command runs."""
     def run(args) -> int:
-        from importlib import import_module
-
-        try:
-            return import_module(f"service.tools.{module}").run(args)
-        except ImportError as e:
-            if "mdssb_client" not in str(e):
-                raise
-            print("mdssb: this command needs the client SDK: pip install -e "
-                  "'clients/python[live]'", file=sys.stderr)
-            return 2
-    return run
+        return importlib.import_module(f"service.tools.{module}").run(args)
+    return _requires(run, sdk=True)
 
 
 def main(argv=None) -> int:
@@ -113,12 +140,12 @@ def main(argv=None) -> int:
     p.add_argument("--zenoh-connect", help="comma-separated endpoints")
     p.add_argument("--advertise-url", help="the URL other instances reach this one at "
                                            "(default http://HOST:PORT)")
-    p.set_defaults(run=serve)
+    p.set_defaults(run=_requires(serve))
     p = sub.add_parser("worker", parents=[common], help="run jobs from the database")
     p.add_argument("--workers", type=int)
-    p.set_defaults(run=worker)
+    p.set_defaults(run=_requires(worker))
     p = sub.add_parser("migrate", parents=[common], help="bring the database up to date")
-    p.set_defaults(run=migrate)
+    p.set_defaults(run=_requires(migrate))
     p = sub.add_parser("demo", help="the whole story on synthetic data: service, library, "
                        "job, primitives, figures and a live student session")
     p.add_argument("--experts", type=int, default=110,
@@ -128,7 +155,7 @@ def main(argv=None) -> int:
     p.add_argument("--speed", type=float, default=1.0, help="1 = real time (default)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--output", default="demo-output", help="folder for the figures")
-    p.set_defaults(run=_lazy("demo"))
+    p.set_defaults(run=_tool("demo"))
     client = argparse.ArgumentParser(add_help=False)
     client.add_argument("--url", default=os.environ.get("MDSSB_URL", "http://127.0.0.1:8000"),
                         help="the service (default $MDSSB_URL or http://127.0.0.1:8000)")
@@ -139,7 +166,7 @@ def main(argv=None) -> int:
     p.add_argument("folder")
     p.add_argument("--metadata", help="metadata file (default: metadata.csv or metadata.json "
                                       "in the folder)")
-    p.set_defaults(run=_lazy("importer"))
+    p.set_defaults(run=_tool("importer"))
     p = sub.add_parser("replay", parents=[client],
                        help="stream a stored or CSV recording as a live session")
     p.add_argument("--library", required=True, help="the library to label with")
@@ -153,7 +180,7 @@ def main(argv=None) -> int:
                                          " (default: the stored extraction's)")
     p.add_argument("--student", default="replay")
     p.add_argument("--speed", type=float, default=1.0, help="1 = real time")
-    p.set_defaults(run=_lazy("replay"))
+    p.set_defaults(run=_tool("replay"))
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s %(message)s")
     # One line per request would bury what demo, import and replay print.

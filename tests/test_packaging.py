@@ -1,12 +1,15 @@
-"""The built distribution works outside the source tree: `mdssb migrate` included."""
+"""The built distribution works outside the source tree: `mdssb migrate` included, and
+its metadata asks for numpy and scipy alone unless an extra is named."""
 
 from __future__ import annotations
 
 import subprocess
 import sys
 import zipfile
+from email.parser import Parser
 from pathlib import Path
 
+import pytest
 from alembic.script import ScriptDirectory
 
 from service.store import migrate
@@ -14,11 +17,35 @@ from service.store import migrate
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def test_the_wheel_carries_the_migrations_and_migrates_a_database(tmp_path):
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory) -> Path:
+    dist = tmp_path_factory.mktemp("dist")
     subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", str(ROOT),
-                    "-w", str(tmp_path / "dist")], check=True, capture_output=True,
-                   timeout=300)
-    wheel = next((tmp_path / "dist").glob("mdssb-*.whl"))
+                    "-w", str(dist)], check=True, capture_output=True, timeout=300)
+    return next(dist.glob("mdssb-*.whl"))
+
+
+def test_the_wheel_requires_numpy_and_scipy_and_the_rest_by_extra(wheel):
+    with zipfile.ZipFile(wheel) as archive:
+        name = next(n for n in archive.namelist() if n.endswith(".dist-info/METADATA"))
+        metadata = Parser().parsestr(archive.read(name).decode())
+    always, by_extra = set(), {}
+    for requirement in metadata.get_all("Requires-Dist"):
+        spec, _, marker = requirement.partition(";")
+        project = spec.split("==")[0].split("[")[0].strip().lower()
+        if marker:
+            extra = marker.split("extra ==")[1].strip().strip("'\"")
+            by_extra.setdefault(extra, set()).add(project)
+        else:
+            always.add(project)
+    assert always == {"numpy", "scipy"}
+    assert {"fastapi", "sqlalchemy", "eclipse-zenoh", "matplotlib"} <= by_extra["service"]
+    assert by_extra["plots"] == {"matplotlib"}
+    assert {"service", "plots", "postgres", "dask", "dev"} <= set(metadata.get_all(
+        "Provides-Extra"))
+
+
+def test_the_wheel_carries_the_migrations_and_migrates_a_database(wheel, tmp_path):
     names = set(zipfile.ZipFile(wheel).namelist())
     revisions = {f"migrations/versions/{p.name}"
                  for p in (ROOT / "migrations" / "versions").glob("0*.py")}

@@ -1,10 +1,10 @@
 """The whole story on one machine: ``mdssb demo`` (what ``make demo`` runs).
 
 Starts the service on the embedded defaults (SQLite in a temporary folder, its Zenoh
-router on a free loopback port), uploads a synthetic expert library that follows
-Table I, runs an MDSSB job and follows its progress, prints the primitives and the
-prevalence table with confidence intervals, writes the figures to a folder, streams a
-synthetic student's extraction live over Zenoh and prints the labels and feedback as
+router on a free loopback port), uploads a synthetic expert library that follows the
+paper's Table I, runs an MDSSB job and follows its progress, prints the primitives and
+the prevalence table with confidence intervals, writes the figures to a folder, streams
+a synthetic student's extraction live over Zenoh and prints the labels and feedback as
 they arrive, then shuts the service down. Everything goes through the client SDK
 (`mdssb_client`), as a teaching tool would.
 """

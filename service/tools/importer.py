@@ -37,6 +37,8 @@ class Planned:
 
 
 def find_metadata(folder: Path, metadata: str | None) -> Path:
+    """The metadata file: ``metadata`` (as given, else relative to the folder), or the
+    first of `METADATA_FILES` in the folder."""
     if metadata is not None:
         path = Path(metadata)
         return path if path.is_absolute() or path.exists() else folder / path

@@ -1,10 +1,7 @@
-"""A training rig in software: streams recordings into live sessions over Zenoh.
-
-`Rig` is the rig side of SPEC 5 with nothing but eclipse-zenoh in client mode, what
-the tests and benchmarks use to drive the service from another process. `rehearse`
-and ``mdssb replay`` stream a recording as a student's session through the client
-SDK, in real time or faster, printing labels and feedback as they arrive, for
-rehearsing a class.
+"""``mdssb replay``: a stored extraction or a CSV recording, streamed as a student's live
+session through the client SDK, in real time or faster, printing labels and feedback as
+they arrive, for rehearsing a class (`rehearse`; ``mdssb demo`` streams its student
+with it too).
 """
 
 from __future__ import annotations
@@ -12,124 +9,11 @@ from __future__ import annotations
 import json
 import sys
 import threading
-import time
 
 import numpy as np
-import zenoh
 
-
-def rows_of(e, first_seq: int = 0) -> np.ndarray:
-    """The ``mdssb.sample.v1`` rows (seq, t, position, quaternion, force, torque) of a
-    recording with ``t``, ``position``, ``quaternion``, ``force`` and ``torque``."""
-    seq = np.arange(first_seq, first_seq + len(e.t), dtype=np.float64)
-    return np.column_stack([seq, e.t, e.position, e.quaternion, e.force, e.torque])
-
-
-def client_config(endpoint: str) -> zenoh.Config:
-    """Client mode, one explicit endpoint, no multicast scouting."""
-    config = zenoh.Config()
-    config.insert_json5("mode", '"client"')
-    config.insert_json5("connect/endpoints", json.dumps([endpoint]))
-    config.insert_json5("scouting/multicast/enabled", "false")
-    return config
-
-
-def paced(t, batch: int, speed: float):
-    """``(lo, hi)`` of each batch of samples, each once its last sample is due.
-
-    A rig sends a message once its last sample has been measured: at ``speed`` x real
-    time from the first sample (0: no waiting).
-    """
-    t = np.asarray(t, dtype=np.float64)
-    started = time.monotonic()
-    for lo in range(0, len(t), batch):
-        hi = min(lo + batch, len(t))
-        if speed > 0:
-            time.sleep(max(0.0, started + (t[hi - 1] - t[0]) / speed - time.monotonic()))
-        yield lo, hi
-
-
-class Rig:
-    """One Zenoh client session streaming one or more live sessions.
-
-    Parameters
-    ----------
-    endpoint : str
-        Where the service listens, e.g. ``tcp/127.0.0.1:7447`` (the ``endpoints`` of
-        ``POST /v1/sessions``).
-    """
-
-    def __init__(self, endpoint: str):
-        self.session = zenoh.open(client_config(endpoint))
-        self._lock = threading.Lock()
-        self.received: dict[str, list[tuple[float, object]]] = {}
-        self._subscribers = []
-        self._publishers = {}
-
-    def listen(self, session_id: str) -> None:
-        """Collect the session's labels and feedback, with the time each arrived."""
-        for what in ("labels", "feedback"):
-            key = f"mdssb/sessions/{session_id}/{what}"
-            self.received.setdefault(key, [])
-            self._subscribers.append(self.session.declare_subscriber(key, self._collect))
-
-    def _collect(self, sample) -> None:
-        # Only store here: a Zenoh callback must not call back into Zenoh.
-        arrived = time.time()
-        with self._lock:
-            self.received[str(sample.key_expr)].append((arrived, sample.payload.to_bytes()))
-
-    def publisher(self, session_id: str):
-        key = f"mdssb/sessions/{session_id}/samples"
-        if key not in self._publishers:
-            # BLOCK: a sample waits for room on the link rather than being dropped.
-            publisher = self.session.declare_publisher(
-                key, congestion_control=zenoh.CongestionControl.BLOCK)
-            deadline = time.monotonic() + 10
-            while not publisher.matching_status.matching and time.monotonic() < deadline:
-                time.sleep(0.01)
-            self._publishers[key] = publisher
-        return self._publishers[key]
-
-    def send(self, session_id: str, payload: bytes) -> None:
-        self.publisher(session_id).put(payload)
-
-    def stream(self, session_id: str, rows: np.ndarray, batch: int = 5,
-               speed: float = 1.0) -> list[float]:
-        """Send rows in batches, paced at ``speed`` x real time (0: no pacing).
-
-        Returns the wall time each batch was sent, one entry per row (its batch's).
-        """
-        sent = np.zeros(len(rows))
-        for lo, hi in paced(rows[:, 1], batch, speed):
-            self.send(session_id, np.ascontiguousarray(rows[lo:hi], dtype="<f8").tobytes())
-            sent[lo:hi] = time.time()
-        return sent.tolist()
-
-    def events(self, session_id: str, what: str = "labels") -> list[tuple[float, dict]]:
-        """Events received so far, flattened, each with its arrival time."""
-        with self._lock:
-            messages = list(self.received.get(f"mdssb/sessions/{session_id}/{what}", []))
-        out = []
-        for arrived, payload in messages:
-            value = json.loads(payload)
-            out.extend((arrived, e) for e in (value if isinstance(value, list) else [value]))
-        return out
-
-    def wait_for(self, session_id: str, event_type: str, timeout: float = 30.0) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if any(e["type"] == event_type for _, e in self.events(session_id)):
-                return True
-            time.sleep(0.05)
-        return False
-
-    def close(self) -> None:
-        for publisher in self._publishers.values():
-            publisher.undeclare()
-        for subscriber in self._subscribers:
-            subscriber.undeclare()
-        self.session.close()
+from mdssb import SAMPLE_ARRAYS
+from service.tools.rig import paced
 
 
 class EventPrinter:
@@ -180,7 +64,7 @@ def rehearse(client, *, library_id: str, tooth: int, student: str, recording,
         As for ``POST /v1/sessions``.
     recording
         Anything with ``t``, ``position``, ``quaternion``, ``force`` and ``torque``.
-    tooth_frame : mapping, optional
+    tooth_frame : mapping, mdssb_client.ToothFrame or (position, quaternion), optional
         The tooth's pose in the sensor frame, as recorded with the samples; without it
         the samples are labelled in the sensor's axes.
     speed : float
@@ -190,28 +74,27 @@ def rehearse(client, *, library_id: str, tooth: int, student: str, recording,
 
     Returns
     -------
-    The session's final state (``mdssb_client`` model), after it was ended.
+    mdssb_client.SessionState
+        The session's final state, after it was ended.
     """
     from mdssb_client import StudentSession
 
     if not speed > 0:
         raise ValueError(f"speed: must be positive, got {speed!r}")
-    t = np.asarray(recording.t, dtype=np.float64)
-    arrays = [np.asarray(getattr(recording, name), dtype=np.float64)
-              for name in ("position", "quaternion", "force", "torque")]
+    columns = [np.asarray(getattr(recording, name), dtype=np.float64)
+               for name in SAMPLE_ARRAYS]
+    t = columns[0]
     printer = EventPrinter(float(t[0]), out)
-    extra = {} if tooth_frame is None else {"tooth_frame": dict(tooth_frame)}
+    extra = {} if tooth_frame is None else {"tooth_frame": tooth_frame}
     with StudentSession(client, library_id=library_id, tooth=tooth, student=student,
                         on_event=printer, **extra) as session:
         session.start()
         for lo, hi in paced(t, batch, speed):
-            session.send(t[lo:hi], *(a[lo:hi] for a in arrays))
+            session.send(*(column[lo:hi] for column in columns))
         final = session.end()
-    counts = final.counts if isinstance(final.counts, dict) else final.counts.model_dump()
     print(f"\nSession {final.id} ended: {printer.segments} windows labelled, "
-          + ", ".join(f"{counts.get(k, 0)} {k}" for k in ("stored", "duplicates", "gaps",
-                                                           "rejected", "primitives")),
-          file=out)
+          + ", ".join(f"{getattr(final.counts, k)} {k}" for k in (
+              "stored", "duplicates", "gaps", "rejected", "primitives")), file=out)
     sentences = (final.feedback or {}).get("sentences", [])
     if sentences:
         print("Feedback for the student:", file=out)
@@ -248,9 +131,8 @@ def run(args) -> int:
                 stored = client.extraction(args.extraction)
                 recording = client.samples(args.extraction)
                 tooth = args.tooth or stored.tooth
-                if tooth_frame is None and stored.tooth_frame is not None:
-                    frame = stored.tooth_frame
-                    tooth_frame = frame if isinstance(frame, dict) else frame.model_dump()
+                if tooth_frame is None:
+                    tooth_frame = stored.tooth_frame
             rehearse(client, library_id=args.library, tooth=tooth, student=args.student,
                      recording=recording, tooth_frame=tooth_frame, speed=args.speed)
         except (UploadError, OSError) as e:

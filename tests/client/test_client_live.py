@@ -14,7 +14,7 @@ from support import wait_until
 
 from mdssb import synthetic
 from service.live.bridge import free_port
-from service.tools.replay import paced
+from service.tools.rig import paced
 
 
 def windows_of(t, l_seg=100, fs=100.0) -> int:

@@ -10,7 +10,7 @@ from mdssb_client import wire
 from mdssb_client._encode import plain
 
 from mdssb import synthetic
-from service.tools.replay import rows_of
+from service.tools.rig import rows_of
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""A rig process for the end-to-end tests (`service.replay.Rig` in a process of its own)::
+"""A rig process for the end-to-end tests (`service.tools.rig.Rig` in a process of its own)::
 
     python tests/service/rig.py --endpoint tcp/127.0.0.1:7447 --session ID \
         --tooth 11 --seed 7 --duration 20 --speed 1 --batch 5 --out result.json \
@@ -16,7 +16,7 @@ import json
 import threading
 import time
 
-from service.tools.replay import Rig, rows_of
+from service.tools.rig import Rig, rows_of
 
 
 def main() -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import os
 import subprocess
 import sys
@@ -28,6 +29,12 @@ def service(tmp_path_factory):
         yield f"http://127.0.0.1:{port}"
     finally:
         kill_all(process)
+
+
+@pytest.fixture(scope="module")
+def library_id(service):
+    with httpx.Client(base_url=service, timeout=60) as client:
+        return expert_library_over_http(client, n=12, seed=5)
 
 
 def mdssb(*args, timeout=240) -> subprocess.CompletedProcess:
@@ -121,29 +128,53 @@ def test_import_names_a_broken_recording_and_a_missing_file(service, tmp_path):
     assert stored_by(service, "broken") == []
 
 
-def test_replay_streams_a_stored_extraction_as_a_live_session(service):
-    with httpx.Client(base_url=service, timeout=60) as client:
-        library_id = expert_library_over_http(client, n=12, seed=5)
-        e = synthetic.extraction(21, seed=77, duration_s=8.0)
-        body = {**e.to_dict(), "operator": "replayed"}
-        extraction = client.post("/v1/extractions", json=body).json()
-    out = mdssb("replay", "--url", service, "--library", library_id, "--extraction",
-                extraction["id"], "--student", "rehearsal", "--speed", "8")
-    assert out.returncode == 0, out.stderr
-    assert "window   0:" in out.stdout and "ended" in out.stdout
-    sessions = httpx.get(f"{service}/v1/sessions", params={"student": "rehearsal"}).json()
+def store(url: str, e, operator: str) -> dict:
+    return httpx.post(f"{url}/v1/extractions", json={**e.to_dict(), "operator": operator},
+                      timeout=60).json()
+
+
+def assert_replayed(url: str, library_id: str, student: str, e, extraction_id: str) -> None:
+    """One ended session of ``student`` with every sample of ``e`` stored, labelled in
+    the tooth's frame as the stored recording ``extraction_id`` is."""
+    sessions = httpx.get(f"{url}/v1/sessions", params={"student": student}).json()
     assert sessions["total"] == 1
-    state = httpx.get(f"{service}/v1/sessions/{sessions['items'][0]['id']}").json()
+    state = httpx.get(f"{url}/v1/sessions/{sessions['items'][0]['id']}").json()
     assert state["state"] == "ended"
     assert state["counts"]["stored"] == len(e.t)
     assert state["counts"]["duplicates"] == 0 and state["counts"]["rejected"] == 0
     # Labelled in the tooth's frame, as the stored recording is: the library's own
-    # labels of the extraction and the live ones agree.
-    batch = httpx.get(f"{service}/v1/libraries/{library_id}/extractions/"
-                      f"{extraction['id']}/labels").json()["segment_labels"]
+    # labels of the recording and the live ones agree.
+    batch = httpx.get(f"{url}/v1/libraries/{library_id}/extractions/"
+                      f"{extraction_id}/labels").json()["segment_labels"]
     live = state["labels"]["segment_labels"]
     assert len(live) == len(batch)
     assert np.mean(np.array(live) == np.array(batch)) >= 0.95
+
+
+def test_replay_streams_a_stored_extraction_as_a_live_session(service, library_id):
+    e = synthetic.extraction(21, seed=77, duration_s=8.0)
+    extraction = store(service, e, "replayed")
+    out = mdssb("replay", "--url", service, "--library", library_id, "--extraction",
+                extraction["id"], "--student", "rehearsal", "--speed", "8")
+    assert out.returncode == 0, out.stderr
+    assert "window   0:" in out.stdout and "ended" in out.stdout
+    assert_replayed(service, library_id, "rehearsal", e, extraction["id"])
+
+
+def test_replay_streams_a_csv_recording_in_the_tooth_frame_given(service, library_id,
+                                                                 tmp_path):
+    e = synthetic.extraction(36, seed=78, duration_s=8.0)
+    extraction = store(service, e, "replayed-csv")
+    write_csv(tmp_path / "rec.csv", e)
+    replay = ("replay", "--url", service, "--library", library_id, "--csv",
+              str(tmp_path / "rec.csv"), "--student", "csv-rehearsal")
+    out = mdssb(*replay, "--speed", "8")
+    assert out.returncode == 2 and "--tooth is needed with --csv" in out.stderr
+    out = mdssb(*replay, "--tooth", "36", "--tooth-frame", json.dumps(
+        e.to_dict()["tooth_frame"]), "--speed", "8")
+    assert out.returncode == 0, out.stderr
+    assert "window   0:" in out.stdout and "ended" in out.stdout
+    assert_replayed(service, library_id, "csv-rehearsal", e, extraction["id"])
 
 
 @pytest.mark.timeout(420)

@@ -1,0 +1,154 @@
+"""A training rig in software: streams recordings into live sessions over Zenoh.
+
+`Rig` is the rig side of the live protocol (docs/live.md) with nothing but
+eclipse-zenoh in client mode and the service's wire format (`service.live.wire`): what
+the tests and benchmarks use to drive the service from another process, independently
+of the client SDK. `rows_of` gives a recording's ``mdssb.sample.v1`` rows and `paced`
+the timing of a rig that sends each message once its last sample is measured.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+import numpy as np
+import zenoh
+
+from mdssb import SAMPLE_ARRAYS
+from service.live.wire import encode_rows, session_key
+
+
+def rows_of(recording, first_seq: int = 0) -> np.ndarray:
+    """The ``mdssb.sample.v1`` rows of a recording, ``seq`` numbered from ``first_seq``.
+
+    Parameters
+    ----------
+    recording
+        Anything with ``t``, ``position``, ``quaternion``, ``force`` and ``torque``.
+    first_seq : int
+        The ``seq`` of the first row.
+
+    Returns
+    -------
+    ndarray, shape (T, 15)
+        ``seq, t, px, py, pz, qw, qx, qy, qz, fx, fy, fz, tx, ty, tz``.
+    """
+    n = len(recording.t)
+    seq = np.arange(first_seq, first_seq + n, dtype=np.float64)
+    return np.column_stack([seq, *(getattr(recording, name) for name in SAMPLE_ARRAYS)])
+
+
+def paced(t, batch: int, speed: float):
+    """``(lo, hi)`` of each batch of samples, each once its last sample is due.
+
+    A rig sends a message once its last sample has been measured: at ``speed`` x real
+    time from the first sample (0: no waiting).
+    """
+    t = np.asarray(t, dtype=np.float64)
+    started = time.monotonic()
+    for lo in range(0, len(t), batch):
+        hi = min(lo + batch, len(t))
+        if speed > 0:
+            time.sleep(max(0.0, started + (t[hi - 1] - t[0]) / speed - time.monotonic()))
+        yield lo, hi
+
+
+def _client_config(endpoint: str) -> zenoh.Config:
+    # A rig talks to the service it was told about and nothing else on the network.
+    config = zenoh.Config()
+    config.insert_json5("mode", '"client"')
+    config.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    return config
+
+
+class Rig:
+    """One Zenoh client session streaming one or more live sessions.
+
+    Parameters
+    ----------
+    endpoint : str
+        Where the service listens, e.g. ``tcp/127.0.0.1:7447`` (the ``endpoints`` of
+        ``POST /v1/sessions``).
+    """
+
+    def __init__(self, endpoint: str):
+        self.session = zenoh.open(_client_config(endpoint))
+        self._lock = threading.Lock()
+        #: Every message received, by key, with the wall time it arrived.
+        self.received: dict[str, list[tuple[float, bytes]]] = {}
+        self._subscribers = []
+        self._publishers = {}
+
+    def listen(self, session_id: str) -> None:
+        """Collect the session's labels and feedback, with the time each arrived."""
+        for channel in ("labels", "feedback"):
+            key = session_key(session_id, channel)
+            self.received.setdefault(key, [])
+            self._subscribers.append(self.session.declare_subscriber(key, self._collect))
+
+    def _collect(self, sample) -> None:
+        # Only store here: a Zenoh callback must not call back into Zenoh.
+        arrived = time.time()
+        with self._lock:
+            self.received[str(sample.key_expr)].append((arrived, sample.payload.to_bytes()))
+
+    def publisher(self, session_id: str):
+        """The session's samples publisher, once the service's subscriber matches it
+        (or after 10 s)."""
+        key = session_key(session_id, "samples")
+        if key not in self._publishers:
+            # BLOCK: a sample waits for room on the link rather than being dropped.
+            publisher = self.session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK)
+            deadline = time.monotonic() + 10
+            while not publisher.matching_status.matching and time.monotonic() < deadline:
+                time.sleep(0.01)
+            self._publishers[key] = publisher
+        return self._publishers[key]
+
+    def send(self, session_id: str, payload: bytes) -> None:
+        """Put one payload, as it is, on the session's samples key."""
+        self.publisher(session_id).put(payload)
+
+    def stream(self, session_id: str, rows: np.ndarray, batch: int = 5,
+               speed: float = 1.0) -> list[float]:
+        """Send rows in batches, paced at ``speed`` x real time (0: no pacing).
+
+        Returns the wall time each batch was sent, one entry per row (its batch's).
+        """
+        sent = np.zeros(len(rows))
+        for lo, hi in paced(rows[:, 1], batch, speed):
+            self.send(session_id, encode_rows(rows[lo:hi]))
+            sent[lo:hi] = time.time()
+        return sent.tolist()
+
+    def events(self, session_id: str, channel: str = "labels") -> list[tuple[float, dict]]:
+        """Events received so far on ``channel`` (labels or feedback), flattened, each
+        with its arrival time."""
+        with self._lock:
+            messages = list(self.received.get(session_key(session_id, channel), []))
+        out = []
+        for arrived, payload in messages:
+            value = json.loads(payload)
+            out.extend((arrived, e) for e in (value if isinstance(value, list) else [value]))
+        return out
+
+    def wait_for(self, session_id: str, event_type: str, timeout: float = 30.0) -> bool:
+        """Whether a label event of ``event_type`` arrived within ``timeout`` seconds."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if any(e["type"] == event_type for _, e in self.events(session_id)):
+                return True
+            time.sleep(0.05)
+        return False
+
+    def close(self) -> None:
+        """Undeclare everything and close the Zenoh session."""
+        for publisher in self._publishers.values():
+            publisher.undeclare()
+        for subscriber in self._subscribers:
+            subscriber.undeclare()
+        self.session.close()

@@ -1,4 +1,5 @@
-"""Building a primitive library from stored extractions: the job's work, no web code.
+"""The work of a job, wherever it runs: a primitive library or a sweep's scores from
+extractions preprocessed chunk by chunk. No web code and no queries.
 
 Everything algorithmic is a call into `mdssb`; this module only gathers inputs and
 shapes the outputs for storage.
@@ -8,108 +9,10 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
-from typing import Annotated, Literal
 
-from annotated_types import Interval
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
-
-from mdssb import CHANNELS, MDSSB, analysis, preprocess_many, sweep
-
-DEFAULT_FILTER = {"operator_level": "expert", "successful": True}
-
-def _integral(value):
-    # JSON Schema counts 165.0 as an integer; strings and booleans are not numbers.
-    if isinstance(value, float) and value.is_integer():
-        return int(value)
-    return value
-
-
-#: An integer as JSON Schema has it, with strict validation otherwise.
-Integer = Annotated[int, BeforeValidator(_integral)]
-
-Channel = Literal["rx", "ry", "rz", "px", "py", "pz", "fx", "fy", "fz", "tx", "ty", "tz"]
-
-
-class JobParams(BaseModel):
-    """MDSSB and preprocessing parameters of a job (SPEC 4), validated at submission."""
-
-    model_config = ConfigDict(extra="forbid", strict=True)
-
-    l_seg: Integer = Field(default=100, ge=2, le=10_000)
-    m_sim: Annotated[float, Field(gt=0, allow_inf_nan=False)] | Literal["auto"] = Field(
-        default="auto", description='a positive number or "auto"')
-    q: float = Field(default=0.5, ge=0.0, le=1.0)
-    min_cluster_size: Integer = Field(default=3, ge=1)
-    n_iter: Integer = Field(default=1, ge=1, le=10)
-    channels: list[Channel] = Field(default_factory=lambda: ["rx", "ry", "rz"], min_length=1,
-                                    max_length=len(CHANNELS),
-                                    json_schema_extra={"uniqueItems": True})
-    cutoff: float = Field(default=1.0, gt=0.0, lt=50.0)
-    order: Integer = Field(default=4, ge=1, le=10)
-    # Bounds that keep the order below the window whatever is chosen (a window under
-    # 0.11 s smooths nothing after the 1 Hz low-pass anyway).
-    savgol_window: Integer = Field(default=31, ge=11, le=1001)
-    savgol_order: Integer = Field(default=3, ge=0, le=10)
-    n_bootstrap: Integer = Field(default=10, ge=0, le=200)
-    n_shards: Annotated[int, Field(ge=1, le=1000), BeforeValidator(_integral)] | Literal[
-        "auto"] = Field(default="auto", description=(
-            'leader-clustering shards: "auto" is the paper\'s single pass below 2,000 '
-            "extractions and one shard per 1,000 above (docs/algorithm.md)"))
-
-    @model_validator(mode="after")
-    def _check(self):
-        if len(set(self.channels)) != len(self.channels):
-            raise ValueError(f"channels: {self.channels} names a channel twice")
-        return self
-
-    def preprocessing(self) -> dict:
-        return {"channels": list(self.channels), "cutoff": self.cutoff, "order": self.order,
-                "savgol_window": self.savgol_window, "savgol_order": self.savgol_order}
-
-
-#: Most values per axis of a sweep's grid, and most points in all.
-MAX_AXIS, MAX_POINTS = 20, 200
-_UNIQUE = {"uniqueItems": True}
-
-
-class SweepGrid(BaseModel):
-    """The values a sweep job tries of ``l_seg``, ``m_sim`` and ``q``; their product."""
-
-    model_config = ConfigDict(extra="forbid", strict=True)
-
-    l_seg: list[Annotated[int, Field(ge=2, le=10_000), BeforeValidator(_integral)]] = Field(
-        default_factory=lambda: [100], min_length=1, max_length=MAX_AXIS, json_schema_extra=_UNIQUE)
-    m_sim: list[Annotated[float, Field(gt=0, allow_inf_nan=False)] | Literal["auto"]] = Field(
-        default_factory=lambda: ["auto"], min_length=1, max_length=MAX_AXIS,
-        json_schema_extra=_UNIQUE)
-    q: list[Annotated[float, Field(ge=0.0, le=1.0)]] = Field(
-        default_factory=lambda: [0.5], min_length=1, max_length=MAX_AXIS, json_schema_extra=_UNIQUE)
-
-    @model_validator(mode="after")
-    def _check(self):
-        for name in ("l_seg", "m_sim", "q"):
-            values = getattr(self, name)
-            if len(set(values)) != len(values):
-                raise ValueError(f"{name}: {values} names a value twice")
-        points = len(self.l_seg) * len(self.m_sim) * len(self.q)
-        if points > MAX_POINTS:
-            raise ValueError(f"the grid has {points} points; at most {MAX_POINTS}")
-        return self
-
-
-class JobFilter(BaseModel):
-    """Which extractions a job uses; the default is the successful expert extractions."""
-
-    model_config = ConfigDict(extra="forbid", strict=True)
-
-    operator_level: Literal["expert", "student"] | None = "expert"
-    successful: bool | None = True
-    tooth: Annotated[int, Interval(ge=11, le=85), BeforeValidator(_integral)] | None = None
-    group: Literal["incisor", "canine", "premolar", "molar"] | None = None
-    jaw: Literal["upper", "lower"] | None = None
-    operator: Annotated[str, Field(max_length=200)] | None = None
-    ids: list[str] | None = Field(default=None, max_length=100_000)
-
+from mdssb import MDSSB, analysis, preprocess_many, sweep
+from service.jobs.params import JobParams, SweepGrid
+from service.store.models import JobKind
 
 #: Extractions preprocessed together: enough to share the fixed cost of the rotation
 #: operations (see mdssb.preprocess_many), few enough to keep progress moving, the
@@ -201,14 +104,14 @@ def score_grid(ids: list[str], features: list, params: JobParams, grid: SweepGri
             "extraction_ids": list(ids), "rows": rows}
 
 
-def compute(kind: str, params: JobParams, grid: SweepGrid | None, ids: list[str], chunks,
+def compute(kind: JobKind, params: JobParams, grid: SweepGrid | None, ids: list[str], chunks,
             progress: Callable[[float], None] = lambda fraction: None, map_=map,
             sweep_map=map) -> dict:
     """The work of a job wherever it runs: the fields of its `Library` or `Sweep` row.
 
     Parameters
     ----------
-    kind : "library" or "sweep"
+    kind : JobKind
     params : JobParams
     grid : SweepGrid or None
         A sweep's grid.
@@ -233,7 +136,7 @@ def compute(kind: str, params: JobParams, grid: SweepGrid | None, ids: list[str]
         progress(PREPROCESSED * len(found) / len(ids))
     if not found:
         raise ValueError("filter: no extraction matches (all were deleted)")
-    if kind == "sweep":
+    if kind == JobKind.SWEEP:
         fields = score_grid(found, features, params, grid, sweep_map)
         progress(ANALYSED)
         return fields
@@ -254,4 +157,4 @@ def build_library(recordings, params: JobParams,
     """
     chunks = (preprocessed_chunk(recordings[lo:lo + CHUNK], params)
               for lo in range(0, len(recordings), CHUNK))
-    return compute("library", params, None, [r[0] for r in recordings], chunks, progress)
+    return compute(JobKind.LIBRARY, params, None, [r[0] for r in recordings], chunks, progress)

@@ -1,9 +1,7 @@
 """Jobs on a Dask cluster: ``MDSSB_EXECUTOR=tcp://host:port`` (a ``distributed`` scheduler).
 
-The jobs table stays the truth, exactly as with the local pool (`service.jobs`): a
-dispatcher claims a queued job under a token, submits one Dask task for it and
-heartbeats it; the task writes its result and marks the job done in one transaction
-that only succeeds while the claim is still its own.
+`DaskDispatcher` claims jobs as every dispatcher does (`service.jobs.dispatcher`) and
+submits one Dask task for each (`run_on_dask`), which runs the job on a Dask worker.
 
 - **A lost Dask worker.** The scheduler runs the task again on another worker (its own
   retry, up to ``distributed.scheduler.allowed-failures``); the new run sees that the
@@ -13,15 +11,16 @@ that only succeeds while the claim is still its own.
 - **A lost scheduler.** The client cancels every future; the dispatcher re-queues those
   jobs and claims nothing until it is connected again. A run still computing on a
   worker that outlived the scheduler can write nothing: its claim is gone.
-- **A lost dispatcher** (the service killed): another dispatcher re-queues the job once
-  the claim's heartbeat is stale, as for the local pool.
-- **Cancel.** The future is cancelled and the job marked cancelled at once; a task
-  already computing stops at its next progress report (`service.jobs.Superseded`).
+- **Cancel.** The future is cancelled; the sub-tasks not yet done are cancelled too once
+  the job's task sees that the job is no longer its claim's.
 
 Inside a job the work fans out over the cluster from the job's task (`worker_client`):
 each chunk of extractions is read and preprocessed by a task of its own (workers read
 the database themselves, so samples never pass through the scheduler), then the shards
 of a sharded fit, or the points of a sweep, run as tasks too.
+
+Dask workers preload this module (``--preload service.jobs.dask_executor``), and the
+task functions are pickled by reference: they stay at module level here.
 """
 
 from __future__ import annotations
@@ -34,20 +33,16 @@ from dataclasses import dataclass
 
 from distributed import Client, Future, as_completed, get_worker, worker_client
 from distributed.scheduler import KilledWorker
-from sqlalchemy import Engine
+from sqlalchemy.orm import sessionmaker
 
 from service import clock
-from service.jobs.compute import JobParams
-from service.jobs.process import (
-    CHUNK,
-    Dispatcher,
-    Superseded,
-    claimed_job,
-    load_chunk_features,
-    lock_job,
-    run_job,
-)
+from service.jobs.compute import CHUNK
+from service.jobs.dispatcher import Dispatcher
+from service.jobs.params import JobParams
+from service.jobs.runner import Superseded, check_claim, load_chunk_features, run_job
+from service.store import queries
 from service.store.engine import make_engine, make_sessionmaker, transaction
+from service.store.models import JobState
 
 log = logging.getLogger("mdssb.jobs.dask")
 
@@ -80,6 +75,7 @@ class DaskDispatcher(Dispatcher):
         self._next_connect = 0.0
 
     def stop(self) -> None:
+        """Stop as every dispatcher does, then close the client."""
         super().stop()
         if self.client is not None:
             self.client.close(timeout=5)
@@ -106,35 +102,18 @@ class DaskDispatcher(Dispatcher):
         log.info("connected to the Dask scheduler at %s", self.scheduler)
         return self.client
 
-    def claim(self) -> bool:
-        # The queue first: this runs on every tick, and the rest asks the scheduler.
-        if not self._any_queued():
-            return False
+    def _ready(self) -> bool:
         client = self._connected()
-        if client is None:
-            return False
         # A task submitted to a cluster without workers would wait, its job "running",
         # for as long as there are none; the job waits in the queue instead.
-        if not client.scheduler_info(n_workers=1)["workers"]:
-            return False
-        token = self._new_token()
-        job_id = self._take_job(token)
-        if job_id is None:
-            return False
-        try:
-            future = client.submit(run_on_dask, self.url, job_id, token, self.max_attempts,
-                                   key=f"mdssb-job-{job_id}-{token.rsplit(':', 1)[1]}",
-                                   pure=False)
-        except Exception as exc:  # the client closed in the meantime: nothing started
-            self._give_back(job_id, token)
-            log.warning("job %s back in the queue: could not submit it (%s)", job_id, exc)
-            return False
-        self.running[job_id] = (future, token)
-        log.info("job %s claimed by %s, submitted to %s", job_id, token, self.scheduler)
-        return True
+        return client is not None and bool(client.scheduler_info(n_workers=1)["workers"])
 
-    def replenish(self) -> None:
-        """No spare processes: the cluster's workers are already running."""
+    def _start(self, job_id: str, token: str) -> Future:
+        future = self.client.submit(run_on_dask, self.url, job_id, token, self.max_attempts,
+                                    key=f"mdssb-job-{job_id}-{token.rsplit(':', 1)[1]}",
+                                    pure=False)
+        log.info("job %s claimed by %s, submitted to %s", job_id, token, self.scheduler)
+        return future
 
     @staticmethod
     def _alive(run: Future) -> bool:
@@ -157,14 +136,9 @@ class DaskDispatcher(Dispatcher):
 
 
 @functools.lru_cache(maxsize=4)
-def _engine(url: str) -> Engine:
+def _sessions(url: str) -> sessionmaker:
     """One engine per database in each worker process, kept across tasks."""
-    return make_engine(url)
-
-
-@functools.lru_cache(maxsize=4)
-def _sessions(url: str):
-    return make_sessionmaker(_engine(url))
+    return make_sessionmaker(make_engine(url))
 
 
 def run_on_dask(url: str, job_id: str, token: str, max_attempts: int) -> None:
@@ -176,24 +150,22 @@ def run_on_dask(url: str, job_id: str, token: str, max_attempts: int) -> None:
     node = get_worker().address
     sessions = _sessions(url)
     with transaction(sessions) as session:
-        lock_job(session, job_id)
-        job = claimed_job(session, job_id, token)
+        queries.lock_job(session, job_id)
+        job = queries.claimed_job(session, job_id, token)
         if job is None:
             return
-        if job.node is not None:
-            if job.attempts >= max_attempts:
-                job.status, job.finished_at = "failed", clock.now()
-                job.error = (f"the Dask worker running it ({job.node}) was lost; gave up "
-                             f"after {job.attempts} attempts")
-                return
-            job.attempts += 1
-        job.node, job.heartbeat_at = node, clock.now()
-    run_job(_engine(url), job_id, token, executor=DaskExecutor(url, job_id, token))
+        rerun = job.node is not None
+        if rerun and job.attempts >= max_attempts:
+            queries.finish_job(session, job_id, token, JobState.FAILED, clock.now(),
+                               f"the Dask worker running it ({job.node}) was lost; gave up "
+                               f"after {job.attempts} attempts")
+            return
+        queries.place_job(session, job_id, token, node, clock.now(), rerun)
+    run_job(sessions, job_id, token, DaskExecutor(url, job_id, token))
 
 
 def _chunk_on_dask(url: str, ids: list[str], params: dict):
-    return load_chunk_features(_sessions(url), ids,
-                               JobParams.model_validate(params))
+    return load_chunk_features(_sessions(url), ids, JobParams.model_validate(params))
 
 
 @dataclass
@@ -228,15 +200,10 @@ class DaskExecutor:
             futures = client.map(function, *iterables, pure=False)
             try:
                 for _ in as_completed(futures):
-                    self._check_claim()
+                    check_claim(_sessions(self.url), self.job_id, self.token)
                 return client.gather(futures)
             except Superseded:
                 client.cancel(futures)
                 raise
 
     sweep_map = map
-
-    def _check_claim(self) -> None:
-        with transaction(_sessions(self.url), read_only=True) as session:
-            if claimed_job(session, self.job_id, self.token) is None:
-                raise Superseded(self.job_id)

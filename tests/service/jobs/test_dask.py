@@ -23,7 +23,8 @@ from sqlalchemy import func, select
 from support import fresh_postgres_database, kill_all, start_service, wait_until
 
 from mdssb import sweep, synthetic
-from service.jobs.compute import JobParams, build_library, chunk_features
+from service.jobs.compute import build_library, chunk_features
+from service.jobs.params import JobParams
 from service.live.bridge import free_port
 from service.store import queries
 from service.store.engine import make_engine, make_sessionmaker, transaction

@@ -1,7 +1,7 @@
 """The job pool's processes: spares started ahead of jobs, and what ends them.
 
 A dispatcher keeps one spare (a spawned process that has done its imports) per free
-slot. These tests drive a `Dispatcher` of their own on the module's database; the app
+slot. These tests drive a `ProcessDispatcher` of their own on the module's database; the app
 of the `client` fixture runs no dispatcher (workers=0), so it cannot take their jobs.
 """
 
@@ -20,7 +20,7 @@ import pytest
 from support import wait_until
 
 from mdssb import synthetic
-from service.jobs.process import Dispatcher
+from service.jobs.process import ProcessDispatcher
 from service.store import queries
 from service.store.engine import transaction
 from service.store.models import Extraction, Job, Library
@@ -49,7 +49,7 @@ def uploads(client):
 @pytest.fixture
 def dispatcher(database_url, client):
     # `client` has migrated the database.
-    pool = Dispatcher(database_url, slots=2, max_attempts=2)
+    pool = ProcessDispatcher(database_url, slots=2, max_attempts=2)
     yield pool
     pool.stop()
 
@@ -77,7 +77,7 @@ def finished(client, job_id: str) -> Job | None:
     return job if job.status in ("succeeded", "failed", "cancelled") else None
 
 
-def full_pool(pool: Dispatcher):
+def full_pool(pool: ProcessDispatcher):
     """The spares, once every free slot has a live one."""
     spares = [s.process for s in pool.spares if s.process.is_alive()]
     return spares if len(spares) == pool.slots - len(pool.running) else None
@@ -196,8 +196,8 @@ def test_spares_exit_when_their_dispatcher_is_killed(database_url, client, tmp_p
 
 def test_a_process_that_never_stops_its_dispatcher_still_exits(tmp_path):
     # Interpreter exit joins every non-daemon child: spares must not keep it waiting.
-    script = (f"from service.jobs.process import Dispatcher\n"
-              f"pool = Dispatcher('sqlite:///{tmp_path / 'unused.db'}', slots=2)\n"
+    script = (f"from service.jobs.process import ProcessDispatcher\n"
+              f"pool = ProcessDispatcher('sqlite:///{tmp_path / 'unused.db'}', slots=2)\n"
               f"pool.replenish()\n"
               f"print(*[s.process.pid for s in pool.spares], flush=True)\n")
     run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,

@@ -8,7 +8,7 @@ from fastapi.testclient import TestClient
 from mdssb import synthetic
 from service.app import create_app
 from service.jobs.compute import FITTED, PREPROCESSED
-from service.jobs.process import Superseded, progress_writer
+from service.jobs.runner import Superseded, progress_writer
 from service.settings import Settings
 from service.store.models import Job, Library
 
@@ -115,7 +115,7 @@ def test_the_channel_names_of_the_api_are_the_librarys():
     from typing import get_args
 
     from mdssb import CHANNELS
-    from service.jobs.compute import Channel
+    from service.jobs.params import Channel
 
     assert list(get_args(Channel)) == list(CHANNELS)
 
@@ -124,7 +124,7 @@ def test_progress_keeps_the_end_of_every_stage_and_stops_a_superseded_job(client
     # `client` has migrated its database; this job row is claimed by hand.
     sessions = client.app.state.sessions
     with sessions.begin() as session:
-        job = Job(params={}, filter={}, status="running", worker="test-claim")
+        job = Job(params={}, filter={}, status="running", claim="test-claim")
         session.add(job)
         session.flush()
         job_id = job.id

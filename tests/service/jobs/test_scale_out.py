@@ -87,7 +87,7 @@ def test_two_workers_claim_every_job_exactly_once(database_url, tmp_path, client
             Library.job_id.in_(ids)))
         assert libraries == 6
         # Both workers took part (their names differ by process id).
-        assert len({r.worker.split(":")[1] for r in rows}) == 2
+        assert len({r.claim.split(":")[1] for r in rows}) == 2
 
 
 def test_a_worker_with_no_job_slot_is_refused(tmp_path):

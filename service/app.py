@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import gc
-import json
 import logging
 from contextlib import asynccontextmanager
 
@@ -11,57 +10,16 @@ from fastapi import FastAPI
 from starlette.concurrency import run_in_threadpool
 
 from service.api import errors
+from service.api.body_limit import BodyLimit
 from service.api.forwarding import Forwarder
 from service.api.routers import extractions, health, jobs, libraries, live, sessions, sweeps, teeth
-from service.jobs.process import make_dispatcher
+from service.jobs import make_dispatcher
 from service.live.bridge import LiveBridge
 from service.settings import Settings
 from service.store import migrate
 from service.store.engine import make_engine, make_sessionmaker
 
 log = logging.getLogger("mdssb.service")
-
-
-class BodyLimit:
-    """Refuse bodies over ``limit`` bytes with 413, before they are read into memory."""
-
-    def __init__(self, app, limit: int):
-        self.app, self.limit = app, limit
-
-    async def __call__(self, scope, receive, send):
-        if scope["type"] != "http":
-            return await self.app(scope, receive, send)
-        declared = dict(scope.get("headers", [])).get(b"content-length")
-        if declared is not None and declared.isdigit() and int(declared) > self.limit:
-            return await self._refuse(send)
-        seen = 0
-
-        async def limited():
-            nonlocal seen
-            message = await receive()
-            if message["type"] == "http.request":
-                seen += len(message.get("body", b""))
-                if seen > self.limit:
-                    raise _TooLarge
-            return message
-
-        try:
-            await self.app(scope, limited, send)
-        except _TooLarge:
-            await self._refuse(send)
-
-    async def _refuse(self, send):
-        body = json.dumps({"type": "about:blank", "title": "Content too large", "status": 413,
-                           "detail": f"the body exceeds {self.limit} bytes",
-                           "instance": None, "errors": []}).encode()
-        await send({"type": "http.response.start", "status": 413,
-                    "headers": [(b"content-type", errors.PROBLEM.encode()),
-                                (b"content-length", str(len(body)).encode())]})
-        await send({"type": "http.response.body", "body": body})
-
-
-class _TooLarge(Exception):
-    pass
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:

@@ -1,4 +1,5 @@
-"""Every setting of the service, read from ``MDSSB_*`` environment variables (SPEC 7)."""
+"""Every setting of the service, read from ``MDSSB_*`` environment variables
+(docs/operations.md)."""
 
 from __future__ import annotations
 

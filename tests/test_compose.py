@@ -1,4 +1,4 @@
-"""docker-compose.yml: valid to Compose itself, and the topology SPEC 7 asks for.
+"""docker-compose.yml: valid to Compose itself, and the topology docs/operations.md describes.
 
 No container engine runs here; `docker-compose config` (Debian's docker-compose
 package, which .ci/run installs) checks the file against the Compose schema, resolves

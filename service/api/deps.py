@@ -1,33 +1,107 @@
-"""Dependencies: the database session (committed here), settings, the caller's role."""
+"""Dependencies: the request's unit of work, short reads, the caller, pagination.
+
+The unit of work (`DbSession`) is committed here when the route returns, and rolled
+back if it raises; routes never commit it themselves. A route that must hold no
+transaction while it waits (forwarding to another instance, labelling a session to its
+end, computing a figure for seconds) reads with `Reads` instead: each read is a unit
+of work of its own, ended before the route goes on. What must happen only once the
+unit of work is stored is registered with `after_commit`.
+
+Who may call is decided by one scheme: the `Caller` a bearer token identifies, and the
+roles a route allows (`Reader`, `Writer`, `AnyCaller`). Listings take `Pagination`.
+"""
 
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Annotated
+from typing import Annotated, TypeVar
 
-from fastapi import Depends, Request
+from fastapi import Depends, Query, Request
+from sqlalchemy import event
 from sqlalchemy.orm import Session
 
 from service.api.errors import Problem
-from service.settings import Settings
+from service.settings import ROLES
 from service.store import queries
 from service.store.engine import transaction
 
+T = TypeVar("T")
 
-def get_settings(request: Request) -> Settings:
-    return request.app.state.settings
+ADMIN, RESEARCHER, STUDENT = ROLES
+#: The role of a session-scoped token: good for the one session it was issued with.
+SESSION = "session"
+TEACHERS = (ADMIN, RESEARCHER)
 
 
-def get_session(request: Request) -> Iterator[Session]:
-    """A session per request, committed when the route returns, rolled back if it raises."""
+def get_db(request: Request) -> Iterator[Session]:
+    """The request's unit of work: committed when the route returns, rolled back if it
+    raises. GET and HEAD read without taking SQLite's write lock."""
     with transaction(request.app.state.sessions,
                      read_only=request.method in ("GET", "HEAD")) as session:
         yield session
 
 
-def _bearer(request: Request, query_token: bool = False) -> str:
+def after_commit(session: Session, action: Callable[[], None]) -> None:
+    """Run ``action`` once ``session``'s unit of work is committed (and not if it is
+    rolled back): for effects that must never precede the rows they refer to."""
+    event.listen(session, "after_commit", lambda _: action(), once=True)
+
+
+@dataclass(frozen=True)
+class Reads:
+    """Short read-only units of work, each ended before the route goes on."""
+
+    factory: Callable[[], Session]
+
+    def __call__(self, read: Callable[[Session], T]) -> T:
+        with transaction(self.factory, read_only=True) as session:
+            return read(session)
+
+
+def get_reads(request: Request) -> Reads:
+    return Reads(request.app.state.sessions)
+
+
+@dataclass(frozen=True)
+class Caller:
+    """Who calls, from the bearer token.
+
+    ``role`` is admin, researcher or student (a token of ``MDSSB_TOKENS``; everyone is
+    admin when no tokens are set, and the service then serves loopback only) or
+    ``session`` (the token a live session was started with, good for that session
+    only, with ``session_id`` naming it).
+    """
+
+    role: str
+    token_hash: str | None = None
+    session_id: str | None = None
+
+    @property
+    def teacher(self) -> bool:
+        return self.role in TEACHERS
+
+    def require(self, *roles: str) -> None:
+        """403 unless the caller has one of ``roles``."""
+        if self.role not in roles:
+            raise Problem(403, "Forbidden", f"the {self.role} role may not do this")
+
+    def may_read(self, row) -> None:
+        """403 unless the caller may read live session ``row``: a teacher, the session's
+        own token, or the student who started it."""
+        if self.teacher or (self.role == SESSION and self.session_id == row.id):
+            return
+        if self.role == STUDENT and row.owner_hash == self.token_hash:
+            return
+        raise Problem(403, "Forbidden", "this session belongs to someone else")
+
+
+def token_hash(token: str) -> str:
+    return hashlib.sha256(token.encode()).hexdigest()
+
+
+def _bearer(request: Request, query_token: bool) -> str:
     header = request.headers.get("authorization", "")
     scheme, _, token = header.partition(" ")
     if scheme.lower() == "bearer" and token.strip():
@@ -38,72 +112,64 @@ def _bearer(request: Request, query_token: bool = False) -> str:
                   headers={"WWW-Authenticate": "Bearer"})
 
 
-def _unknown_token() -> Problem:
-    return Problem(401, "Unauthorized", "unknown token", headers={"WWW-Authenticate": "Bearer"})
-
-
-def get_role(request: Request) -> str:
-    """The caller's role from its bearer token (everyone is admin when no tokens are set;
-    the service then serves loopback only)."""
+def identify(request: Request, session_tokens: bool) -> Caller:
+    """The caller of ``request``; ``session_tokens`` also accepts the token of a live
+    session (on the session routes), else such a token is unknown."""
     roles = request.app.state.settings.token_roles
     if not roles:
-        return "admin"
-    role = roles.get(_bearer(request))
-    if role is None:
-        raise _unknown_token()
-    return role
-
-
-def token_hash(token: str) -> str:
-    return hashlib.sha256(token.encode()).hexdigest()
-
-
-@dataclass(frozen=True)
-class Caller:
-    """Who calls a live-session route.
-
-    ``role`` is admin, researcher or student (a token of ``MDSSB_TOKENS``) or
-    ``session`` (the token a session was started with, good for that session only).
-    """
-
-    role: str
-    token_hash: str | None = None
-    session_id: str | None = None
-
-    @property
-    def teacher(self) -> bool:
-        return self.role in ("admin", "researcher")
-
-
-def get_caller(request: Request) -> Caller:
-    roles = request.app.state.settings.token_roles
-    if not roles:
-        return Caller("admin")
+        return Caller(ADMIN)
     # A browser's EventSource cannot send headers, so the event stream takes ?access_token=.
-    token = _bearer(request, query_token=request.url.path.endswith("/events"))
+    token = _bearer(request, query_token=session_tokens
+                    and request.url.path.endswith("/events"))
     if token in roles:
         return Caller(roles[token], token_hash(token))
     hashed = token_hash(token)
-    with transaction(request.app.state.sessions, read_only=True) as session:
-        session_id = queries.live_session_by_token(session, hashed)
-    if session_id is None:
-        raise _unknown_token()
-    return Caller("session", hashed, session_id)
+    if session_tokens:
+        with transaction(request.app.state.sessions, read_only=True) as session:
+            session_id = queries.live_session_by_token(session, hashed)
+        if session_id is not None:
+            return Caller(SESSION, hashed, session_id)
+    raise Problem(401, "Unauthorized", "unknown token", headers={"WWW-Authenticate": "Bearer"})
 
 
-def require(*allowed: str):
-    def check(role: Annotated[str, Depends(get_role)]) -> str:
-        if role not in allowed:
-            raise Problem(403, "Forbidden", f"the {role} role may not do this")
-        return role
+def allow(*roles: str, session_tokens: bool = False):
+    """A dependency giving the `Caller`, refused with 403 unless it has one of ``roles``."""
+
+    def check(request: Request) -> Caller:
+        caller = identify(request, session_tokens)
+        caller.require(*roles)
+        return caller
 
     return check
 
 
-# The session ends with the route function, before the response is sent: a failed
+def bridge_of(request: Request):
+    """This instance's live bridge, or 503 while it is not running."""
+    bridge = request.app.state.live
+    if bridge is None or not bridge.is_open:
+        raise Problem(503, "Service unavailable", "the live bridge (Zenoh) is not running")
+    return bridge
+
+
+@dataclass(frozen=True)
+class Paging:
+    """Which page of a listing: at most ``limit`` items from ``offset`` on."""
+
+    limit: int
+    offset: int
+
+
+def get_paging(limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+               offset: Annotated[int, Query(ge=0, le=1_000_000_000)] = 0) -> Paging:
+    return Paging(limit, offset)
+
+
+# The unit of work ends with the route function, before the response is sent: a failed
 # commit becomes an error response instead of a success that was never stored.
-DbSession = Annotated[Session, Depends(get_session, scope="function")]
-AppSettings = Annotated[Settings, Depends(get_settings)]
-Reader = Annotated[str, Depends(require("admin", "researcher", "student"))]
-Writer = Annotated[str, Depends(require("admin", "researcher"))]
-AnyCaller = Annotated[Caller, Depends(get_caller)]
+DbSession = Annotated[Session, Depends(get_db, scope="function")]
+ShortReads = Annotated[Reads, Depends(get_reads)]
+Reader = Annotated[Caller, Depends(allow(ADMIN, RESEARCHER, STUDENT))]
+Writer = Annotated[Caller, Depends(allow(*TEACHERS))]
+#: Any known caller, a live session's own token included; the route decides the rest.
+AnyCaller = Annotated[Caller, Depends(allow(*TEACHERS, STUDENT, SESSION, session_tokens=True))]
+Pagination = Annotated[Paging, Depends(get_paging)]

@@ -1,13 +1,26 @@
-"""Request and response shapes of the REST API (SPEC 6), separate from the tables."""
+"""Request and response shapes of the REST API (docs/api.md), separate from the tables."""
 
 from __future__ import annotations
 
 from datetime import datetime
+from enum import StrEnum
 from typing import Annotated, Generic, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from service.store.models import JobKind, JobState, SessionState
+
 T = TypeVar("T")
+
+
+def _values(enum: type[StrEnum]):
+    """The enum's values as a `Literal`: the OpenAPI document lists them inline."""
+    return Literal[tuple(member.value for member in enum)]
+
+
+JobStatus = _values(JobState)
+JobKindName = _values(JobKind)
+SessionStateName = _values(SessionState)
 
 
 class Page(BaseModel, Generic[T]):
@@ -84,7 +97,7 @@ class Health(BaseModel):
     detail: str | None = None
 
 
-# -- libraries (SPEC 6) ----------------------------------------------------------------
+# -- libraries -------------------------------------------------------------------------
 
 
 class LibrarySummary(BaseModel):

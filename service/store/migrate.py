@@ -30,7 +30,7 @@ def upgrade(url: str) -> None:
     """Run every pending migration in one transaction.
 
     SQLite: a file lock beside the database (see `_sqlite_file_lock`), and the
-    transaction starts with BEGIN IMMEDIATE (see `service.db`), so a second process waits
+    transaction starts with BEGIN IMMEDIATE (see `service.store.engine`), so a second process waits
     for the first and then finds nothing to do. PostgreSQL: a transaction advisory lock
     does the same.
     """

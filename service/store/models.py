@@ -1,4 +1,4 @@
-"""Database tables (SPEC section 3). Schemas for the API live in `service.schemas`."""
+"""Database tables (docs/data.md). Schemas for the API live in `service.api.schemas`."""
 
 from __future__ import annotations
 
@@ -165,8 +165,9 @@ class Job(Base):
     sweep_id: Mapped[str | None] = mapped_column(String(32), nullable=True)
     error: Mapped[str | None] = mapped_column(Text, nullable=True)
     executor: Mapped[str | None] = mapped_column(String(64), nullable=True)
-    #: The claim: the dispatcher and the attempt that own the job while it runs.
-    worker: Mapped[str | None] = mapped_column(String(200), nullable=True)
+    #: The claim: a token naming the dispatcher and the attempt that own the job while it
+    #: runs. Its column is "worker", the name of the REST field that shows it.
+    claim: Mapped[str | None] = mapped_column("worker", String(200), nullable=True)
     #: Where the attempt computes when that is not the claimant's host: a Dask worker.
     node: Mapped[str | None] = mapped_column(String(200), nullable=True)
     attempts: Mapped[int] = mapped_column(Integer, default=0)
@@ -231,7 +232,7 @@ class SessionState(StrEnum):
 
 
 class LiveSession(Base):
-    """A student's live session (SPEC 5); its samples are in `LiveSessionChunk`."""
+    """A student's live session (docs/live.md); its samples are in `LiveSessionChunk`."""
 
     __tablename__ = "live_sessions"
 

@@ -3,39 +3,40 @@
 from __future__ import annotations
 
 import numpy as np
-from sqlalchemy import delete, func, or_, select, update
+from sqlalchemy import delete, func, insert, or_, select, update
 from sqlalchemy.orm import Session, defer
 
-from service.ingest import Upload, decode_array, encode_array
+from mdssb import SAMPLE_ARRAYS
 from service.live.wire import ROW_WIDTH
+from service.store.codec import decode_array, encode_array
 from service.store.models import (
     Extraction,
     ExtractionSamples,
     IdempotentRequest,
     Instance,
     Job,
+    JobKind,
+    JobState,
     Library,
     LiveSession,
     LiveSessionChunk,
+    SessionState,
     Sweep,
 )
 
+#: The metadata columns of an extraction, filled from `Upload.metadata()`.
+_EXTRACTION_FIELDS = ("tooth", "group", "jaw", "operator", "operator_level", "successful",
+                      "specimen", "notes", "tooth_frame", "n_samples", "duration_s")
 EXTRACTION_FILTERS = ("tooth", "group", "jaw", "operator", "operator_level", "successful")
 
 
-def add_extraction(session: Session, upload: Upload) -> Extraction:
-    meta = upload.metadata()
-    row = Extraction(
-        tooth=meta["tooth"], group=meta["group"], jaw=meta["jaw"], operator=meta["operator"],
-        operator_level=meta["operator_level"], successful=meta["successful"],
-        specimen=meta["specimen"], notes=meta["notes"], tooth_frame=meta["tooth_frame"],
-        n_samples=upload.n_samples, duration_s=upload.duration_s,
-    )
-    row.samples = ExtractionSamples(
-        t=encode_array(upload.t), position=encode_array(upload.position),
-        quaternion=encode_array(upload.quaternion), force=encode_array(upload.force),
-        torque=encode_array(upload.torque),
-    )
+def add_extraction(session: Session, metadata: dict, arrays: dict[str, np.ndarray]
+                   ) -> Extraction:
+    """Store a checked extraction: ``metadata`` and ``arrays`` as `Upload.metadata()` and
+    `Upload.arrays()` (service.ingest) give them."""
+    row = Extraction(**{name: metadata[name] for name in _EXTRACTION_FIELDS})
+    row.samples = ExtractionSamples(**{name: encode_array(arrays[name])
+                                       for name in SAMPLE_ARRAYS})
     session.add(row)
     session.flush()
     return row
@@ -45,21 +46,19 @@ def get_extraction(session: Session, extraction_id: str) -> Extraction | None:
     return session.get(Extraction, extraction_id)
 
 
-#: The sample arrays of an extraction and the values in each of their rows.
-_SAMPLE_WIDTHS = {"t": 1, "position": 3, "quaternion": 4, "force": 3, "torque": 3}
-_SAMPLE_COLUMNS = [getattr(ExtractionSamples, name) for name in _SAMPLE_WIDTHS]
+_SAMPLE_COLUMNS = [getattr(ExtractionSamples, name) for name in SAMPLE_ARRAYS]
 
 
 def _decode_samples(blobs) -> dict[str, np.ndarray]:
     return {name: decode_array(blob, width)
-            for (name, width), blob in zip(_SAMPLE_WIDTHS.items(), blobs, strict=True)}
+            for (name, width), blob in zip(SAMPLE_ARRAYS.items(), blobs, strict=True)}
 
 
 def extraction_samples(session: Session, extraction_id: str) -> dict[str, np.ndarray] | None:
     row = session.get(ExtractionSamples, extraction_id)
     if row is None:
         return None
-    return _decode_samples(getattr(row, name) for name in _SAMPLE_WIDTHS)
+    return _decode_samples(getattr(row, name) for name in SAMPLE_ARRAYS)
 
 
 def list_extractions(session: Session, filters: dict, limit: int, offset: int):
@@ -96,9 +95,9 @@ def save_idempotent(session: Session, key: str, route: str, fingerprint: str,
 # -- jobs ------------------------------------------------------------------------------
 
 
-def add_job(session: Session, params: dict, filter: dict, kind: str = "library",
+def add_job(session: Session, params: dict, filter: dict, kind: JobKind = JobKind.LIBRARY,
             grid: dict | None = None) -> Job:
-    job = Job(kind=kind, params=params, filter=filter, grid=grid, status="queued",
+    job = Job(kind=kind, params=params, filter=filter, grid=grid, status=JobState.QUEUED,
               progress=0.0)
     session.add(job)
     session.flush()
@@ -109,7 +108,7 @@ def get_job(session: Session, job_id: str) -> Job | None:
     return session.get(Job, job_id)
 
 
-def list_jobs(session: Session, status: str | None, limit: int, offset: int):
+def list_jobs(session: Session, status: JobState | None, limit: int, offset: int):
     query = select(Job)
     if status is not None:
         query = query.where(Job.status == status)
@@ -147,6 +146,124 @@ def recordings(session: Session, ids: list[str], batch: int = 50):
         for ident, group, frame, *blobs in session.execute(query):
             found[ident] = (ident, group, frame, _decode_samples(blobs))
     return [found[ident] for ident in ids if ident in found]
+
+
+def any_queued_job(session: Session) -> bool:
+    """Whether a job waits in the queue."""
+    return session.scalar(select(Job.id).where(Job.status == JobState.QUEUED).limit(1)) is not None
+
+
+def claim_next_job(session: Session, claim: str, executor: str, now) -> str | None:
+    """Mark the oldest queued job running under ``claim``; its id, or None.
+
+    On PostgreSQL the row is locked, and rows other dispatchers hold are skipped, so
+    dispatchers claiming at the same time take different jobs.
+    """
+    job_id = session.scalar(select(Job.id).where(Job.status == JobState.QUEUED)
+                            .order_by(Job.created_at, Job.id).limit(1)
+                            .with_for_update(skip_locked=True))
+    if job_id is not None:
+        session.execute(update(Job).where(Job.id == job_id, Job.status == JobState.QUEUED)
+                        .values(status=JobState.RUNNING, claim=claim, node=None,
+                                executor=executor, attempts=Job.attempts + 1, started_at=now,
+                                heartbeat_at=now, error=None))
+    return job_id
+
+
+def _claimed(job_id: str, claim: str | None):
+    """An UPDATE of the job while it runs under ``claim``."""
+    return update(Job).where(Job.id == job_id, Job.claim == claim,
+                             Job.status == JobState.RUNNING)
+
+
+def claimed_job(session: Session, job_id: str, claim: str | None) -> Job | None:
+    """The job if it is still running under ``claim``."""
+    job = session.get(Job, job_id)
+    if job is None or job.claim != claim or job.status != JobState.RUNNING:
+        return None
+    return job
+
+
+def lock_job(session: Session, job_id: str) -> None:
+    """Hold the job's row until the transaction ends, so that a claim checked next stays
+    true while it writes (FOR UPDATE on PostgreSQL; SQLite has one writer at a time)."""
+    session.execute(select(Job.id).where(Job.id == job_id).with_for_update())
+
+
+def give_back_job(session: Session, job_id: str, claim: str) -> None:
+    """Put a job back in the queue, its attempt not counted (it was not the job's fault)."""
+    session.execute(_claimed(job_id, claim).values(status=JobState.QUEUED, claim=None,
+                                                   attempts=Job.attempts - 1))
+
+
+def requeue_job(session: Session, job_id: str, claim: str | None, error: str) -> None:
+    """Put a job whose run was lost back in the queue, with the reason."""
+    session.execute(_claimed(job_id, claim).values(status=JobState.QUEUED, claim=None,
+                                                   error=error))
+
+
+def finish_job(session: Session, job_id: str, claim: str | None, state: JobState, now,
+               error: str | None = None) -> bool:
+    """End a job in ``state`` (failed or cancelled), with the reason when there is one;
+    False when it no longer runs under ``claim``."""
+    values = {"status": state, "finished_at": now}
+    if error is not None:
+        values["error"] = error
+    return session.execute(_claimed(job_id, claim).values(**values)).rowcount == 1
+
+
+def succeed_job(session: Session, job: Job, fields: dict, now) -> None:
+    """Store a job's result (a `Library`, or a `Sweep` for a sweep) and mark it done."""
+    result = (Sweep if job.kind == JobKind.SWEEP else Library)(job_id=job.id, **fields)
+    session.add(result)
+    session.flush()
+    if job.kind == JobKind.SWEEP:
+        job.sweep_id = result.id
+    else:
+        job.library_id = result.id
+    job.status, job.progress, job.finished_at = JobState.SUCCEEDED, 1.0, now
+
+
+def note_job_error(session: Session, job_id: str, claim: str, error: str) -> None:
+    """Say why an attempt is about to end, for whoever settles the job next."""
+    session.execute(update(Job).where(Job.id == job_id, Job.claim == claim)
+                    .values(error=error))
+
+
+def write_progress(session: Session, job_id: str, claim: str, progress: float,
+                   now) -> bool:
+    """Record a job's progress (and that it is alive); False when it no longer runs
+    under ``claim``."""
+    done = session.execute(_claimed(job_id, claim).values(progress=progress, heartbeat_at=now))
+    return done.rowcount == 1
+
+
+def place_job(session: Session, job_id: str, claim: str, node: str, now,
+              rerun: bool) -> None:
+    """Record the node computing a job; a rerun of the same claim (its node was lost)
+    counts another attempt."""
+    values = {"node": node, "heartbeat_at": now}
+    if rerun:
+        values["attempts"] = Job.attempts + 1
+    session.execute(_claimed(job_id, claim).values(**values))
+
+
+def heartbeat_jobs(session: Session, claims: list[str], now) -> None:
+    """Record that the jobs running under ``claims`` are alive."""
+    session.execute(update(Job).where(Job.claim.in_(claims), Job.status == JobState.RUNNING)
+                    .values(heartbeat_at=now))
+
+
+def cancel_requested(session: Session, job_ids: list[str]) -> set[str]:
+    """Those of ``job_ids`` asked to cancel."""
+    return set(session.scalars(select(Job.id).where(Job.id.in_(job_ids),
+                                                    Job.cancel_requested.is_(True))))
+
+
+def running_claims(session: Session) -> list[tuple]:
+    """``(id, claim, heartbeat_at)`` of every running job."""
+    return [tuple(row) for row in session.execute(
+        select(Job.id, Job.claim, Job.heartbeat_at).where(Job.status == JobState.RUNNING))]
 
 
 # -- sweeps ----------------------------------------------------------------------------
@@ -218,7 +335,43 @@ def live_session_rows(session: Session, session_id: str) -> np.ndarray:
     return decode_array(b"".join(chunks), ROW_WIDTH)
 
 
-def live_session_states(session: Session) -> list[tuple[str, str, str | None]]:
+def add_live_session_chunks(session: Session, chunks: list[tuple[str, np.ndarray]]) -> None:
+    """Store sample rows as they came: one chunk per ``(session id, rows (n, 15))``, in
+    one INSERT for all of them (the live bridge stores every session each second)."""
+    if not chunks:
+        return
+    session.execute(insert(LiveSessionChunk), [
+        {"session_id": session_id, "first_seq": int(rows[:, 0].min()),
+         "last_seq": int(rows[:, 0].max()), "n_rows": len(rows), "rows": encode_array(rows)}
+        for session_id, rows in chunks])
+
+
+def update_live_session_progress(session: Session,
+                                 progress: list[tuple[str, dict, int | None]]) -> None:
+    """Record ``(session id, counts, last_seq)`` of active sessions, in one UPDATE by
+    primary key for all of them."""
+    if not progress:
+        return
+    session.execute(update(LiveSession), [
+        {"id": session_id, "counts": counts, "last_seq": last_seq}
+        for session_id, counts, last_seq in progress])
+
+
+def end_live_session(session: Session, session_id: str, *, ended_at, last_seq: int | None,
+                     counts: dict, events: list[dict], summary: dict) -> None:
+    """Mark a live session ended, with its final counts, event log and summary."""
+    session.execute(update(LiveSession).where(LiveSession.id == session_id).values(
+        state=SessionState.ENDED, ended_at=ended_at, last_seq=last_seq, counts=counts,
+        events=events, summary=summary))
+
+
+def library_prevalence(session: Session, library_id: str) -> dict | None:
+    """The prevalence table of a library (a live session's feedback needs it), without
+    reading its large model; None when there is no such library."""
+    return session.scalar(select(Library.prevalence).where(Library.id == library_id))
+
+
+def live_session_states(session: Session) -> list[tuple[str, SessionState, str | None]]:
     """(id, state, owning instance) of every live session."""
     return [tuple(r) for r in session.execute(
         select(LiveSession.id, LiveSession.state, LiveSession.instance))]
@@ -241,7 +394,7 @@ def take_over_session(session: Session, session_id: str, old: str | None, new: s
     """
     result = session.execute(
         update(LiveSession)
-        .where(LiveSession.id == session_id, LiveSession.state == "active",
+        .where(LiveSession.id == session_id, LiveSession.state == SessionState.ACTIVE,
                LiveSession.instance.is_not_distinct_from(old))
         .values(instance=new)
         .execution_options(synchronize_session=False))

@@ -15,7 +15,8 @@ import httpx
 import psycopg
 
 from mdssb import synthetic
-from service.jobs.compute import JobFilter, JobParams, build_library
+from service.jobs.compute import build_library
+from service.jobs.params import JobFilter, JobParams
 from service.store import models, queries
 from service.store.engine import transaction
 

@@ -12,7 +12,7 @@ from starlette.concurrency import run_in_threadpool
 
 from mdssb import CHANNELS, preprocess
 from service.api import idempotency
-from service.api.deps import DbSession, Reader, Writer
+from service.api.deps import DbSession, Pagination, Reader, Writer
 from service.api.errors import ERROR_RESPONSES, Problem, field_problem, found, not_found
 from service.api.schemas import ExtractionOut, FeaturesOut, Page, SamplesOut
 from service.ingest import UploadError, parse_csv, parse_json, parse_npz
@@ -68,8 +68,9 @@ _UPLOAD_BODY = {
             "text/csv": {"schema": {"type": "string"}},
             "application/x-npz": {"schema": {"type": "string", "format": "binary"}},
         },
-        "description": "SPEC 6 JSON body; or CSV (header t,px,py,pz,qw,qx,qy,qz,fx,fy,fz,"
-                       "tx,ty,tz) or an .npz of arrays, with the metadata as query parameters.",
+        "description": "The JSON body of docs/api.md; or CSV (header t,px,py,pz,qw,qx,qy,qz,"
+                       "fx,fy,fz,tx,ty,tz) or an .npz of arrays, with the metadata as query "
+                       "parameters.",
     }
 }
 
@@ -118,26 +119,25 @@ def _store(request: Request, session, idempotency_key: str | None, body: bytes):
         still_there=lambda body: queries.get_extraction(session, body["id"]) is not None)
     if answer is not None:
         return answer
-    row = queries.add_extraction(session, _parse(content_type, body, request))
+    upload = _parse(content_type, body, request)
+    row = queries.add_extraction(session, upload.metadata(), upload.arrays())
     out = ExtractionOut.model_validate(row).model_dump(mode="json")
     return idempotency.respond(session, idempotency_key, _ROUTE, print_, 201, out)
 
 
 @router.get("", response_model=Page[ExtractionOut])
 def list_extractions(
-    session: DbSession, _: Reader,
+    session: DbSession, _: Reader, paging: Pagination,
     tooth: Annotated[int | None, Query(ge=11, le=85)] = None,
     group: Literal["incisor", "canine", "premolar", "molar"] | None = None,
     jaw: Literal["upper", "lower"] | None = None,
     operator: Annotated[str | None, Query(max_length=200)] = None,
     level: Literal["expert", "student"] | None = None,
     successful: bool | None = None,
-    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-    offset: Annotated[int, Query(ge=0, le=1_000_000_000)] = 0,
 ):
     filters = {"tooth": tooth, "group": group, "jaw": jaw, "operator": operator,
                "operator_level": level, "successful": successful}
-    rows, total = queries.list_extractions(session, filters, limit, offset)
+    rows, total = queries.list_extractions(session, filters, paging.limit, paging.offset)
     return {"items": rows, "total": total}
 
 

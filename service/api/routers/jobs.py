@@ -6,14 +6,16 @@ import json
 from datetime import datetime
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, BackgroundTasks, Header, Query, Request
+from fastapi import APIRouter, BackgroundTasks, Header, Request
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag
 
 from service.api import idempotency
-from service.api.deps import DbSession, Reader, Writer
+from service.api.deps import DbSession, Pagination, Reader, Writer
 from service.api.errors import ERROR_RESPONSES, Problem, found
-from service.jobs.compute import JobFilter, JobParams, SweepGrid
+from service.api.schemas import JobKindName, JobStatus
+from service.jobs.params import JobFilter, JobParams, SweepGrid
 from service.store import queries
+from service.store.models import JobKind, JobState
 
 router = APIRouter(prefix="/v1/jobs", tags=["jobs"], responses=ERROR_RESPONSES)
 
@@ -25,7 +27,7 @@ class LibraryJobIn(BaseModel):
 
     model_config = ConfigDict(extra="forbid", strict=True)
 
-    kind: Literal["library"] = "library"
+    kind: Literal[JobKind.LIBRARY.value] = JobKind.LIBRARY.value
     params: JobParams = Field(default_factory=JobParams)
     filter: JobFilter = Field(default_factory=JobFilter)
 
@@ -35,7 +37,7 @@ class SweepJobIn(BaseModel):
 
     model_config = ConfigDict(extra="forbid", strict=True)
 
-    kind: Literal["sweep"]
+    kind: Literal[JobKind.SWEEP.value]
     params: JobParams = Field(default_factory=JobParams,
                               description="what holds at every point of the grid")
     filter: JobFilter = Field(default_factory=JobFilter)
@@ -47,10 +49,10 @@ def _kind(body) -> str | None:
     if isinstance(body, BaseModel):
         kind = body.kind
     elif isinstance(body, dict):
-        kind = body.get("kind", "library")
+        kind = body.get("kind", JobKind.LIBRARY)
     else:
-        kind = "library"  # not an object at all: the library shape says so
-    return f"kind={kind}" if kind in ("library", "sweep") else None
+        kind = JobKind.LIBRARY  # not an object at all: the library shape says so
+    return f"kind={kind}" if kind in tuple(JobKind) else None
 
 
 JobIn = Annotated[Annotated[LibraryJobIn, Tag("kind=library")]
@@ -64,8 +66,8 @@ class JobOut(BaseModel):
     model_config = ConfigDict(from_attributes=True)
 
     id: str
-    kind: Literal["library", "sweep"]
-    status: Literal["queued", "running", "succeeded", "failed", "cancelled"]
+    kind: JobKindName
+    status: JobStatus
     progress: float
     params: dict
     filter: dict
@@ -74,7 +76,8 @@ class JobOut(BaseModel):
     sweep_id: str | None
     error: str | None
     executor: str | None = Field(description="process (the local pool) or dask")
-    worker: str | None = Field(description="the claim: dispatcher and attempt")
+    worker: str | None = Field(validation_alias="claim",
+                               description="the claim: dispatcher and attempt")
     node: str | None = Field(description="the Dask worker computing it (dask only)")
     attempts: int
     created_at: datetime
@@ -98,7 +101,7 @@ def submit_job(job: JobIn, session: DbSession, _: Writer, request: Request,
         background.add_task(dispatcher.wake)
     params = job.params.model_dump()
     filter = job.filter.model_dump(exclude_none=True)
-    grid = job.grid.model_dump() if job.kind == "sweep" else None
+    grid = job.grid.model_dump() if job.kind == JobKind.SWEEP else None
     print_ = idempotency.fingerprint(
         json.dumps([params, filter] + ([job.kind, grid] if grid else []),
                    sort_keys=True).encode())
@@ -111,12 +114,9 @@ def submit_job(job: JobIn, session: DbSession, _: Writer, request: Request,
 
 
 @router.get("", response_model=JobPage)
-def list_jobs(session: DbSession, _: Reader,
-              status: Literal["queued", "running", "succeeded", "failed", "cancelled"]
-              | None = None,
-              limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-              offset: Annotated[int, Query(ge=0, le=1_000_000_000)] = 0):
-    rows, total = queries.list_jobs(session, status, limit, offset)
+def list_jobs(session: DbSession, _: Reader, paging: Pagination,
+              status: JobStatus | None = None):
+    rows, total = queries.list_jobs(session, status, paging.limit, paging.offset)
     return {"items": rows, "total": total}
 
 
@@ -128,11 +128,11 @@ def get_job(job_id: str, session: DbSession, _: Reader):
 @router.post("/{job_id}/cancel", response_model=JobOut)
 def cancel_job(job_id: str, session: DbSession, _: Writer):
     row = found(queries.get_job(session, job_id), "job", job_id)
-    if row.status in ("succeeded", "failed", "cancelled"):
+    if JobState(row.status).final:
         raise Problem(409, "Conflict", f"the job has already {row.status}",
                       [{"field": "job_id", "detail": f"status is {row.status}"}])
-    if row.status == "queued":
-        row.status = "cancelled"
+    if row.status == JobState.QUEUED:
+        row.status = JobState.CANCELLED
     row.cancel_requested = True  # a running job is stopped by its dispatcher
     session.flush()
     return row

@@ -7,19 +7,22 @@ model is rebuilt with `MDSSB.from_dict`, new extractions are labelled with
 
 from __future__ import annotations
 
-import json
 import math
-import threading
-from collections import OrderedDict
-from collections.abc import Callable
 from typing import Annotated, Literal
 
 import numpy as np
-from fastapi import APIRouter, Path, Query, Response
+from fastapi import APIRouter, Path, Response
 
 from mdssb import MDSSB, preprocess
-from service.api.deps import DbSession, Reader
+from service.api.deps import DbSession, Pagination, Reader, ShortReads
 from service.api.errors import ERROR_RESPONSES, Problem, field_problem, found, not_found
+from service.api.figures import (
+    FIGURE_RESPONSES,
+    figure_format,
+    figure_response,
+    plotting,
+    unknown_figure,
+)
 from service.api.schemas import (
     ExtractionLabels,
     FourierTable,
@@ -30,10 +33,9 @@ from service.api.schemas import (
     PrevalenceTable,
 )
 from service.store import queries
+from service.store.library_models import BoundedCache, library_models
 
 router = APIRouter(prefix="/v1/libraries", tags=["libraries"], responses=ERROR_RESPONSES)
-
-FIGURE_FORMATS = {"png": "image/png", "svg": "image/svg+xml"}
 
 # Figures that draw extraction signals: the library stores labels, not features.
 _NEEDS_FEATURES = ("library", "primitive-", "segmentation-")
@@ -42,43 +44,16 @@ _NEEDS_FEATURES = ("library", "primitive-", "segmentation-")
 # -- the stored model --------------------------------------------------------------------
 
 
-class _LRU:
-    """A small thread-safe least-recently-used cache."""
-
-    def __init__(self, size: int):
-        self.size = size
-        self._items: OrderedDict = OrderedDict()
-        self._lock = threading.Lock()
-
-    def get(self, key, make: Callable):
-        with self._lock:
-            if key in self._items:
-                self._items.move_to_end(key)
-                return self._items[key]
-        value = make()  # outside the lock: parsing a large library takes a while
-        with self._lock:
-            self._items[key] = value
-            while len(self._items) > self.size:
-                self._items.popitem(last=False)
-        return value
-
-
-# Libraries are immutable and their ids are random, so a parsed model never goes stale.
-# The models are only read (predict, primitive_spans, plots), never refitted.
-_MODELS = _LRU(16)
-_SUMMARIES = _LRU(4096)
-
-
 def _library(session, library_id: str):
     return found(queries.get_library(session, library_id), "library", library_id)
 
 
 def _model(row) -> MDSSB:
-    return _MODELS.get(row.id, lambda: MDSSB.from_dict(json.loads(row.model)))
+    return library_models.model(row.id, lambda: row.model)
 
 
-def unknown_figure(detail: str) -> Problem:
-    return Problem(404, "Not found", detail, [{"field": "name", "detail": detail}])
+#: What a listing shows of each library, derived from its model once.
+_SUMMARIES: BoundedCache[dict] = BoundedCache(4096)
 
 
 def _finite(value):
@@ -114,10 +89,8 @@ def _features(model: MDSSB, tooth_frame, arrays) -> np.ndarray:
 
 
 @router.get("", response_model=Page[LibrarySummary])
-def list_libraries(session: DbSession, _: Reader,
-                   limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-                   offset: Annotated[int, Query(ge=0, le=1_000_000_000)] = 0):
-    rows, total = queries.list_libraries(session, limit, offset)
+def list_libraries(session: DbSession, _: Reader, paging: Pagination):
+    rows, total = queries.list_libraries(session, paging.limit, paging.offset)
     return {"items": [_summary(row) for row in rows], "total": total}
 
 
@@ -173,25 +146,24 @@ def get_fourier(library_id: str, session: DbSession, _: Reader):
 
 
 @router.get("/{library_id}/extractions/{extraction_id}/labels", response_model=ExtractionLabels)
-def get_labels(library_id: str, extraction_id: str, session: DbSession, _: Reader):
+def get_labels(library_id: str, extraction_id: str, read: ShortReads, _: Reader):
     """Segment labels and primitive spans of any stored extraction.
 
     One the library was built from answers with its training labels (``source:
     "training"``, even if it was deleted since); any other is preprocessed the way the
     library was and labelled with its clusters (``source: "predicted"``).
     """
-    row = _library(session, library_id)
+    row = read(lambda db: _library(db, library_id))
     model = _model(row)
     index = _training_index(row, model, extraction_id)
     if index is not None:
         labels, n_samples, source = (model.segment_labels_[index], model.n_samples_[index],
                                      "training")
     else:
-        extraction = queries.get_extraction(session, extraction_id)
+        extraction, arrays = read(lambda db: (queries.get_extraction(db, extraction_id),
+                                              queries.extraction_samples(db, extraction_id)))
         if extraction is None:
             raise not_found("extraction", extraction_id)
-        arrays = queries.extraction_samples(session, extraction_id)
-        _end_reading(session)
         try:
             features = _features(model, extraction.tooth_frame, arrays)
         except ValueError as exc:
@@ -216,26 +188,12 @@ def _training_index(row, model, extraction_id: str) -> int | None:
 
 # -- figures -----------------------------------------------------------------------------
 
-FIGURE_RESPONSES = {
-    200: {
-        "description": "The figure as PNG (150 dpi) or SVG.",
-        "content": {"image/png": {"schema": {"type": "string", "format": "binary"}},
-                    "image/svg+xml": {"schema": {"type": "string"}}},
-    },
-    409: {**ERROR_RESPONSES[409],
-          "description": "The extraction a segmentation draws was deleted since the library "
-                         "was built"},
-    501: {**ERROR_RESPONSES[500],
-          "description": "matplotlib (the mdssb[plots] extra) is not installed"},
-}
-
-
 @router.get("/{library_id}/figures/{name}", response_class=Response,
             responses=FIGURE_RESPONSES)
 def get_figure(library_id: str,
                name: Annotated[str, Path(max_length=64,
                                          pattern=r"^[a-z]+(-[0-9]+)?(\.(png|svg))?$")],
-               session: DbSession, _: Reader,
+               read: ShortReads, _: Reader,
                format: Literal["png", "svg"] | None = None):
     """A figure of the library by name: ``library``, ``primitive-<id>``, ``occurrence``,
     ``prevalence``, ``fourier`` or ``segmentation-<index>`` (index into the library's
@@ -244,13 +202,13 @@ def get_figure(library_id: str,
     stem, fmt = figure_format(name, format)
     plots = plotting()
 
-    row = _library(session, library_id)
+    row = read(lambda db: _library(db, library_id))
     model = _model(row)
     key = stem.strip().lower()
     valid = plots.available_figures(model, n_extractions=len(row.extraction_ids))
     if key not in valid:
         raise unknown_figure(f"no figure {stem!r}; valid names: "
-                                 f"{_describe_names(valid, len(row.extraction_ids))}")
+                             f"{plots.describe_figures(model, len(row.extraction_ids))}")
     kw: dict = {}
     if key == "prevalence":
         kw["table"] = row.prevalence
@@ -259,44 +217,11 @@ def get_figure(library_id: str,
     features = None
     if key.startswith(_NEEDS_FEATURES):
         drawn = sorted(_drawn_extractions(key, model))
-        recordings = queries.recordings(session, [row.extraction_ids[k] for k in drawn])
-        _end_reading(session)
+        recordings = read(lambda db: queries.recordings(
+            db, [row.extraction_ids[k] for k in drawn]))
         features = _training_features(row, model, drawn, recordings,
                                       required=key.startswith("segmentation-"))
-    _end_reading(session)
-    fig = plots.figure(key, model, features, row.groups, **kw)
-    return Response(plots.render(fig, fmt), media_type=FIGURE_FORMATS[fmt],
-                    headers={"Cache-Control": "private, max-age=3600"})
-
-
-def figure_format(name: str, format: str | None) -> tuple[str, str]:
-    """A figure name's stem and format: its ``.png``/``.svg`` suffix, else ``format``,
-    else PNG (a suffix decides when both are given: the contract allows both)."""
-    stem, dot, suffix = name.rpartition(".")
-    if not dot:
-        return name, format or "png"
-    if suffix.lower() not in FIGURE_FORMATS:
-        raise field_problem("name", f"unknown format suffix {suffix!r}; use .png or .svg")
-    return stem, suffix.lower()
-
-
-def plotting():
-    """`mdssb.plots`, or 501 when matplotlib (the plots extra) is not installed."""
-    try:
-        from mdssb import plots
-    except ImportError as exc:
-        raise Problem(501, "Not implemented", str(exc)) from None
-    return plots
-
-
-def _describe_names(valid: list[str], n_extractions: int) -> str:
-    fixed = [n for n in valid if not n.startswith(("primitive-", "segmentation-"))]
-    pids = [n.split("-", 1)[1] for n in valid if n.startswith("primitive-")]
-    parts = fixed + [f"primitive-<id> (id in {', '.join(pids)})" if pids
-                     else "primitive-<id> (none: the library has no primitives)"]
-    if n_extractions:
-        parts.append(f"segmentation-<index> (index in 0..{n_extractions - 1})")
-    return ", ".join(parts)
+    return figure_response(plots.figure(key, model, features, row.groups, **kw), fmt, plots)
 
 
 def _drawn_extractions(key: str, model: MDSSB) -> set[int]:
@@ -310,24 +235,17 @@ def _drawn_extractions(key: str, model: MDSSB) -> set[int]:
     return {i.extraction for p in primitives for i in p.instances}
 
 
-def _end_reading(session) -> None:
-    """End the read transaction before seconds of computing: on SQLite every transaction
-    holds the write lock (BEGIN IMMEDIATE), and nothing is written here."""
-    session.commit()
-
-
 def _training_features(row, model: MDSSB, needed: list[int], recordings,
                        required: bool = False) -> list[np.ndarray]:
     """The training features the figure draws, recomputed from their stored samples.
 
     The library stores labels, not features, so they are preprocessed again with the
     library's settings (``recordings``: `queries.recordings` of the ``needed`` training
-    indices). Fine for now (a few extractions' worth of work per figure, and their raw
-    samples held at once); a large library would want the features stored or cached.
-    Extractions not drawn get an empty
-    placeholder (the figures index features by training index and read only the ones
-    they draw); so does a drawn one deleted since, or one whose features no longer match
-    the training length (its instances are left out), unless it is ``required``.
+    indices): a few extractions' worth of work per figure, their raw samples held at
+    once. Extractions not drawn get an empty placeholder (the figures index features by
+    training index and read only the ones they draw); so does a drawn one deleted since,
+    or one whose features no longer match the training length (its instances are left
+    out), unless it is ``required``.
     """
     ids = row.extraction_ids
     position = {ident: k for k, ident in enumerate(ids)}

@@ -5,9 +5,8 @@ from __future__ import annotations
 from fastapi import APIRouter, Request
 from pydantic import BaseModel, Field
 
-from service.api.deps import Writer
+from service.api.deps import Writer, bridge_of
 from service.api.errors import ERROR_RESPONSES
-from service.api.routers.sessions import bridge_of
 
 router = APIRouter(prefix="/v1/live", tags=["sessions"], responses=ERROR_RESPONSES)
 

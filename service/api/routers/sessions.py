@@ -1,4 +1,4 @@
-"""Live student sessions (SPEC 5): start, state, events (SSE), end, promote, list.
+"""Live student sessions (docs/live.md): start, state, events (SSE), end, promote, list.
 
 Any instance answers for any session: one that another live instance labels is
 forwarded there (`service.instances`).
@@ -11,7 +11,7 @@ import json
 import secrets
 from collections.abc import AsyncIterator, Callable
 from datetime import datetime
-from typing import Annotated, Literal
+from typing import Annotated
 
 from fastapi import APIRouter, Depends, Header, Query, Request
 from fastapi.responses import JSONResponse
@@ -19,19 +19,32 @@ from fastapi.sse import EventSourceResponse, ServerSentEvent
 from pydantic import BaseModel, ConfigDict, Field
 from starlette.concurrency import run_in_threadpool
 
-from mdssb import teeth
+from mdssb import InputError, teeth
 from service.api import idempotency
-from service.api.deps import AnyCaller, Caller, DbSession, token_hash
+from service.api.deps import (
+    SESSION,
+    STUDENT,
+    TEACHERS,
+    AnyCaller,
+    Caller,
+    DbSession,
+    Pagination,
+    Reads,
+    ShortReads,
+    after_commit,
+    bridge_of,
+    token_hash,
+)
 from service.api.errors import ERROR_RESPONSES, Problem, field_problem, found
-from service.api.schemas import ExtractionOut, ToothFrameIn
+from service.api.schemas import ExtractionOut, SessionStateName, ToothFrameIn
 from service.ingest import UploadError, metadata_fields, upload_from_arrays
-from service.jobs.compute import Integer
+from service.jobs.params import Integer
 from service.live import ownership
 from service.live.bridge import LiveBridge
 from service.live.ownership import OwnedElsewhere
 from service.live.wire import keys
 from service.store import queries
-from service.store.engine import transaction
+from service.store.models import SessionState
 
 router = APIRouter(prefix="/v1/sessions", tags=["sessions"], responses=ERROR_RESPONSES)
 
@@ -73,7 +86,7 @@ class SessionSummary(BaseModel):
     tooth: int
     group: str
     student: str
-    state: Literal["active", "ended"]
+    state: SessionStateName
     lookahead_s: float
     last_seq: int | None
     samples_key: str
@@ -113,13 +126,6 @@ class PromoteIn(BaseModel):
     notes: str = Field(default="", max_length=10_000)
 
 
-def bridge_of(request: Request) -> LiveBridge:
-    bridge = request.app.state.live
-    if bridge is None or not bridge.is_open:
-        raise Problem(503, "Service unavailable", "the live bridge (Zenoh) is not running")
-    return bridge
-
-
 def _summary(row) -> dict:
     return {
         "id": row.id, "library_id": row.library_id, "tooth": row.tooth, "group": row.group,
@@ -129,25 +135,12 @@ def _summary(row) -> dict:
     }
 
 
-def _readable(caller: Caller, row) -> None:
-    if caller.teacher or (caller.role == "session" and caller.session_id == row.id):
-        return
-    if caller.role == "student" and row.owner_hash == caller.token_hash:
-        return
-    raise Problem(403, "Forbidden", "this session belongs to someone else")
-
-
-def _teacher(caller: Caller) -> None:
-    if not caller.teacher:
-        raise Problem(403, "Forbidden", f"the {caller.role} role may not do this")
-
-
 def _state(bridge: LiveBridge, row) -> dict:
     """The session as GET returns it: live state when active, the stored summary else.
 
     Raises `OwnedElsewhere` when another live instance labels it.
     """
-    live = bridge.get(row.id) if row.state == "active" else None
+    live = bridge.get(row.id) if row.state == SessionState.ACTIVE else None
     if live is not None:
         with live.lock:
             snapshot = live.snapshot()
@@ -170,7 +163,7 @@ def _here_or_forwarded(request: Request, answer: Callable[[], dict]):
 @router.post("", status_code=201, response_model=SessionCreated)
 def start_session(body: SessionIn, request: Request, session: DbSession, caller: AnyCaller,
                   idempotency_key: Annotated[str | None, Header(max_length=200)] = None):
-    if caller.role == "session":
+    if caller.role == SESSION:
         raise Problem(403, "Forbidden", "a session token cannot start another session")
     bridge = bridge_of(request)
     # The caller is part of the request: another caller reusing a key must not be handed
@@ -182,8 +175,8 @@ def start_session(body: SessionIn, request: Request, session: DbSession, caller:
         return _replayed(session, bridge, answer)
     try:
         tooth = teeth.tooth(body.tooth)
-    except ValueError as e:
-        raise field_problem("tooth", str(e).removeprefix("tooth: ")) from None
+    except InputError as e:
+        raise field_problem(e.field, e.detail) from None
     found(queries.get_library(session, body.library_id), "library", body.library_id)
     token = secrets.token_urlsafe(32)
     row = queries.add_live_session(
@@ -191,12 +184,12 @@ def start_session(body: SessionIn, request: Request, session: DbSession, caller:
         student=body.student, lookahead_s=body.lookahead_s,
         tooth_frame=body.tooth_frame.model_dump() if body.tooth_frame else None,
         token_hash=token_hash(token),
-        owner_hash=caller.token_hash if caller.role == "student" else None, counts={},
+        owner_hash=caller.token_hash if caller.role == STUDENT else None, counts={},
         instance=bridge.name)
     try:
         live = bridge.prepare(row)
-    except ValueError as e:  # the labeller refused the tooth frame
-        raise field_problem("tooth_frame", str(e)) from None
+    except InputError as e:  # the labeller refused the tooth frame
+        raise field_problem(e.field, e.detail) from None
     # Stored without its token: the service keeps only the token's hash.
     out = SessionCreated.model_validate(
         {**_summary(row), "token": "", "endpoints": bridge.endpoints}).model_dump(mode="json")
@@ -205,9 +198,9 @@ def start_session(body: SessionIn, request: Request, session: DbSession, caller:
         # A concurrent request with the same key stored its session first; this row was
         # rolled back with the transaction.
         return _replayed(session, bridge, answer)
-    # Committed before the bridge knows it, so stored samples never precede their row.
-    session.commit()
-    bridge.register(row.id, live)
+    # The bridge learns of the session once its row is committed (before the answer
+    # is sent), so stored samples never precede their row.
+    after_commit(session, lambda: bridge.register(row.id, live))
     return {**out, "token": token}
 
 
@@ -224,7 +217,7 @@ def _replayed(session, bridge: LiveBridge, answer: JSONResponse) -> JSONResponse
     # Where the session is labelled now: the first answer's endpoints may be those of an
     # instance that is gone, or of this one before a restart on port 0.
     owner = ownership.live_owner(session, row.instance, bridge.name)
-    if owner is None and row.state == "active":
+    if owner is None and row.state == SessionState.ACTIVE:
         bridge.expect(row.id)
     return JSONResponse({**out, "token": token,
                          "endpoints": owner.endpoints if owner else bridge.endpoints},
@@ -232,46 +225,50 @@ def _replayed(session, bridge: LiveBridge, answer: JSONResponse) -> JSONResponse
 
 
 @router.get("", response_model=SessionPage)
-def list_sessions(session: DbSession, caller: AnyCaller,
-                  state: Literal["active", "ended"] | None = None,
+def list_sessions(session: DbSession, caller: AnyCaller, paging: Pagination,
+                  state: SessionStateName | None = None,
                   student: Annotated[str | None, Query(max_length=200)] = None,
                   library_id: Annotated[str | None, Query(max_length=64)] = None,
-                  tooth: Annotated[int | None, Query(ge=11, le=85)] = None,
-                  limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-                  offset: Annotated[int, Query(ge=0, le=1_000_000_000)] = 0):
+                  tooth: Annotated[int | None, Query(ge=11, le=85)] = None):
     filters = {"state": state, "student": student, "library_id": library_id, "tooth": tooth}
-    if caller.role == "student":
+    if caller.role == STUDENT:
         filters["owner_hash"] = caller.token_hash
-    elif caller.role == "session":
+    elif caller.role == SESSION:
         raise Problem(403, "Forbidden", "a session token reads its own session only")
-    rows, total = queries.list_live_sessions(session, filters, limit, offset)
+    rows, total = queries.list_live_sessions(session, filters, paging.limit, paging.offset)
     return {"items": [_summary(r) for r in rows], "total": total}
 
 
+def _readable_row(read: Reads, session_id: str, caller: Caller):
+    """The session's row, if it exists and ``caller`` may read it (404, 403)."""
+    row = read(lambda db: queries.get_live_session(db, session_id))
+    found(row, "session", session_id)
+    caller.may_read(row)
+    return row
+
+
+# Neither route holds a transaction while it waits: a forwarded request waits for the
+# owner, and an end for the bridge's own write (SQLite has one writer at a time).
+
+
 @router.get("/{session_id}", response_model=SessionOut)
-def get_session(session_id: str, request: Request, session: DbSession, caller: AnyCaller):
-    row = found(queries.get_live_session(session, session_id), "session", session_id)
-    _readable(caller, row)
+def get_session(session_id: str, request: Request, read: ShortReads, caller: AnyCaller):
+    row = _readable_row(read, session_id, caller)
     bridge = bridge_of(request)
-    session.commit()  # a forwarded request holds no database connection while it waits
     return _here_or_forwarded(request, lambda: _state(bridge, row))
 
 
 @router.post("/{session_id}/end", response_model=SessionOut)
-def end_session(session_id: str, request: Request, session: DbSession, caller: AnyCaller):
-    row = found(queries.get_live_session(session, session_id), "session", session_id)
-    _readable(caller, row)
-    if row.state == "ended":
+def end_session(session_id: str, request: Request, read: ShortReads, caller: AnyCaller):
+    row = _readable_row(read, session_id, caller)
+    if row.state == SessionState.ENDED:
         raise Problem(409, "Conflict", "the session has already ended",
                       [{"field": "session_id", "detail": "state is ended"}])
     bridge = bridge_of(request)
-    # The bridge writes in its own transaction: end ours first (SQLite has one writer).
-    session.commit()
 
     def end() -> dict:
         bridge.end(session_id)
-        session.refresh(row)
-        return _state(bridge, row)
+        return _state(bridge, read(lambda db: queries.get_live_session(db, session_id)))
 
     return _here_or_forwarded(request, end)
 
@@ -279,9 +276,9 @@ def end_session(session_id: str, request: Request, session: DbSession, caller: A
 @router.post("/{session_id}/promote", status_code=201, response_model=ExtractionOut)
 def promote_session(session_id: str, body: PromoteIn, session: DbSession, caller: AnyCaller):
     """Keep an ended session as a student extraction of the library's recordings."""
-    _teacher(caller)
+    caller.require(*TEACHERS)
     row = found(queries.get_live_session(session, session_id), "session", session_id)
-    if row.state != "ended":
+    if row.state != SessionState.ENDED:
         raise Problem(409, "Conflict", "end the session before promoting it",
                       [{"field": "session_id", "detail": f"state is {row.state}"}])
     if row.extraction_id is not None:
@@ -302,30 +299,27 @@ def promote_session(session_id: str, body: PromoteIn, session: DbSession, caller
     except UploadError as e:
         raise Problem(422, "Invalid request", f"the stored samples: {e}",
                       [e.to_dict()]) from None
-    extraction = queries.add_extraction(session, upload)
+    extraction = queries.add_extraction(session, upload.metadata(), upload.arrays())
     row.extraction_id = extraction.id
     return extraction
 
 
-def _event_source(bridge: LiveBridge, sessions, session_id: str, caller: Caller):
+def _event_source(bridge: LiveBridge, read: Reads, session_id: str, caller: Caller):
     """The live session, or the stored log of an ended one (raises `OwnedElsewhere`)."""
-    with transaction(sessions, read_only=True) as db:
-        row = found(queries.get_live_session(db, session_id), "session", session_id)
-        _readable(caller, row)
-        if row.state == "ended":
-            return None, row.events or []
+    row = _readable_row(read, session_id, caller)
+    if row.state == SessionState.ENDED:
+        return None, row.events or []
     live = bridge.get(session_id)
     return live, None if live is not None else []
 
 
-async def _events(session_id: str, request: Request, caller: AnyCaller,
+async def _events(session_id: str, request: Request, caller: AnyCaller, read: ShortReads,
                   last_event_id: Annotated[str | None, Header(max_length=20)] = None):
     """The events to stream, here or from the owner; checked before streaming starts, so
     that an error is an error answer. Held open until the stream ends."""
     bridge = bridge_of(request)
     try:
-        live, stored = await run_in_threadpool(_event_source, bridge,
-                                               request.app.state.sessions, session_id, caller)
+        live, stored = await run_in_threadpool(_event_source, bridge, read, session_id, caller)
     except OwnedElsewhere as moved:
         async with request.app.state.forwarder.events(request, moved) as events:
             yield events
@@ -361,7 +355,7 @@ async def _local_events(request: Request, live, stored: list | None, start: int
         for i, event in enumerate(new, sent):
             yield ServerSentEvent(data=event, event=event["type"], id=str(i))
         sent += len(new)
-        if state != "active" and not new:
+        if state != SessionState.ACTIVE and not new:
             return
         if await request.is_disconnected():
             return

@@ -8,14 +8,14 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Path, Query, Response
+from fastapi import APIRouter, Path, Response
 
-from service.api.deps import DbSession, Reader
+from service.api.deps import DbSession, Pagination, Reader
 from service.api.errors import ERROR_RESPONSES, found
-from service.api.routers.libraries import (
-    FIGURE_FORMATS,
+from service.api.figures import (
     FIGURE_RESPONSES,
     figure_format,
+    figure_response,
     plotting,
     unknown_figure,
 )
@@ -29,10 +29,8 @@ SWEEP_FIGURES = ("scores",)
 
 
 @router.get("", response_model=Page[SweepSummary])
-def list_sweeps(session: DbSession, _: Reader,
-                limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-                offset: Annotated[int, Query(ge=0, le=1_000_000_000)] = 0):
-    rows, total = queries.list_sweeps(session, limit, offset)
+def list_sweeps(session: DbSession, _: Reader, paging: Pagination):
+    rows, total = queries.list_sweeps(session, paging.limit, paging.offset)
     return {"items": rows, "total": total}
 
 
@@ -59,6 +57,5 @@ def get_sweep_figure(sweep_id: str,
         raise unknown_figure(f"no figure {stem!r}; valid names: {', '.join(SWEEP_FIGURES)}")
     plots = plotting()
     row = found(queries.get_sweep(session, sweep_id), "sweep", sweep_id)
-    fig = plots.sweep_scores(row.rows, title=f"sweep {row.id[:8]}")
-    return Response(plots.render(fig, fmt), media_type=FIGURE_FORMATS[fmt],
-                    headers={"Cache-Control": "private, max-age=3600"})
+    return figure_response(plots.sweep_scores(row.rows, title=f"sweep {row.id[:8]}"), fmt,
+                           plots)

@@ -1,4 +1,4 @@
-"""The libraries API (SPEC 6), on a library built from uploads without the job pool."""
+"""The libraries API (docs/api.md), on a library built from uploads without the job pool."""
 
 from __future__ import annotations
 
@@ -10,7 +10,8 @@ import pytest
 from support import insert_library, upload
 
 from mdssb import synthetic
-from service.jobs.compute import JobFilter, JobParams, build_library
+from service.jobs.compute import build_library
+from service.jobs.params import JobFilter, JobParams
 from service.store import queries
 from service.store.engine import transaction
 

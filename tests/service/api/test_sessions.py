@@ -10,7 +10,7 @@ import pytest
 from support import expert_library, wait_until
 
 from mdssb import synthetic
-from service.tools.replay import Rig, rows_of
+from service.tools.rig import Rig, rows_of
 
 PROBLEM = "application/problem+json"
 

@@ -12,7 +12,8 @@ from support import wait_until
 
 from mdssb import sweep, synthetic
 from service.app import create_app
-from service.jobs.compute import JobParams, chunk_features
+from service.jobs.compute import chunk_features
+from service.jobs.params import JobParams
 from service.settings import Settings
 from service.store import queries
 from service.store.models import Job, Library, Sweep

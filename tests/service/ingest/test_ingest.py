@@ -1,4 +1,4 @@
-"""Upload parsing and sample storage (service/ingest.py): round trips and bad inputs."""
+"""Upload parsing (service.ingest): the three readers, round trips and bad inputs."""
 
 import copy
 import io
@@ -10,18 +10,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mdssb import preprocess, synthetic
-from service import ingest
+from mdssb import SAMPLE_ARRAYS, preprocess, synthetic
 from service.ingest import (
-    ARRAY_WIDTHS,
     CSV_COLUMNS,
+    METADATA_KEYS,
     UploadError,
-    decode_array,
-    encode_array,
+    json_reader,
     metadata_fields,
     parse_csv,
     parse_json,
     parse_npz,
+    rules,
 )
 
 QUERY = {"tooth": "21", "operator": "surgeon-a", "operator_level": "expert",
@@ -55,7 +54,7 @@ def bits(a) -> bytes:
 
 
 def assert_same_arrays(upload, extraction):
-    for name in ARRAY_WIDTHS:
+    for name in SAMPLE_ARRAYS:
         got, want = getattr(upload, name), getattr(extraction, name)
         assert got.dtype == np.float64 and got.shape == want.shape, name
         assert bits(got) == bits(want), name
@@ -106,7 +105,7 @@ def test_json_round_trip_is_bit_exact(extraction, full):
         "n_samples": len(extraction.t), "duration_s": extraction.duration_s,
     }
     json.dumps(meta)  # JSON-ready as it is
-    assert all(getattr(upload, k).flags.c_contiguous for k in ARRAY_WIDTHS)
+    assert all(getattr(upload, k).flags.c_contiguous for k in SAMPLE_ARRAYS)
 
 
 def test_json_accepts_str_and_integers(small):
@@ -149,7 +148,7 @@ def test_npz_round_trip_is_bit_exact(extraction, full, compressed):
 
 
 def test_npz_embedded_metadata_loses_to_the_query(small):
-    embedded = {k: small[k] for k in ingest.METADATA_KEYS}
+    embedded = {k: small[k] for k in METADATA_KEYS}
     body = to_npz(small["samples"], metadata=np.array(json.dumps(embedded)))
     upload = parse_npz(body, {"operator": "surgeon-b"})
     assert upload.operator == "surgeon-b" and upload.specimen == small["specimen"]
@@ -174,33 +173,6 @@ def test_only_quaternions_off_unit_are_normalised(small):
     assert np.isclose(np.linalg.norm(upload.quaternion[8]), 1.0, rtol=0, atol=1e-15)
     rest = np.delete(np.arange(200), [7, 8])
     assert bits(upload.quaternion[rest]) == bits(np.asarray(small["samples"]["quaternion"])[rest])
-
-
-@pytest.mark.parametrize("width", [1, 3, 4])
-def test_encode_decode_is_bit_exact(width):
-    rng = np.random.default_rng(0)
-    a = rng.normal(size=(257, width)) * 10.0 ** rng.integers(-300, 300, size=(257, width))
-    a.flat[:6] = [0.0, -0.0, np.inf, -np.inf, np.nan, 5e-324]
-    a = a[:, 0] if width == 1 else a
-    blob = encode_array(a)
-    assert len(blob) == a.size * 8 and blob == a.astype("<f8").tobytes()
-    back = decode_array(blob, width, n=257)
-    assert back.shape == a.shape and back.dtype == np.float64 and back.flags.writeable
-    assert back.tobytes() == a.tobytes()
-    assert decode_array(encode_array(a.astype(">f8")), width).tobytes() == a.tobytes()
-
-
-def test_decode_checks_the_byte_length():
-    blob = encode_array(np.zeros((4, 3)))
-    with pytest.raises(ValueError, match="whole number of rows"):
-        decode_array(blob[:-1], 3)
-    with pytest.raises(ValueError, match="whole number of rows"):
-        decode_array(blob, 5)
-    with pytest.raises(ValueError, match="expected 5"):
-        decode_array(blob, 3, n=5)
-    with pytest.raises(ValueError, match="float"):
-        encode_array(np.arange(3))
-    assert decode_array(b"", 4).shape == (0, 4)
 
 
 def test_upload_error_shape_and_pickling():
@@ -259,7 +231,7 @@ def _short_force(body):
 
 
 def _empty(body):
-    body["samples"] = {k: [] for k in ARRAY_WIDTHS}
+    body["samples"] = {k: [] for k in SAMPLE_ARRAYS}
 
 
 BAD_JSON = {
@@ -360,13 +332,13 @@ def test_a_repeated_key_is_named(small):
 
 
 def test_too_many_samples(small, monkeypatch):
-    monkeypatch.setattr(ingest, "MAX_SAMPLES", 150)
+    monkeypatch.setattr(rules, "MAX_SAMPLES", 150)
     for call, body, meta in ((parse_json, json.dumps(small), None),
                              (parse_csv, to_csv(small["samples"]), QUERY),
                              (parse_npz, to_npz(small["samples"]), QUERY)):
         error = field_of(call, body, *([meta] if meta else []))
         assert error.field == "samples.t" and "150" in error.detail, call
-    monkeypatch.setattr(ingest, "MAX_SAMPLES", 200)
+    monkeypatch.setattr(rules, "MAX_SAMPLES", 200)
     assert parse_json(json.dumps(small)).n_samples == 200
 
 
@@ -376,7 +348,7 @@ def test_too_many_samples(small, monkeypatch):
 def detailed(body):
     """``parse_json`` by Python's json alone: the path that gives every error."""
     with pytest.MonkeyPatch.context() as patch:
-        patch.setattr(ingest, "_fast_json", lambda body: None)
+        patch.setattr(json_reader, "_fast_json", lambda body: None)
         return parse_json(body)
 
 
@@ -399,7 +371,7 @@ def _text(body: dict, values: dict[str, str]) -> str:
 
 def test_the_fast_path_reads_a_paper_scale_body_as_the_detailed_path_does(full):
     body = json.dumps(full).encode()
-    fast = ingest._fast_json(body)
+    fast = json_reader._fast_json(body)
     assert fast is not None
     assert_same_upload(fast, detailed(body))
 
@@ -464,7 +436,7 @@ def test_both_paths_store_the_same_bits(small, case):
     make, fast_path = VALID_JSON[case]
     body = make(small)
     body = body.encode("utf-8") if isinstance(body, str) else body
-    assert (ingest._fast_json(body) is not None) == fast_path
+    assert (json_reader._fast_json(body) is not None) == fast_path
     want = detailed(body)
     assert_same_upload(parse_json(body), want)
     if isinstance(body, bytes) and not body.startswith(b"\xef\xbb\xbf") and fast_path:
@@ -483,7 +455,7 @@ def test_any_finite_number_is_read_to_the_same_bits(full, values, spelling):
         rows[k // 3][k % 3] = f"<{k}>"
         placeholders[f"<{k}>"] = spelling(value)
     body = _text(small, placeholders).encode()
-    fast = ingest._fast_json(body)
+    fast = json_reader._fast_json(body)
     assert fast is not None
     assert_same_upload(fast, detailed(body))
 
@@ -499,7 +471,7 @@ def test_the_fast_path_takes_no_bad_body_and_every_error_is_the_detailed_paths(s
     bodies = [*_bad_json_bodies(small), ("1e400", json.dumps(small).replace(
         str(small["samples"]["force"][3][0]), "1e400", 1).encode())]
     for name, body in bodies:
-        assert ingest._fast_json(body) is None, name
+        assert json_reader._fast_json(body) is None, name
         got, want = field_of(parse_json, body), detailed_error(body)
         assert (got.field, got.detail) == (want.field, want.detail), name
 
@@ -536,7 +508,7 @@ REPEATED_KEYS = {
 def test_a_repeated_key_is_refused_naming_it_on_both_paths(small, case):
     make, field = REPEATED_KEYS[case]
     body = make(small, json.dumps(small)).encode()
-    assert ingest._fast_json(body) is None
+    assert json_reader._fast_json(body) is None
     error = field_of(parse_json, body)
     assert error.field == field and "more than once" in error.detail
     assert error.to_dict() == detailed_error(body).to_dict()
@@ -652,7 +624,7 @@ def test_npz_that_is_not_a_zip():
 
 def test_npz_header_is_checked_before_decompressing(small, monkeypatch):
     # A compressed run of zeros is tiny on the wire; its header alone must stop it.
-    monkeypatch.setattr(ingest, "MAX_SAMPLES", 1000)
+    monkeypatch.setattr(rules, "MAX_SAMPLES", 1000)
     samples = {k: np.asarray(v) for k, v in small["samples"].items()}
     samples["t"] = np.zeros(1_000_000)
     body = to_npz(samples, compressed=True)

@@ -81,7 +81,7 @@ def worker(args) -> int:
 
     from sqlalchemy.engine import make_url
 
-    from service.jobs.process import make_dispatcher
+    from service.jobs import make_dispatcher
     from service.store import migrate as migrations
 
     settings = _settings(args)

@@ -37,7 +37,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from mdssb import MDSSB, preprocess_many, synthetic  # noqa: E402
 from service.jobs.compute import build_library  # noqa: E402
 from service.jobs.params import JobParams  # noqa: E402
-from service.live.bridge import free_port  # noqa: E402
+from service.live.transport import free_port  # noqa: E402
 
 # Not a fixed port: on a shared machine two runs would otherwise talk to one service.
 PORT = free_port()

@@ -36,7 +36,7 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from mdssb import synthetic  # noqa: E402
-from service.live.bridge import free_port  # noqa: E402
+from service.live.transport import free_port  # noqa: E402
 from service.tools.rig import Rig, rows_of  # noqa: E402
 
 LOOKAHEAD_S = 1.0

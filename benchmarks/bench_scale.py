@@ -41,7 +41,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from mdssb import synthetic  # noqa: E402
 from service.jobs.compute import FITTED, PREPROCESSED  # noqa: E402
-from service.live.bridge import free_port  # noqa: E402
+from service.live.transport import free_port  # noqa: E402
 
 PAPER_EXTRACTIONS = 110
 PG_ADMIN = "host=127.0.0.1 port=5432 user=postgres dbname=postgres"

@@ -1,8 +1,9 @@
 """One live student session: put samples in order, keep them once, label, feed back.
 
-`LiveSession` is the transport-independent core of the live path (SPEC 5): the
-bridge in `service.live` hands it decoded rows and publishes what it returns. It
-holds no Zenoh or database code, so every rule below is tested directly.
+`SessionCore` is the transport-independent core of the live path: the bridge
+(`service.live.bridge`) hands it decoded rows and publishes what it returns; the
+session's row in the database is `service.store.models.LiveSession`. It holds no Zenoh
+or database code, so every rule below is tested directly.
 
 Rules (documented in docs/live.md):
 
@@ -27,6 +28,7 @@ import numpy as np
 from mdssb import analysis
 from mdssb.stream import StreamingLabeller
 from service.live.wire import check_rows
+from service.store.models import SessionState
 
 #: Largest step of ``t`` between consecutive samples that is taken for labelling.
 MAX_STEP_S = 60.0
@@ -51,7 +53,7 @@ def _counts() -> dict[str, int]:
             "gaps": 0, "missing": 0, "rejected": 0}
 
 
-class LiveSession:
+class SessionCore:
     """The state of one live session.
 
     Not thread-safe by itself: callers hold :attr:`lock` around every call.
@@ -72,7 +74,7 @@ class LiveSession:
         self.labeller = StreamingLabeller(model, setup.lookahead_s,
                                           tooth_frame=setup.tooth_frame)
         self.lock = threading.Lock()
-        self.state = "active"
+        self.state = SessionState.ACTIVE
         self.counts = _counts()
         self.last_seq: int | None = None
         self.events: list[dict] = []  # everything reported, in order: the SSE replay
@@ -97,11 +99,11 @@ class LiveSession:
     def receive(self, rows: np.ndarray, now: float, *, usable: bool = False) -> None:
         """Take decoded rows (n, 15); call :meth:`advance` to get the events.
 
-        ``usable`` says the caller has found every row usable (`service.wire.all_usable`)
+        ``usable`` says the caller has found every row usable (`service.live.wire.all_usable`)
         already, for example in one test over many sessions' rows.
         """
         self.counts["received"] += len(rows)
-        if self.state != "active":
+        if self.state != SessionState.ACTIVE:
             self.refuse(len(rows), ["the session has ended"])
             return
         if not usable:
@@ -311,10 +313,10 @@ class LiveSession:
 
     def end(self, now: float) -> list[dict]:
         """Label to the end and stop taking samples."""
-        if self.state != "active":
+        if self.state != SessionState.ACTIVE:
             return []
         events = self.advance(now, final=True)
-        self.state = "ended"
+        self.state = SessionState.ENDED
         ended = {"type": "ended", "segments": self.labeller.n_segments,
                  "last_seq": self.last_seq}
         self.record([ended])

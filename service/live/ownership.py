@@ -9,7 +9,10 @@ every `HEARTBEAT_S`. An active live session is labelled by one instance, its own
   instance (`service.api.forwarding`), so every instance answers for every session;
 - an instance whose heartbeat is older than `LEASE_S`, or that left no row, is gone:
   the first instance that needs one of its sessions takes it over with one conditional
-  UPDATE (`queries.take_over_session`) and rebuilds it from the stored samples.
+  UPDATE (`queries.take_over_session`) and rebuilds it from the stored samples
+  (`OwnedSessions`);
+- an instance that finds a session it labels owned by another (taken over while this
+  one could not heartbeat) releases it.
 
 Liveness compares each instance's own clock with the reader's, as the job lease does:
 keep the clocks of the hosts synchronised (NTP).
@@ -21,20 +24,27 @@ import logging
 import os
 import socket
 import threading
+import time
 import uuid
 from collections.abc import Callable
 from datetime import datetime, timedelta
 
+from sqlalchemy.orm import Session
+
 from service import clock
+from service.live.core import SessionCore
+from service.live.wire import ROW_WIDTH
 from service.store import queries
 from service.store.engine import transaction
-from service.store.models import Instance
+from service.store.models import Instance, LiveSession, SessionState
 
 log = logging.getLogger("mdssb.instances")
 
 #: An instance whose heartbeat is older than this is gone; its sessions can be taken.
 LEASE_S = 10.0
 HEARTBEAT_S = 2.0
+#: What `OwnedSessions.known` records for an active session another live instance owns.
+ELSEWHERE = "elsewhere"
 
 
 def new_name() -> str:
@@ -140,3 +150,157 @@ class Presence:
             self._thread = None
         with transaction(self.db) as db:
             queries.delete_instance(db, self.name)
+
+
+class OwnedSessions:
+    """The sessions this instance labels, and what it knows of the others.
+
+    `live` holds the cores of the sessions this instance owns and labels; `known` maps
+    every session id it has heard of to `SessionState.ACTIVE` (labelled here, or to be
+    taken over when asked for), `ELSEWHERE` (another live instance owns it) or
+    `SessionState.ENDED`. `lock` guards both; no session's lock is waited for while it
+    is held.
+
+    Parameters
+    ----------
+    sessions : sessionmaker
+    name : str
+        This instance's name, the owner recorded with the sessions it labels.
+    build : callable
+        ``build(db, row)``: the `SessionCore` of a session row, read in transaction ``db``.
+    on_drop : callable
+        ``on_drop(session_id)``: called after this instance stops labelling a session.
+    """
+
+    def __init__(self, sessions, name: str,
+                 build: Callable[[Session, LiveSession], SessionCore],
+                 on_drop: Callable[[str], None]):
+        self.db, self.name, self.build, self.on_drop = sessions, name, build, on_drop
+        self.live: dict[str, SessionCore] = {}
+        self.known: dict[str, str] = {}
+        self.lock = threading.RLock()
+
+    def load(self) -> None:
+        """Learn the state of every stored session, and which are owned by live others."""
+        with transaction(self.db, read_only=True) as db:
+            alive = live_instance_names(db) - {self.name}
+            self.known = {
+                ident: ELSEWHERE if state == SessionState.ACTIVE and owner in alive else state
+                for ident, state, owner in queries.live_session_states(db)}
+
+    def snapshot(self) -> dict[str, SessionCore]:
+        """The sessions labelled here, as a dict of their own."""
+        with self.lock:
+            return dict(self.live)
+
+    def __len__(self) -> int:
+        with self.lock:
+            return len(self.live)
+
+    def register(self, session_id: str, core: SessionCore) -> None:
+        """Start labelling a session whose row is committed."""
+        with self.lock:
+            self.live[session_id] = core
+            self.known[session_id] = SessionState.ACTIVE
+
+    def expect(self, session_id: str) -> None:
+        """Take the samples of an active session this instance did not know of (and the
+        session, if its owner is gone) when they come."""
+        with self.lock:
+            self.known.setdefault(session_id, SessionState.ACTIVE)
+
+    def get(self, session_id: str) -> SessionCore | None:
+        """The core of an active session this instance owns, rebuilt from storage after a
+        restart or when its owner is gone.
+
+        Raises
+        ------
+        OwnedElsewhere
+            Another live instance owns the session.
+        """
+        with self.lock:
+            core = self.live.get(session_id)
+            if core is not None:
+                return core
+            if self.known.get(session_id) == SessionState.ENDED:
+                return None
+            return self._load(session_id)
+
+    def ended(self, session_id: str) -> None:
+        """Stop labelling a session that has ended."""
+        with self.lock:
+            self.known[session_id] = SessionState.ENDED
+            self.live.pop(session_id, None)
+        self.on_drop(session_id)
+
+    def mine(self, db: Session, ids: list[str], lock: bool = False) -> set[str]:
+        """Those of ``ids`` this instance owns; ``lock`` holds their rows until ``db``
+        ends (`queries.sessions_owned_by`)."""
+        return queries.sessions_owned_by(db, ids, self.name, lock=lock)
+
+    def release_lost(self) -> None:
+        """Stop labelling the sessions another instance has taken over (while this one
+        could not heartbeat, say)."""
+        with self.lock:
+            ids = list(self.live)
+        if not ids:
+            return
+        with transaction(self.db, read_only=True) as db:
+            mine = self.mine(db, ids)
+        self.release([i for i in ids if i not in mine])
+
+    def release(self, ids: list[str]) -> None:
+        """Stop labelling sessions that another instance has taken over."""
+        for session_id in ids:
+            log.warning("session %s was taken over by another instance; no longer "
+                        "labelled here", session_id)
+            with self.lock:
+                self.live.pop(session_id, None)
+                self.known[session_id] = ELSEWHERE
+            self.on_drop(session_id)
+
+    def _load(self, session_id: str) -> SessionCore | None:
+        """Rebuild an active session from the database: after a restart, or taken over
+        from an instance that is gone."""
+        if not self._own(session_id):
+            return None
+        # Read after the takeover: the rows the previous owner stored are all in.
+        with transaction(self.db, read_only=True) as db:
+            row = queries.get_live_session(db, session_id)
+            rows = queries.live_session_rows(db, session_id, ROW_WIDTH)
+            core = self.build(db, row)
+            counts = dict(row.counts or {})
+        core.restore(rows, counts, time.monotonic())
+        self.live[session_id] = core
+        self.known[session_id] = SessionState.ACTIVE
+        log.info("session %s rebuilt from %d stored samples", session_id, len(rows))
+        return core
+
+    def _own(self, session_id: str) -> bool:
+        """Whether the session is active and this instance owns it, taking it over from
+        an owner that is gone.
+
+        Raises
+        ------
+        OwnedElsewhere
+            Another live instance owns the session.
+        """
+        for _ in range(2):  # once more after losing a takeover, to name the winner
+            with transaction(self.db, read_only=True) as db:
+                row = queries.get_live_session(db, session_id)
+                if row is None or row.state != SessionState.ACTIVE:
+                    if row is not None:
+                        self.known[session_id] = row.state
+                    return False
+                owner = live_owner(db, row.instance, self.name)
+            if owner is not None:
+                self.known[session_id] = ELSEWHERE
+                raise OwnedElsewhere(session_id, owner)
+            if row.instance == self.name:
+                return True
+            with transaction(self.db) as db:
+                if queries.take_over_session(db, session_id, row.instance, self.name):
+                    log.info("session %s taken over from instance %s", session_id,
+                             row.instance or "(none recorded)")
+                    return True
+        raise OwnedElsewhere(session_id, None)

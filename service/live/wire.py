@@ -1,4 +1,4 @@
-"""The live sample wire format (SPEC section 5): ``mdssb.sample.v1`` rows and JSON.
+"""The live wire format (docs/live.md): session keys, and ``mdssb.sample.v1`` rows and JSON.
 
 A message on ``mdssb/sessions/{id}/samples`` holds one or more samples, either as
 little-endian rows of 15 float64 values (120 bytes a row)::
@@ -21,17 +21,19 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mdssb import SAMPLE_ARRAYS
+
 FORMAT = "mdssb.sample.v1"
 COLUMNS = ("seq", "t", "px", "py", "pz", "qw", "qx", "qy", "qz",
            "fx", "fy", "fz", "tx", "ty", "tz")
 ROW_WIDTH = len(COLUMNS)
 ROW_BYTES = 8 * ROW_WIDTH
 #: JSON fields of a sample and their widths, in column order after ``seq``.
-JSON_FIELDS = {"t": 1, "position": 3, "quaternion": 4, "force": 3, "torque": 3}
+JSON_FIELDS = SAMPLE_ARRAYS
 #: Largest payload read; a rig sends a few hundred rows at most per message.
 MAX_PAYLOAD_BYTES = 4 * 1024 * 1024
 _MIN_QUATERNION_NORM = 0.5
-_MAX_SEQ = 2.0**53  # above this float64 no longer holds every integer
+_MAX_SEQ = 2.0**53  # float64 holds every integer below this, not every one above
 
 
 #: What a session's keys carry: the rig's samples, the service's labels and feedback.

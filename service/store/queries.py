@@ -7,7 +7,6 @@ from sqlalchemy import delete, func, insert, or_, select, update
 from sqlalchemy.orm import Session, defer
 
 from mdssb import SAMPLE_ARRAYS
-from service.live.wire import ROW_WIDTH
 from service.store.codec import decode_array, encode_array
 from service.store.models import (
     Extraction,
@@ -328,11 +327,12 @@ def list_live_sessions(session: Session, filters: dict, limit: int, offset: int)
     return rows.all(), int(total or 0)
 
 
-def live_session_rows(session: Session, session_id: str) -> np.ndarray:
-    """Every stored sample row of a live session (n, 15), in storage order."""
+def live_session_rows(session: Session, session_id: str, width: int) -> np.ndarray:
+    """Every stored sample row of a live session, (n, ``width``) in storage order; the
+    rows are as the live wire format has them (``service.live.wire.ROW_WIDTH`` wide)."""
     chunks = session.scalars(select(LiveSessionChunk.rows).where(
         LiveSessionChunk.session_id == session_id).order_by(LiveSessionChunk.id)).all()
-    return decode_array(b"".join(chunks), ROW_WIDTH)
+    return decode_array(b"".join(chunks), width)
 
 
 def add_live_session_chunks(session: Session, chunks: list[tuple[str, np.ndarray]]) -> None:

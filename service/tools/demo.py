@@ -23,7 +23,7 @@ from pathlib import Path
 from mdssb import synthetic
 from mdssb.demo import format_table
 from mdssb.teeth import tooth
-from service.live.bridge import free_port
+from service.live.transport import free_port
 from service.tools.replay import rehearse
 
 STUDENT_TOOTH = 11

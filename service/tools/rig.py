@@ -17,6 +17,7 @@ import numpy as np
 import zenoh
 
 from mdssb import SAMPLE_ARRAYS
+from service.live.transport import zenoh_config
 from service.live.wire import encode_rows, session_key
 
 
@@ -55,15 +56,6 @@ def paced(t, batch: int, speed: float):
         yield lo, hi
 
 
-def _client_config(endpoint: str) -> zenoh.Config:
-    # A rig talks to the service it was told about and nothing else on the network.
-    config = zenoh.Config()
-    config.insert_json5("mode", '"client"')
-    config.insert_json5("connect/endpoints", json.dumps([endpoint]))
-    config.insert_json5("scouting/multicast/enabled", "false")
-    return config
-
-
 class Rig:
     """One Zenoh client session streaming one or more live sessions.
 
@@ -75,7 +67,9 @@ class Rig:
     """
 
     def __init__(self, endpoint: str):
-        self.session = zenoh.open(_client_config(endpoint))
+        # Client mode, the one endpoint, no scouting: a rig talks to the service it was
+        # told about and nothing else on the network.
+        self.session = zenoh.open(zenoh_config("client", [], [endpoint]))
         self._lock = threading.Lock()
         #: Every message received, by key, with the wall time it arrived.
         self.received: dict[str, list[tuple[float, bytes]]] = {}

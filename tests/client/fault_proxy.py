@@ -15,7 +15,7 @@ import json
 import socket
 import threading
 
-from service.live.bridge import free_port
+from service.live.transport import free_port
 
 
 def _read_message(sock: socket.socket, buffer: bytearray) -> bytes | None:

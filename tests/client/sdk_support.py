@@ -13,7 +13,7 @@ from mdssb_client import Client  # noqa: E402
 from support import kill_all, start_service  # noqa: E402
 
 from mdssb import synthetic  # noqa: E402
-from service.live.bridge import free_port  # noqa: E402
+from service.live.transport import free_port  # noqa: E402
 
 LIBRARY_SIZE = 8
 

@@ -18,7 +18,7 @@ from mdssb_client import (
 )
 
 from mdssb import synthetic
-from service.live.bridge import free_port
+from service.live.transport import free_port
 
 
 def test_the_main_flow_as_coroutines(service, library_id, tmp_path):

@@ -13,7 +13,7 @@ from mdssb_client import Conflict, ConnectionFailed, StudentSession
 from support import wait_until
 
 from mdssb import synthetic
-from service.live.bridge import free_port
+from service.live.transport import free_port
 from service.tools.rig import paced
 
 

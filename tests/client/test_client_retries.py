@@ -12,7 +12,7 @@ from mdssb_client import Client, ConnectionFailed, RateLimited, ServerError
 from sdk_support import upload
 
 from mdssb import synthetic
-from service.live.bridge import free_port
+from service.live.transport import free_port
 
 
 @pytest.fixture(scope="module")

@@ -42,7 +42,7 @@ from service.jobs.params import Integer
 from service.live import ownership
 from service.live.bridge import LiveBridge
 from service.live.ownership import OwnedElsewhere
-from service.live.wire import keys
+from service.live.wire import ROW_WIDTH, keys
 from service.store import queries
 from service.store.models import SessionState
 
@@ -284,7 +284,7 @@ def promote_session(session_id: str, body: PromoteIn, session: DbSession, caller
     if row.extraction_id is not None:
         raise Problem(409, "Conflict", f"already promoted to extraction {row.extraction_id}",
                       [{"field": "session_id", "detail": "already promoted"}])
-    rows = queries.live_session_rows(session, session_id)
+    rows = queries.live_session_rows(session, session_id, ROW_WIDTH)
     if len(rows) == 0:
         raise field_problem("session_id", "the session stored no samples", status=409)
     rows = rows[rows[:, 0].argsort(kind="stable")]

@@ -9,7 +9,7 @@ import pytest
 from support import kill_all, start_service
 
 from mdssb import synthetic
-from service.live.bridge import free_port
+from service.live.transport import free_port
 
 
 @pytest.mark.timeout(300)

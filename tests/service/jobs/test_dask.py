@@ -25,7 +25,7 @@ from support import fresh_postgres_database, kill_all, start_service, wait_until
 from mdssb import sweep, synthetic
 from service.jobs.compute import build_library, chunk_features
 from service.jobs.params import JobParams
-from service.live.bridge import free_port
+from service.live.transport import free_port
 from service.store import queries
 from service.store.engine import make_engine, make_sessionmaker, transaction
 from service.store.models import Library, Sweep

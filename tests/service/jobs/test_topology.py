@@ -15,7 +15,7 @@ from alembic.script import ScriptDirectory
 from support import fresh_postgres_database, wait_until
 
 from mdssb import synthetic
-from service.live.bridge import free_port
+from service.live.transport import free_port
 from service.store import migrate
 
 MDSSB = Path(sys.executable).with_name("mdssb")

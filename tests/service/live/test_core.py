@@ -5,12 +5,9 @@ import pytest
 
 from mdssb import analysis, synthetic, teeth
 from mdssb.stream import StreamingLabeller
-from service.live.core import LiveSession, SessionSetup
-
-
-def rows_of(e) -> np.ndarray:
-    seq = np.arange(len(e.t), dtype=np.float64)
-    return np.column_stack([seq, e.t, e.position, e.quaternion, e.force, e.torque])
+from service.live.core import SessionCore, SessionSetup
+from service.store.models import SessionState
+from service.tools.rig import rows_of
 
 
 @pytest.fixture(scope="module")
@@ -28,7 +25,7 @@ def session(fitted, prevalence, e, lookahead_s=1.0):
     tooth = teeth.tooth(e.tooth)
     setup = SessionSetup(id="s", tooth=tooth.fdi, group=tooth.group, tooth_name=tooth.name,
                          lookahead_s=lookahead_s, tooth_frame=e.tooth_frame)
-    return LiveSession(setup, fitted, prevalence)
+    return SessionCore(setup, fitted, prevalence)
 
 
 def feed(live, batches, clock=None):
@@ -76,10 +73,12 @@ def stored_seqs(live):
 
 def test_in_order_batches_label_every_window_like_the_labeller(fitted, prevalence, recording):
     live = session(fitted, prevalence, recording)
+    assert live.state is SessionState.ACTIVE
     rows = rows_of(recording)
     batches = batched(rows, np.random.default_rng(0))
     events = feed(live, batches)
     events += live.end(now=1e9)
+    assert live.state is SessionState.ENDED and live.snapshot()["state"] is SessionState.ENDED
     windows = segments(events)
     assert [ev["segment"] for ev in windows] == list(range(len(windows)))
     assert [ev["cluster"] for ev in windows] == reference_labels(fitted, recording, batches)

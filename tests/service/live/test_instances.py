@@ -22,12 +22,12 @@ from support import fresh_postgres_database, kill_all, start_service, wait_until
 from mdssb import synthetic
 from service.api import forwarding
 from service.live import ownership
-from service.live.bridge import free_port
+from service.live.transport import free_port
 from service.settings import Settings
 from service.store import queries
 from service.store.engine import make_engine, make_sessionmaker, transaction
-from service.store.models import Job, Library, LiveSession
-from service.tools.replay import Rig, paced, rows_of
+from service.store.models import Job, Library, SessionState
+from service.tools.rig import Rig, paced, rows_of
 
 
 class Instance:
@@ -102,7 +102,7 @@ def windows_of(t, l_seg=100, fs=100.0) -> int:
 
 def owner_of(pair: Pair, session_id: str) -> str | None:
     with transaction(pair.sessions, read_only=True) as db:
-        return db.get(LiveSession, session_id).instance
+        return queries.get_live_session(db, session_id).instance
 
 
 def start_session(instance: Instance, library_id: str, tooth: int) -> dict:
@@ -128,9 +128,9 @@ def test_jobs_through_either_instance_are_each_run_once(pair):
     with transaction(pair.sessions, read_only=True) as db:
         per_job = dict(db.execute(select(Library.job_id, func.count()).where(
             Library.job_id.in_(pair.job_ids)).group_by(Library.job_id)).all())
-        workers = db.scalars(select(Job.worker).where(Job.id.in_(pair.job_ids))).all()
+        claims = db.scalars(select(Job.claim).where(Job.id.in_(pair.job_ids))).all()
     assert per_job == {j: 1 for j in pair.job_ids}
-    assert all(workers), workers
+    assert all(claims), claims
     # Both instances are registered, each with its own URL and Zenoh endpoint.
     with transaction(pair.sessions, read_only=True) as db:
         a, b = (queries.get_instance(db, i.name) for i in (pair.a, pair.b))
@@ -272,7 +272,7 @@ def test_of_two_instances_taking_a_session_over_only_one_does(pair):
         assert sorted(results) == [False, False, False, True]
     # An ended session is never taken over.
     with transaction(pair.sessions) as db:
-        db.get(LiveSession, ids[0]).state = "ended"
+        queries.get_live_session(db, ids[0]).state = SessionState.ENDED
     with transaction(pair.sessions) as db:
         assert not queries.take_over_session(db, ids[0], owner_of(pair, ids[0]), "late")
 

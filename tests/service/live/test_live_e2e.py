@@ -15,8 +15,8 @@ import pytest
 from support import kill_all, start_service
 
 from mdssb import synthetic
-from service.live.bridge import free_port
-from service.tools.replay import Rig, rows_of
+from service.live.transport import free_port
+from service.tools.rig import Rig, rows_of
 
 RIG = Path(__file__).parents[1] / "rig.py"
 LOOKAHEAD_S = 1.0

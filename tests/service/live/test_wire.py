@@ -1,10 +1,11 @@
-"""The live sample wire format: mdssb.sample.v1 rows and JSON."""
+"""The live wire format: session keys, and mdssb.sample.v1 rows and JSON."""
 
 import json
 
 import numpy as np
 import pytest
 
+from mdssb import SAMPLE_ARRAYS
 from service.live import wire
 
 
@@ -100,3 +101,26 @@ def test_check_rows_names_the_seq_and_the_column():
         "seq: -1.0 is not a whole number >= 0",
         "seq: nan is not a whole number >= 0",
     ]
+
+
+def test_a_sessions_keys_come_from_one_builder_and_read_back():
+    keys = wire.keys("abc123")
+    assert keys == {f"{channel}_key": wire.session_key("abc123", channel)
+                    for channel in wire.CHANNELS}
+    assert all(wire.session_of(key) == "abc123" for key in keys.values())
+    assert wire.session_of(wire.SAMPLES_KEYS) == "*"
+    with pytest.raises(ValueError, match="channel: 'events' is none of"):
+        wire.session_key("abc123", "events")
+
+
+@pytest.mark.parametrize("key", ["", "mdssb/sessions/abc", "mdssb/sessions/abc/events",
+                                 "other/sessions/abc/samples", "mdssb/sessions/a/b/samples"])
+def test_a_key_of_no_session_channel_names_no_session(key):
+    assert wire.session_of(key) is None
+
+
+def test_the_json_fields_fill_the_row_columns_in_order():
+    assert wire.JSON_FIELDS is SAMPLE_ARRAYS
+    assert 1 + sum(wire.JSON_FIELDS.values()) == wire.ROW_WIDTH
+    decoded = wire.decode(json.dumps(as_json(row(7, 0.07))).encode())
+    np.testing.assert_array_equal(decoded.rows, [row(7, 0.07)])

@@ -15,7 +15,7 @@ import pytest
 from support import expert_library_over_http, kill_all, start_service
 
 from mdssb import synthetic
-from service.live.bridge import free_port
+from service.live.transport import free_port
 
 COLUMNS = ("t", "px", "py", "pz", "qw", "qx", "qy", "qz", "fx", "fy", "fz", "tx", "ty", "tz")
 

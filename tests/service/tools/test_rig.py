@@ -12,7 +12,7 @@ import pytest
 import zenoh
 
 from mdssb import synthetic
-from service.live.bridge import free_port
+from service.live.transport import free_port
 from service.live.wire import decode, session_key
 from service.tools.rig import Rig, paced, rows_of
 

@@ -1,0 +1,233 @@
+"""The labelling loop: samples in, labels and feedback out, every few milliseconds.
+
+Each tick of `LabellingLoop` takes what the transport's inbox holds, groups it by
+session (`wire.session_of`), decodes it, hands each session's rows to its `SessionCore`
+as one batch, advances every session that got rows or waits for some, labels every
+window that became ready in one batch (`StreamingLabeller.label_many`), and publishes
+the events; ten times a second it looks whether a session's feedback is due
+(docs/live.md: at least once a second, at most twice).
+
+It runs on the bridge's *work* thread, the only thread that ever holds more than one
+session's lock.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections import defaultdict
+from collections.abc import Callable
+
+import numpy as np
+
+from mdssb.stream import StreamingLabeller
+from service.live.core import SessionCore
+from service.live.ownership import ELSEWHERE, OwnedElsewhere, OwnedSessions
+from service.live.timing import Busy
+from service.live.wire import all_usable, decode, session_of
+from service.store.models import SessionState
+
+log = logging.getLogger("mdssb.live")
+
+TICK_S = 0.01
+_FEEDBACK_S = 0.5
+_FEEDBACK_AT_LEAST_S = 1.0
+_FEEDBACK_PASS_S = 0.1
+#: Messages taken per tick at most, so one flood cannot starve publishing.
+_TICK_MESSAGES = 20_000
+#: One "ended"/unknown notice per session id and second at most.
+_NOTICE_S = 1.0
+
+
+class LabellingLoop:
+    """Label the sessions this instance owns as their samples come.
+
+    Parameters
+    ----------
+    inbox : queue.SimpleQueue
+        ``(key, payload, arrival time.monotonic())`` of every message (`Transport.inbox`).
+    owned : OwnedSessions
+        The sessions to label.
+    publish : callable
+        ``publish(session_id, channel, payload)`` (`Transport.publish`).
+    busy : Busy
+        Where the time of decoding, labelling and feedback is added up.
+    """
+
+    def __init__(self, inbox: queue.SimpleQueue, owned: OwnedSessions,
+                 publish: Callable[[str, str, object], None], busy: Busy):
+        self.inbox, self.owned, self.publish, self.busy = inbox, owned, publish, busy
+        self.stats = {"messages": 0, "samples": 0, "unknown_session_messages": 0,
+                      "ended_session_messages": 0, "unreadable_messages": 0,
+                      "other_instance_messages": 0}
+        #: Longest wait of a message between arrival and labelling (reset when read).
+        self.lag_s = 0.0
+        self._last_notice: dict[str, float] = {}
+        self._last_owner_check: dict[str, float] = {}
+        self._last_feedback: dict[str, float] = {}
+        self._next_feedback_pass = 0.0
+
+    def run(self, stop: threading.Event) -> None:
+        """Tick until ``stop`` is set (the work thread)."""
+        while not stop.is_set():
+            started = time.monotonic()
+            try:
+                self.tick()
+            except Exception:  # a bug must not end live labelling for every session
+                log.exception("live tick failed")
+            # At most one pass per tick: under load a pass takes what a whole tick
+            # brought, so the fixed costs of a pass and of labelling are shared.
+            rest = TICK_S - (time.monotonic() - started)
+            if rest > 0:
+                stop.wait(rest)
+
+    def take_lag(self) -> float:
+        """The longest message wait since the last call (see `lag_s`)."""
+        lag, self.lag_s = self.lag_s, 0.0
+        return lag
+
+    def forget(self, session_id: str) -> None:
+        """Drop the feedback pacing of a session this instance has stopped labelling."""
+        self._last_feedback.pop(session_id, None)
+
+    def tick(self, timeout: float = TICK_S) -> None:
+        """Deliver what arrived, advance every session, publish events and feedback."""
+        messages = self._collect(timeout)
+        now = time.monotonic()
+        if messages:
+            self.lag_s = max(self.lag_s, now - messages[0][2])
+        by_session: dict[str, list[bytes]] = defaultdict(list)
+        for key, payload, _ in messages:
+            by_session[session_of(key) or ""].append(payload)
+        self.stats["messages"] += len(messages)
+        sessions = self.owned.snapshot()
+        self._receive(by_session, sessions, now)
+        for session_id, batch in self._advance(by_session, sessions, now).items():
+            self.publish(session_id, "labels", batch)
+        if now >= self._next_feedback_pass:  # a look at every session ten times a second
+            self._next_feedback_pass = now + _FEEDBACK_PASS_S
+            for session_id, core in sessions.items():
+                self._maybe_feedback(session_id, core, now)
+
+    def _collect(self, timeout: float) -> list[tuple[str, bytes, float]]:
+        try:
+            messages = [self.inbox.get(timeout=timeout)]
+        except queue.Empty:
+            return []
+        while len(messages) < _TICK_MESSAGES:
+            try:
+                messages.append(self.inbox.get_nowait())
+            except queue.Empty:
+                break
+        return messages
+
+    def _receive(self, by_session: dict[str, list[bytes]], sessions: dict[str, SessionCore],
+                 now: float) -> None:
+        """Decode and deliver each session's messages; a session looked up on the way
+        (rebuilt, taken over) is added to ``sessions``."""
+        delivered = []
+        for session_id, payloads in by_session.items():
+            core = sessions.get(session_id) or self._lookup(session_id, len(payloads))
+            if core is None:
+                continue
+            sessions[session_id] = core
+            with self.busy.timed("decode_s"):
+                delivered.append((core, self._decode(core, payloads)))
+        if not delivered:
+            return
+        with self.busy.timed("decode_s"):
+            # Good traffic is the rule: one test over every session's rows of this tick
+            # instead of one per message; rows are checked one by one only when it fails.
+            usable = all_usable(np.concatenate([rows for _, rows in delivered]))
+            for core, rows in delivered:
+                self.stats["samples"] += len(rows)
+                with core.lock:
+                    core.receive(rows, now, usable=usable)  # the messages of a tick as one batch
+
+    def _advance(self, by_session: dict[str, list[bytes]], sessions: dict[str, SessionCore],
+                 now: float) -> dict[str, list[dict]]:
+        """The new events of every session that got rows or has rows waiting."""
+        events: dict[str, list[dict]] = {}
+        due: list[tuple[str, SessionCore]] = []
+        with self.busy.timed("label_s"):
+            for session_id, core in sessions.items():
+                if session_id in by_session or core.has_waiting:
+                    with core.lock:
+                        if core.state != SessionState.ACTIVE:
+                            continue
+                        events[session_id] = core.advance(now, label=False)
+                        if core.label_due:
+                            due.append((session_id, core))
+            _label(due, events)
+        return events
+
+    def _lookup(self, session_id: str, n_messages: int) -> SessionCore | None:
+        """The core for messages of a session not labelled here yet, if this instance
+        owns it (or takes it over); the messages are counted otherwise."""
+        state = self.owned.known.get(session_id)
+        now = time.monotonic()
+        if state == ELSEWHERE:
+            # Its samples came here: its owner may be gone. Asked once a second at most.
+            if now - self._last_owner_check.get(session_id, -np.inf) < _NOTICE_S:
+                self.stats["other_instance_messages"] += n_messages
+                return None
+            self._last_owner_check[session_id] = now
+        if state in (SessionState.ACTIVE, ELSEWHERE):
+            try:
+                return self.owned.get(session_id)
+            except OwnedElsewhere:
+                self.stats["other_instance_messages"] += n_messages
+                return None
+            except Exception:
+                log.exception("session %s could not be rebuilt", session_id)
+                return None
+        if state is None:
+            # Not a session of this service: no answer, or a flood would be amplified.
+            self.stats["unknown_session_messages"] += n_messages
+            return None
+        self.stats["ended_session_messages"] += n_messages
+        if now - self._last_notice.get(session_id, -np.inf) >= _NOTICE_S:
+            self._last_notice[session_id] = now
+            self.publish(session_id, "labels", [{
+                "type": "rejected", "count": n_messages,
+                "reasons": ["the session has ended"]}])
+        return None
+
+    def _decode(self, core: SessionCore, payloads: list[bytes]) -> np.ndarray:
+        """The readable rows of one session's messages; the unreadable ones refused."""
+        readable = []
+        for payload in payloads:
+            decoded = decode(payload)
+            if decoded.problems:
+                if not len(decoded.rows):
+                    self.stats["unreadable_messages"] += 1
+                with core.lock:
+                    core.refuse(decoded.refused, decoded.problems)
+            readable.append(decoded.rows)
+        return np.concatenate(readable)
+
+    def _maybe_feedback(self, session_id: str, core: SessionCore, now: float) -> None:
+        last = self._last_feedback.get(session_id, -np.inf)
+        if now - last < _FEEDBACK_S or core.state != SessionState.ACTIVE:
+            return
+        with self.busy.timed("feedback_s"), core.lock:
+            feedback = core.compute_feedback(force=now - last >= _FEEDBACK_AT_LEAST_S)
+        if feedback is not None:
+            self._last_feedback[session_id] = now
+            self.publish(session_id, "feedback", feedback)
+
+
+def _label(due: list[tuple[str, SessionCore]], events: dict[str, list[dict]]) -> None:
+    """Label every ready session in one batch (see StreamingLabeller.label_many)."""
+    locks = [core.lock for _, core in due]
+    for lock in locks:  # only the work thread ever holds more than one session lock
+        lock.acquire()
+    try:
+        labelled = StreamingLabeller.label_many([core.labeller for _, core in due])
+        for (session_id, core), batch in zip(due, labelled, strict=True):
+            events[session_id] = events.get(session_id, []) + core.record_labels(batch)
+    finally:
+        for lock in locks:
+            lock.release()

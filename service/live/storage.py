@@ -1,0 +1,103 @@
+"""Storing live sessions: the samples received and the counts, every second, and the end.
+
+`Storage.store` writes the rows every session received since the last pass, with its
+counts and ``last_seq``, so a rig that reconnects after a restart resends from
+``last_seq``. Only what this instance still owns is written, with the rows held until
+commit (`OwnedSessions.mine`): a session is never stored by two instances. Rows whose
+write failed are put back and go with the next pass.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+
+import numpy as np
+
+from service import clock
+from service.live.ownership import OwnedSessions
+from service.live.timing import Busy
+from service.store import queries
+from service.store.engine import transaction
+
+log = logging.getLogger("mdssb.live")
+
+STORE_S = 1.0
+
+
+class Storage:
+    """The database side of the live sessions an instance labels.
+
+    Parameters
+    ----------
+    sessions : sessionmaker
+    owned : OwnedSessions
+    busy : Busy
+        Where the time spent storing is added up (``store_s``).
+    """
+
+    def __init__(self, sessions, owned: OwnedSessions, busy: Busy):
+        self.db, self.owned, self.busy = sessions, owned, busy
+
+    def run(self, stop: threading.Event) -> None:
+        """Store every `STORE_S` until ``stop`` is set (the store thread)."""
+        while not stop.wait(STORE_S):
+            try:
+                self.store()
+            except Exception:  # the database may be briefly away; rows are kept
+                log.exception("storing live samples failed")
+
+    def store(self) -> None:
+        """Write every session's new rows and counts in one transaction."""
+        with self.busy.timed("store_s"):
+            self._store()
+
+    def _store(self) -> None:
+        taken = []
+        for session_id, core in self.owned.snapshot().items():
+            with core.lock:
+                rows = core.take_unstored()
+                if rows is None:
+                    continue
+                taken.append((session_id, core, rows, dict(core.counts), core.last_seq))
+        if not taken:
+            return
+        try:
+            with transaction(self.db) as db:
+                mine = self.owned.mine(db, [t[0] for t in taken], lock=True)
+                lost = [t[0] for t in taken if t[0] not in mine]
+                kept = [t for t in taken if t[0] in mine]
+                # One INSERT and one UPDATE for all sessions, not two statements a
+                # session: this runs every second for every session.
+                queries.add_live_session_chunks(
+                    db, [(ident, rows) for ident, _, rows, _, _ in kept])
+                queries.update_live_session_progress(
+                    db, [(ident, counts, last_seq) for ident, _, _, counts, last_seq in kept])
+        except Exception:
+            for _, core, rows, _, _ in taken:
+                with core.lock:
+                    core.put_back_unstored(rows)
+            raise
+        # Their new owner has what was stored; the rigs resend the rest to it.
+        self.owned.release(lost)
+
+    def finish(self, session_id: str, rows: np.ndarray | None, snapshot: dict,
+               events: list[dict]) -> bool:
+        """Store the end of a session: its last rows, counts, event log, labels and
+        feedback (``snapshot`` as `SessionCore.snapshot` gives it), state ended.
+
+        Returns
+        -------
+        bool
+            False, with nothing written, when this instance does not own the session.
+        """
+        with transaction(self.db) as db:
+            if not self.owned.mine(db, [session_id], lock=True):
+                return False
+            if rows is not None:
+                queries.add_live_session_chunks(db, [(session_id, rows)])
+            queries.end_live_session(
+                db, session_id, ended_at=clock.now(), last_seq=snapshot["last_seq"],
+                counts=snapshot["counts"], events=events,
+                summary={"labels": snapshot["labels"], "feedback": snapshot["feedback"]})
+        return True

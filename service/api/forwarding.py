@@ -20,7 +20,7 @@ from fastapi.sse import ServerSentEvent
 from service import clock
 from service.api.errors import Problem
 from service.live.ownership import LEASE_S, OwnedElsewhere
-from service.store.models import Instance
+from service.store.models import ServiceInstance
 
 log = logging.getLogger("mdssb.instances")
 
@@ -83,7 +83,7 @@ class Forwarder:
                 raise _as_problem(owner, answer.status_code, await answer.aread())
             yield _relay_events(owner, answer)
 
-    def _owner(self, request: Request, moved: OwnedElsewhere) -> Instance:
+    def _owner(self, request: Request, moved: OwnedElsewhere) -> ServiceInstance:
         if moved.owner is None:
             raise Problem(503, "Service unavailable", f"{moved}; send the request again",
                           headers={"Retry-After": "1"})
@@ -96,7 +96,7 @@ class Forwarder:
                           "reachable MDSSB_ADVERTISE_URL")
         return moved.owner
 
-    def _target(self, request: Request, owner: Instance) -> tuple[str, dict]:
+    def _target(self, request: Request, owner: ServiceInstance) -> tuple[str, dict]:
         url = owner.api_url + request.url.path
         if request.url.query:
             url += "?" + request.url.query
@@ -104,7 +104,7 @@ class Forwarder:
         return url, {**headers, FORWARDED_BY: self.name}
 
 
-def _unreachable(owner: Instance, error: Exception) -> Problem:
+def _unreachable(owner: ServiceInstance, error: Exception) -> Problem:
     age = (clock.now() - owner.heartbeat_at).total_seconds()
     return Problem(
         503, "Service unavailable",
@@ -115,7 +115,7 @@ def _unreachable(owner: Instance, error: Exception) -> Problem:
         headers={"Retry-After": str(max(1, math.ceil(LEASE_S - age)))})
 
 
-def _as_problem(owner: Instance, status: int, body: bytes) -> Problem:
+def _as_problem(owner: ServiceInstance, status: int, body: bytes) -> Problem:
     """The owner's error answer as this instance's (its problem details, kept)."""
     try:
         problem = json.loads(body)
@@ -126,7 +126,7 @@ def _as_problem(owner: Instance, status: int, body: bytes) -> Problem:
                        f"instance {owner.name} answered {status} to a forwarded request")
 
 
-async def _relay_events(owner: Instance, answer: httpx.Response
+async def _relay_events(owner: ServiceInstance, answer: httpx.Response
                         ) -> AsyncIterator[ServerSentEvent]:
     """Server-Sent Events read from ``answer``, as they come (comments, pings, dropped)."""
     fields: dict[str, str] = {}

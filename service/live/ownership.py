@@ -36,7 +36,7 @@ from service.live.core import SessionCore
 from service.live.wire import ROW_WIDTH
 from service.store import queries
 from service.store.engine import transaction
-from service.store.models import Instance, LiveSession, SessionState
+from service.store.models import LiveSession, ServiceInstance, SessionState
 
 log = logging.getLogger("mdssb.instances")
 
@@ -52,12 +52,12 @@ def new_name() -> str:
     return f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
 
 
-def is_alive(row: Instance | None, now: datetime | None = None) -> bool:
+def is_alive(row: ServiceInstance | None, now: datetime | None = None) -> bool:
     """Whether ``row`` heartbeated within the lease."""
     return row is not None and row.heartbeat_at > (now or clock.now()) - timedelta(seconds=LEASE_S)
 
 
-def live_owner(db, name: str | None, me: str) -> Instance | None:
+def live_owner(db, name: str | None, me: str) -> ServiceInstance | None:
     """The instance ``name`` if it is another one and alive, else None (no row, a stale
     heartbeat, or a session made before instances were recorded: ``name`` None)."""
     if name is None or name == me:
@@ -77,7 +77,7 @@ class OwnedElsewhere(Exception):
     the request can then be sent again.
     """
 
-    def __init__(self, session_id: str, owner: Instance | None):
+    def __init__(self, session_id: str, owner: ServiceInstance | None):
         where = f"instance {owner.name}" if owner is not None else "another instance"
         super().__init__(f"session {session_id} is labelled by {where}")
         self.session_id, self.owner = session_id, owner

@@ -210,7 +210,7 @@ class Sweep(Base):
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=clock.now)
 
 
-class Instance(Base):
+class ServiceInstance(Base):
     """A running service process: where its rigs connect, and that it is alive."""
 
     __tablename__ = "instances"
@@ -255,7 +255,7 @@ class LiveSession(Base):
     summary: Mapped[dict | None] = mapped_column(JSON, nullable=True)
     events: Mapped[list | None] = mapped_column(JSON, nullable=True)
     extraction_id: Mapped[str | None] = mapped_column(String(32), nullable=True)
-    #: The `Instance` that labels the session while it is active.
+    #: The `ServiceInstance` that labels the session while it is active.
     instance: Mapped[str | None] = mapped_column(String(200), nullable=True, index=True)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=clock.now)
     ended_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)

@@ -12,13 +12,13 @@ from service.store.models import (
     Extraction,
     ExtractionSamples,
     IdempotentRequest,
-    Instance,
     Job,
     JobKind,
     JobState,
     Library,
     LiveSession,
     LiveSessionChunk,
+    ServiceInstance,
     SessionState,
     Sweep,
 )
@@ -405,43 +405,45 @@ def take_over_session(session: Session, session_id: str, old: str | None, new: s
 
 
 def add_instance(session: Session, name: str, api_url: str, endpoints: list[str],
-                 now) -> Instance:
-    row = Instance(name=name, api_url=api_url, endpoints=endpoints, started_at=now,
+                 now) -> ServiceInstance:
+    row = ServiceInstance(name=name, api_url=api_url, endpoints=endpoints, started_at=now,
                    heartbeat_at=now)
     session.add(row)
     session.flush()
     return row
 
 
-def get_instance(session: Session, name: str) -> Instance | None:
-    return session.get(Instance, name)
+def get_instance(session: Session, name: str) -> ServiceInstance | None:
+    return session.get(ServiceInstance, name)
 
 
 def live_instance_names(session: Session, since) -> set[str]:
     """Names of the instances that heartbeated after ``since``."""
-    return set(session.scalars(select(Instance.name).where(Instance.heartbeat_at > since)))
+    return set(session.scalars(select(ServiceInstance.name)
+                               .where(ServiceInstance.heartbeat_at > since)))
 
 
 def heartbeat_instance(session: Session, name: str, now) -> bool:
     """Record that ``name`` is alive; False when its row is gone."""
-    result = session.execute(update(Instance).where(Instance.name == name)
+    result = session.execute(update(ServiceInstance).where(ServiceInstance.name == name)
                              .values(heartbeat_at=now)
                              .execution_options(synchronize_session=False))
     return result.rowcount == 1
 
 
-def clear_instances(session: Session, api_url: str, stale_before) -> list[Instance]:
+def clear_instances(session: Session, api_url: str, stale_before) -> list[ServiceInstance]:
     """Delete, and return, the rows of instances that are gone: heartbeat before
     ``stale_before``, or at ``api_url`` (one address has one process listening at a
     time, so an earlier row there is an earlier process)."""
-    rows = list(session.scalars(select(Instance).where(
-        or_(Instance.heartbeat_at < stale_before, Instance.api_url == api_url))))
+    rows = list(session.scalars(select(ServiceInstance).where(
+        or_(ServiceInstance.heartbeat_at < stale_before, ServiceInstance.api_url == api_url))))
     if rows:
-        session.execute(delete(Instance).where(Instance.name.in_([r.name for r in rows]))
+        session.execute(delete(ServiceInstance)
+                        .where(ServiceInstance.name.in_([r.name for r in rows]))
                         .execution_options(synchronize_session=False))
     return rows
 
 
 def delete_instance(session: Session, name: str) -> None:
-    session.execute(delete(Instance).where(Instance.name == name)
+    session.execute(delete(ServiceInstance).where(ServiceInstance.name == name)
                     .execution_options(synchronize_session=False))

@@ -30,7 +30,7 @@ from service.store.models import Job, Library, SessionState
 from service.tools.rig import Rig, paced, rows_of
 
 
-class Instance:
+class ServiceProcess:
     """One `mdssb serve` process with its own HTTP and Zenoh ports on loopback."""
 
     def __init__(self, folder: Path, database_url: str, host: str = "127.0.0.1"):
@@ -59,7 +59,7 @@ class Instance:
 
 
 class Pair:
-    def __init__(self, url: str, a: Instance, b: Instance):
+    def __init__(self, url: str, a: ServiceProcess, b: ServiceProcess):
         self.url, self.a, self.b = url, a, b
         self.engine = make_engine(url)
         self.sessions = make_sessionmaker(self.engine)
@@ -68,8 +68,8 @@ class Pair:
 @pytest.fixture(scope="module")
 def pair(tmp_path_factory):
     with fresh_postgres_database() as url:
-        a = Instance(tmp_path_factory.mktemp("instance-a"), url)
-        b = Instance(tmp_path_factory.mktemp("instance-b"), url, host="localhost")
+        a = ServiceProcess(tmp_path_factory.mktemp("instance-a"), url)
+        b = ServiceProcess(tmp_path_factory.mktemp("instance-b"), url, host="localhost")
         try:
             a.start()
             b.start()
@@ -105,7 +105,7 @@ def owner_of(pair: Pair, session_id: str) -> str | None:
         return queries.get_live_session(db, session_id).instance
 
 
-def start_session(instance: Instance, library_id: str, tooth: int) -> dict:
+def start_session(instance: ServiceProcess, library_id: str, tooth: int) -> dict:
     r = instance.http.post("/v1/sessions", json={"library_id": library_id, "tooth": tooth,
                                                  "student": "student-instances"})
     assert r.status_code == 201, r.text

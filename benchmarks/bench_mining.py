@@ -2,7 +2,7 @@
 
 Run as ``.venv/bin/python benchmarks/bench_mining.py``. Prints markdown tables to stdout and
 writes no files. Part 1 grows the number of clusters K on fixed-size data and times the literal
-oracle of ``tests/oracle.py`` (which enumerates all K^p label sequences) against
+oracle of ``tests/mdssb/oracle.py`` (which enumerates all K^p label sequences) against
 ``mine_primitives``, checking that they agree; the oracle gets a time budget per point, so the
 script always finishes in about two minutes. Part 2 times the polynomial miner alone at 1x,
 10x and 100x the paper's data (110 sequences of about 30 collapsed labels, about 20 clusters).

@@ -44,7 +44,7 @@ from ._errors import InputError
 __all__ = [
     "OUTLIER",
     "Fragment",
-    "Occurrence",
+    "Match",
     "Mined",
     "Span",
     "collapse",
@@ -92,8 +92,8 @@ class Fragment:
     spans: tuple[tuple[int, int], ...]
 
 
-class Occurrence(NamedTuple):
-    """One occurrence of a primitive, in positions of a collapsed sequence.
+class Match(NamedTuple):
+    """Where a primitive matches a collapsed label sequence: its positions there.
 
     Attributes
     ----------
@@ -109,7 +109,7 @@ class Occurrence(NamedTuple):
     >>> from mdssb.mining import encode
     >>> instance = encode([[1, 2, 3, 1, 2]], [(1, 2)])[1]
     >>> instance
-    Occurrence(primitive=0, sequence=0, start=3, end=5)
+    Match(primitive=0, sequence=0, start=3, end=5)
     """
 
     primitive: int
@@ -151,7 +151,7 @@ class Mined(NamedTuple):
     ----------
     primitives : list of tuple of int
         The primitives, each a tuple of cluster labels.
-    instances : list of Occurrence
+    instances : list of Match
         Every instance, sorted by primitive, then sequence, then start.
 
     Examples
@@ -163,7 +163,7 @@ class Mined(NamedTuple):
     """
 
     primitives: list[tuple[int, ...]]
-    instances: list[Occurrence]
+    instances: list[Match]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -406,12 +406,12 @@ def _cut(stream: np.ndarray, pattern: np.ndarray) -> np.ndarray:
 
 def _instances(
     primitive: int, starts: np.ndarray, width: int, offsets: np.ndarray
-) -> list[Occurrence]:
+) -> list[Match]:
     """Instances from starts in a packed stream whose sequences begin at `offsets`."""
     sequence = np.searchsorted(offsets, starts, side="right") - 1
     local = starts - offsets[sequence]
     return [
-        Occurrence(primitive, s, a, a + width)
+        Match(primitive, s, a, a + width)
         for s, a in zip(sequence.tolist(), local.tolist(), strict=True)
     ]
 
@@ -629,7 +629,7 @@ def mine_primitives(S, q: float = 0.5, max_primitives: int | None = None) -> lis
     return [tuple(primitive.tolist()) for primitive, _ in found]
 
 
-def encode(sequences, primitives) -> list[Occurrence]:
+def encode(sequences, primitives) -> list[Match]:
     """Apply an ordered primitive library the way mining does.
 
     For each primitive in order, its greedy leftmost non-overlapping occurrences in what is
@@ -645,7 +645,7 @@ def encode(sequences, primitives) -> list[Occurrence]:
 
     Returns
     -------
-    list of Occurrence
+    list of Match
         ``(primitive, sequence, start, end)`` in positions of the collapsed sequences, sorted
         by primitive, then sequence, then start. Use `instance_spans` to get segments.
 
@@ -662,7 +662,7 @@ def encode(sequences, primitives) -> list[Occurrence]:
     return _encode(collapsed, patterns)
 
 
-def _encode(collapsed: list[np.ndarray], patterns: list[np.ndarray]) -> list[Occurrence]:
+def _encode(collapsed: list[np.ndarray], patterns: list[np.ndarray]) -> list[Match]:
     stream, offsets = _pack(collapsed)
     instances = []
     for index, pattern in enumerate(patterns):
@@ -677,7 +677,7 @@ def instance_spans(fragments, instances, l_seg: int = 1) -> list[Span]:
     ----------
     fragments : list of Fragment
         The fragments the instances were found on (`split_sequences`).
-    instances : list of Occurrence
+    instances : list of Match
         From `encode` or `mine_passes`, with ``sequence`` indexing `fragments`.
     l_seg : int, default 1
         Samples per segment; 1 gives spans in segments.

@@ -19,7 +19,6 @@ from dataclasses import dataclass
 from typing import Annotated, TypeVar
 
 from fastapi import Depends, Query, Request
-from sqlalchemy import event
 from sqlalchemy.orm import Session
 
 from service.api.errors import Problem
@@ -28,6 +27,7 @@ from service.store import queries
 from service.store.engine import transaction
 
 T = TypeVar("T")
+_AFTER_COMMIT = "mdssb_after_commit"
 
 ADMIN, RESEARCHER, STUDENT = ROLES
 #: The role of a session-scoped token: good for the one session it was issued with.
@@ -37,16 +37,23 @@ TEACHERS = (ADMIN, RESEARCHER)
 
 def get_db(request: Request) -> Iterator[Session]:
     """The request's unit of work: committed when the route returns, rolled back if it
-    raises. GET and HEAD read without taking SQLite's write lock."""
+    raises; then what the route left for `after_commit` runs. GET and HEAD read without
+    taking SQLite's write lock."""
     with transaction(request.app.state.sessions,
                      read_only=request.method in ("GET", "HEAD")) as session:
         yield session
+    for action in session.info.pop(_AFTER_COMMIT, []):
+        action()
 
 
 def after_commit(session: Session, action: Callable[[], None]) -> None:
-    """Run ``action`` once ``session``'s unit of work is committed (and not if it is
-    rolled back): for effects that must never precede the rows they refer to."""
-    event.listen(session, "after_commit", lambda _: action(), once=True)
+    """Run ``action`` once the request's unit of work (`get_db`) is committed, and not if
+    it is rolled back: for effects that must never precede the rows they refer to.
+
+    Not SQLAlchemy's ``after_commit`` event: that one fires for a savepoint too
+    (``begin_nested``, as idempotency uses), before anything is stored.
+    """
+    session.info.setdefault(_AFTER_COMMIT, []).append(action)
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,7 @@ from typing import Annotated, Generic, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from service.store.models import JobKind, JobState, SessionState
+from service.store.states import JobKind, JobState, SessionState
 
 T = TypeVar("T")
 

@@ -12,7 +12,7 @@ from collections.abc import Callable
 
 from mdssb import MDSSB, analysis, preprocess_many, sweep
 from service.jobs.params import JobParams, SweepGrid
-from service.store.models import JobKind
+from service.store.states import JobKind
 
 #: Extractions preprocessed together: enough to share the fixed cost of the rotation
 #: operations (see mdssb.preprocess_many), few enough to keep progress moving, the

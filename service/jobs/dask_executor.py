@@ -42,7 +42,7 @@ from service.jobs.params import JobParams
 from service.jobs.runner import Superseded, check_claim, load_chunk_features, run_job
 from service.store import queries
 from service.store.engine import make_engine, make_sessionmaker, transaction
-from service.store.models import JobState
+from service.store.states import JobState
 
 log = logging.getLogger("mdssb.jobs.dask")
 

@@ -37,7 +37,7 @@ from typing import ClassVar
 from service import clock
 from service.store import queries
 from service.store.engine import make_engine, make_sessionmaker, transaction
-from service.store.models import JobState
+from service.store.states import JobState
 
 log = logging.getLogger("mdssb.jobs")
 

@@ -20,7 +20,7 @@ from service.jobs.compute import STAGES, compute, preprocessed_chunk
 from service.jobs.params import JobFilter, JobParams, SweepGrid
 from service.store import queries
 from service.store.engine import transaction
-from service.store.models import JobKind, JobState
+from service.store.states import JobKind, JobState
 
 log = logging.getLogger("mdssb.jobs")
 

@@ -28,7 +28,7 @@ import numpy as np
 from mdssb import analysis
 from mdssb.stream import StreamingLabeller
 from service.live.wire import check_rows
-from service.store.models import SessionState
+from service.store.states import SessionState
 
 #: Largest step of ``t`` between consecutive samples that is taken for labelling.
 MAX_STEP_S = 60.0

@@ -27,7 +27,7 @@ from service.live.core import SessionCore
 from service.live.ownership import ELSEWHERE, OwnedElsewhere, OwnedSessions
 from service.live.timing import Busy
 from service.live.wire import all_usable, decode, session_of
-from service.store.models import SessionState
+from service.store.states import SessionState
 
 log = logging.getLogger("mdssb.live")
 

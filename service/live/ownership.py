@@ -36,7 +36,8 @@ from service.live.core import SessionCore
 from service.live.wire import ROW_WIDTH
 from service.store import queries
 from service.store.engine import transaction
-from service.store.models import LiveSession, ServiceInstance, SessionState
+from service.store.models import LiveSession, ServiceInstance
+from service.store.states import SessionState
 
 log = logging.getLogger("mdssb.instances")
 

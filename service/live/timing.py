@@ -6,14 +6,14 @@ import time
 from contextlib import contextmanager
 
 #: The stages timed, in the order GET /v1/live lists them.
-STAGES = ("decode_s", "label_s", "publish_s", "feedback_s", "store_s")
+BUSY_STAGES = ("decode_s", "label_s", "publish_s", "feedback_s", "store_s")
 
 
 class Busy(dict):
-    """Seconds spent per stage (`STAGES`) since start."""
+    """Seconds spent per stage (`BUSY_STAGES`) since start."""
 
     def __init__(self):
-        super().__init__(dict.fromkeys(STAGES, 0.0))
+        super().__init__(dict.fromkeys(BUSY_STAGES, 0.0))
 
     @contextmanager
     def timed(self, stage: str):

@@ -28,8 +28,8 @@ COLUMNS = ("seq", "t", "px", "py", "pz", "qw", "qx", "qy", "qz",
            "fx", "fy", "fz", "tx", "ty", "tz")
 ROW_WIDTH = len(COLUMNS)
 ROW_BYTES = 8 * ROW_WIDTH
-#: JSON fields of a sample and their widths, in column order after ``seq``.
-JSON_FIELDS = SAMPLE_ARRAYS
+# A JSON sample has seq and the arrays of a recording (mdssb.SAMPLE_ARRAYS), which fill
+# the columns after seq in order.
 #: Largest payload read; a rig sends a few hundred rows at most per message.
 MAX_PAYLOAD_BYTES = 4 * 1024 * 1024
 _MIN_QUATERNION_NORM = 0.5
@@ -37,29 +37,29 @@ _MAX_SEQ = 2.0**53  # float64 holds every integer below this, not every one abov
 
 
 #: What a session's keys carry: the rig's samples, the service's labels and feedback.
-CHANNELS = ("samples", "labels", "feedback")
+KEY_KINDS = ("samples", "labels", "feedback")
 _PREFIX = "mdssb/sessions"
 
 
-def session_key(session_id: str, channel: str) -> str:
-    """The Zenoh key of one of a session's channels (`CHANNELS`); ``*`` as the id gives
-    the key expression of that channel of every session."""
-    if channel not in CHANNELS:
-        raise ValueError(f"channel: {channel!r} is none of {', '.join(CHANNELS)}")
-    return f"{_PREFIX}/{session_id}/{channel}"
+def session_key(session_id: str, kind: str) -> str:
+    """A session's Zenoh key of one kind (`KEY_KINDS`); ``*`` as the id gives the key
+    expression of that kind for every session."""
+    if kind not in KEY_KINDS:
+        raise ValueError(f"kind: {kind!r} is none of {', '.join(KEY_KINDS)}")
+    return f"{_PREFIX}/{session_id}/{kind}"
 
 
 def session_of(key: str) -> str | None:
     """The session id in a key made by `session_key`, or None for any other key."""
     parts = key.split("/")
-    if len(parts) != 4 or "/".join(parts[:2]) != _PREFIX or parts[3] not in CHANNELS:
+    if len(parts) != 4 or "/".join(parts[:2]) != _PREFIX or parts[3] not in KEY_KINDS:
         return None
     return parts[2]
 
 
 def keys(session_id: str) -> dict[str, str]:
     """A session's keys as the REST API names them (``samples_key``, ...)."""
-    return {f"{channel}_key": session_key(session_id, channel) for channel in CHANNELS}
+    return {f"{kind}_key": session_key(session_id, kind) for kind in KEY_KINDS}
 
 
 #: Every session's samples: what the service subscribes to.
@@ -156,14 +156,14 @@ def _number(value, where: str) -> float:
 def _json_row(item, where: str) -> list[float]:
     if not isinstance(item, dict):
         raise ValueError(f"{where}: expected an object, got {type(item).__name__}")
-    expected = {"seq", *JSON_FIELDS}
+    expected = {"seq", *SAMPLE_ARRAYS}
     unknown, missing = set(item) - expected, expected - set(item)
     if unknown or missing:
         raise ValueError(f"{where}: " + "; ".join(
             part for part in (f"unknown keys {sorted(unknown)}" if unknown else "",
                               f"missing keys {sorted(missing)}" if missing else "") if part))
     row = [_number(item["seq"], f"{where}.seq")]
-    for name, width in JSON_FIELDS.items():
+    for name, width in SAMPLE_ARRAYS.items():
         value = item[name]
         if width == 1:
             row.append(_number(value, f"{where}.{name}"))

@@ -1,2 +1,2 @@
-"""Persistence: the engine, the tables, every query, the migrations runner and the
-byte codec of stored arrays."""
+"""Persistence: the engine, the tables and their states, every query, the migrations
+runner, the byte codec of stored arrays and the cache of parsed library models."""

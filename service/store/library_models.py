@@ -51,10 +51,15 @@ class BoundedCache(Generic[V]):
 class LibraryModels(BoundedCache[MDSSB]):
     """Parsed library models by library id."""
 
+    @staticmethod
+    def parse(model_text: str) -> MDSSB:
+        """The fitted model a library stores (``Library.model``), parsed."""
+        return MDSSB.from_dict(json.loads(model_text))
+
     def model(self, library_id: str, model_text: Callable[[], str]) -> MDSSB:
         """The model of library ``library_id``; ``model_text()`` gives the stored model
         (``Library.model``) when it is not kept, and may raise `LookupError`."""
-        return self.get(library_id, lambda: MDSSB.from_dict(json.loads(model_text())))
+        return self.get(library_id, lambda: self.parse(model_text()))
 
 
 #: The process's models, shared by the REST routes and the live bridge.

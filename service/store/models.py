@@ -25,6 +25,7 @@ from sqlalchemy import Enum as SAEnum
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 
 from service import clock
+from service.store.states import JobKind, JobState, SessionState
 
 # Named constraints make migrations reproducible across SQLite and PostgreSQL.
 NAMING_CONVENTION = {
@@ -124,27 +125,6 @@ class IdempotentRequest(Base):
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=clock.now)
 
 
-class JobState(StrEnum):
-    """Where a job is: queued, then running, then one of the three final states."""
-
-    QUEUED = "queued"
-    RUNNING = "running"
-    SUCCEEDED = "succeeded"
-    FAILED = "failed"
-    CANCELLED = "cancelled"
-
-    @property
-    def final(self) -> bool:
-        return self in (JobState.SUCCEEDED, JobState.FAILED, JobState.CANCELLED)
-
-
-class JobKind(StrEnum):
-    """What a job computes: one library, or a sweep over a grid of parameters."""
-
-    LIBRARY = "library"
-    SWEEP = "sweep"
-
-
 class Job(Base):
     """An MDSSB run over a filter of the library. The table is the queue."""
 
@@ -222,13 +202,6 @@ class ServiceInstance(Base):
     endpoints: Mapped[list] = mapped_column(JSON)
     started_at: Mapped[datetime] = mapped_column(UTCDateTime, default=clock.now)
     heartbeat_at: Mapped[datetime] = mapped_column(UTCDateTime, default=clock.now)
-
-
-class SessionState(StrEnum):
-    """A live session is active while it takes samples, then ended for good."""
-
-    ACTIVE = "active"
-    ENDED = "ended"
 
 
 class LiveSession(Base):

@@ -13,15 +13,13 @@ from service.store.models import (
     ExtractionSamples,
     IdempotentRequest,
     Job,
-    JobKind,
-    JobState,
     Library,
     LiveSession,
     LiveSessionChunk,
     ServiceInstance,
-    SessionState,
     Sweep,
 )
+from service.store.states import JobKind, JobState, SessionState
 
 #: The metadata columns of an extraction, filled from `Upload.metadata()`.
 _EXTRACTION_FIELDS = ("tooth", "group", "jaw", "operator", "operator_level", "successful",

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from mdssb import mining
 from mdssb.mining import (
     Fragment,
-    Occurrence,
+    Match,
     Span,
     collapse,
     delete,
@@ -185,12 +185,12 @@ def test_mine_accepts_large_and_numpy_labels():
 
 def test_encode_paper_example():
     instances = encode([[1, 2, 3, 1, 2, 3, 4]], [(1, 2, 3)])
-    assert instances == [Occurrence(0, 0, 0, 3), Occurrence(0, 0, 3, 6)]
+    assert instances == [Match(0, 0, 0, 3), Match(0, 0, 3, 6)]
 
 
 def test_encode_positions_are_in_collapsed_sequences():
-    assert encode([[1, 1, 2, 2, 5, 1, 2]], [(1, 2)]) == [Occurrence(0, 0, 0, 2),
-                                                         Occurrence(0, 0, 3, 5)]
+    assert encode([[1, 1, 2, 2, 5, 1, 2]], [(1, 2)]) == [Match(0, 0, 0, 2),
+                                                         Match(0, 0, 3, 5)]
 
 
 def _residue(S, primitives):
@@ -240,8 +240,8 @@ def test_instance_spans_map_to_segments_and_samples():
     fragments = split_sequences(labels)
     mined = mine_passes(fragments, q=0.0)
     assert mined.primitives == [(0, 1)]
-    assert mined.instances == [Occurrence(0, 0, 0, 2), Occurrence(0, 1, 0, 2),
-                               Occurrence(0, 1, 3, 5)]
+    assert mined.instances == [Match(0, 0, 0, 2), Match(0, 1, 0, 2),
+                               Match(0, 1, 3, 5)]
     assert instance_spans(fragments, mined.instances) == [
         Span(0, 0, 0, 5),
         Span(0, 0, 6, 9),
@@ -253,9 +253,9 @@ def test_instance_spans_map_to_segments_and_samples():
 def test_instance_spans_validation():
     fragments = split_sequences([[0, 1]])
     with pytest.raises(ValueError, match="instances"):
-        instance_spans(fragments, [Occurrence(0, 1, 0, 2)])
+        instance_spans(fragments, [Match(0, 1, 0, 2)])
     with pytest.raises(ValueError, match="fragments"):
-        instance_spans([[0, 1]], [Occurrence(0, 0, 0, 2)])
+        instance_spans([[0, 1]], [Match(0, 0, 0, 2)])
     with pytest.raises(ValueError, match="l_seg"):
         instance_spans(fragments, [], l_seg=0)
 
@@ -278,11 +278,11 @@ def test_second_pass_merges_primitives_that_follow_each_other():
     # (3, 4) has no instance outside (1, 2, 3, 4) left; (1, 2) still has two.
     assert mined.primitives == [(1, 2, 3, 4), (1, 2)]
     assert mined.instances == [
-        Occurrence(0, 0, 0, 4),
-        Occurrence(0, 0, 8, 12),
-        Occurrence(0, 0, 16, 20),
-        Occurrence(1, 0, 5, 7),
-        Occurrence(1, 0, 13, 15),
+        Match(0, 0, 0, 4),
+        Match(0, 0, 8, 12),
+        Match(0, 0, 16, 20),
+        Match(1, 0, 5, 7),
+        Match(1, 0, 13, 15),
     ]
     # A third pass finds nothing new and changes nothing.
     assert mine_passes(_PAIRS, q=0.0, n_iter=3) == mined

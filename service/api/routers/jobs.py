@@ -15,7 +15,7 @@ from service.api.errors import ERROR_RESPONSES, Problem, found
 from service.api.schemas import JobKindName, JobStatus
 from service.jobs.params import JobFilter, JobParams, SweepGrid
 from service.store import queries
-from service.store.models import JobKind, JobState
+from service.store.states import JobKind, JobState
 
 router = APIRouter(prefix="/v1/jobs", tags=["jobs"], responses=ERROR_RESPONSES)
 

@@ -69,7 +69,9 @@ def _finite(value):
 
 def _summary(row) -> dict:
     def make():
-        model = _model(row)
+        # Parsed without keeping the model: a listing must not push out of the shared
+        # cache the models that live sessions and figures use.
+        model = library_models.parse(row.model)
         return {"m_sim": float(model.m_sim_), "n_primitives": len(model.primitives_),
                 "kinds": [p.kind for p in model.primitives_]}
 

@@ -1,7 +1,7 @@
 """Live student sessions (docs/live.md): start, state, events (SSE), end, promote, list.
 
 Any instance answers for any session: one that another live instance labels is
-forwarded there (`service.instances`).
+forwarded there (`service.api.forwarding`).
 """
 
 from __future__ import annotations
@@ -44,7 +44,7 @@ from service.live.bridge import LiveBridge
 from service.live.ownership import OwnedElsewhere
 from service.live.wire import ROW_WIDTH, keys
 from service.store import queries
-from service.store.models import SessionState
+from service.store.states import SessionState
 
 router = APIRouter(prefix="/v1/sessions", tags=["sessions"], responses=ERROR_RESPONSES)
 
@@ -189,7 +189,7 @@ def start_session(body: SessionIn, request: Request, session: DbSession, caller:
     try:
         live = bridge.prepare(row)
     except InputError as e:  # the labeller refused the tooth frame
-        raise field_problem(e.field, e.detail) from None
+        raise field_problem("tooth_frame", str(e)) from None
     # Stored without its token: the service keeps only the token's hash.
     out = SessionCreated.model_validate(
         {**_summary(row), "token": "", "endpoints": bridge.endpoints}).model_dump(mode="json")

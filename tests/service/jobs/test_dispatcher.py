@@ -13,7 +13,8 @@ import pytest
 
 from service.jobs.dispatcher import Dispatcher
 from service.store.engine import transaction
-from service.store.models import Job, JobState
+from service.store.models import Job
+from service.store.states import JobState
 
 JOBS = Path(__file__).resolve().parents[3] / "service" / "jobs"
 

@@ -6,7 +6,7 @@ import pytest
 from mdssb import analysis, synthetic, teeth
 from mdssb.stream import StreamingLabeller
 from service.live.core import SessionCore, SessionSetup
-from service.store.models import SessionState
+from service.store.states import SessionState
 from service.tools.rig import rows_of
 
 

@@ -26,7 +26,8 @@ from service.live.transport import free_port
 from service.settings import Settings
 from service.store import queries
 from service.store.engine import make_engine, make_sessionmaker, transaction
-from service.store.models import Job, Library, SessionState
+from service.store.models import Job, Library
+from service.store.states import SessionState
 from service.tools.rig import Rig, paced, rows_of
 
 

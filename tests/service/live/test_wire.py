@@ -106,10 +106,10 @@ def test_check_rows_names_the_seq_and_the_column():
 def test_a_sessions_keys_come_from_one_builder_and_read_back():
     keys = wire.keys("abc123")
     assert keys == {f"{channel}_key": wire.session_key("abc123", channel)
-                    for channel in wire.CHANNELS}
+                    for channel in wire.KEY_KINDS}
     assert all(wire.session_of(key) == "abc123" for key in keys.values())
     assert wire.session_of(wire.SAMPLES_KEYS) == "*"
-    with pytest.raises(ValueError, match="channel: 'events' is none of"):
+    with pytest.raises(ValueError, match="kind: 'events' is none of"):
         wire.session_key("abc123", "events")
 
 
@@ -120,7 +120,6 @@ def test_a_key_of_no_session_channel_names_no_session(key):
 
 
 def test_the_json_fields_fill_the_row_columns_in_order():
-    assert wire.JSON_FIELDS is SAMPLE_ARRAYS
-    assert 1 + sum(wire.JSON_FIELDS.values()) == wire.ROW_WIDTH
+    assert 1 + sum(SAMPLE_ARRAYS.values()) == wire.ROW_WIDTH
     decoded = wire.decode(json.dumps(as_json(row(7, 0.07))).encode())
     np.testing.assert_array_equal(decoded.rows, [row(7, 0.07)])

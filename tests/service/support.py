@@ -28,6 +28,20 @@ def upload(client, text: str, headers: dict | None = None) -> dict:
     return r.json()
 
 
+def add_job_row(client, params: dict, filter: dict, **fields) -> str:
+    """A job row written straight to the table (no API, no dispatcher wake-up)."""
+    with transaction(client.app.state.sessions) as session:
+        job = models.Job(params=params, filter=filter, **fields)
+        session.add(job)
+        session.flush()
+        return job.id
+
+
+def job_row(client, job_id: str) -> models.Job:
+    with transaction(client.app.state.sessions, read_only=True) as session:
+        return session.get(models.Job, job_id)
+
+
 def insert_library(client, fields: dict, params: JobParams, filter: dict) -> str:
     """Store a library and its succeeded job; the id of the library."""
     with transaction(client.app.state.sessions) as session:

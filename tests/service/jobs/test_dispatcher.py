@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from support import add_job_row, job_row
 
 from service.jobs.dispatcher import Dispatcher
 from service.store.engine import transaction
@@ -57,27 +58,18 @@ def runs(database_url, client):
 
 
 def add(client, **fields) -> str:
-    with transaction(client.app.state.sessions) as session:
-        job = Job(params={}, filter={"operator": "nobody"}, **fields)
-        session.add(job)
-        session.flush()
-        return job.id
-
-
-def row(client, job_id: str) -> Job:
-    with transaction(client.app.state.sessions, read_only=True) as session:
-        return session.get(Job, job_id)
+    return add_job_row(client, {}, {"operator": "nobody"}, **fields)
 
 
 def test_a_run_that_cannot_start_leaves_its_job_queued_without_an_attempt(client, runs):
     job_id = add(client)
     runs.cannot_start = OSError("no process left")
     assert not runs.claim()
-    job = row(client, job_id)
+    job = job_row(client, job_id)
     assert (job.status, job.attempts, job.claim) == (JobState.QUEUED, 0, None)
     runs.cannot_start = None
     assert runs.claim() and not runs.claim()  # the queue is empty now
-    job = row(client, job_id)
+    job = job_row(client, job_id)
     assert (job.status, job.attempts, job.executor) == (JobState.RUNNING, 1, "test")
     assert job.claim == runs.running[job_id][1] and job.claim.startswith(f"{runs.name}:")
     with transaction(client.app.state.sessions) as session:
@@ -85,7 +77,7 @@ def test_a_run_that_cannot_start_leaves_its_job_queued_without_an_attempt(client
     run, _ = runs.running[job_id]
     runs.cancel()
     assert run.halted and job_id not in runs.running
-    assert row(client, job_id).status == JobState.CANCELLED
+    assert job_row(client, job_id).status == JobState.CANCELLED
 
 
 def test_a_lost_run_is_retried_and_then_fails_with_the_reason(client, runs):
@@ -95,7 +87,7 @@ def test_a_lost_run_is_retried_and_then_fails_with_the_reason(client, runs):
         run, _ = runs.running[job_id]
         run.alive, run.lost = False, f"lost run {attempt}"
         runs.reap()
-        job = row(client, job_id)
+        job = job_row(client, job_id)
         assert job.attempts == attempt
     assert job.status == JobState.FAILED and job.claim is not None  # whose run it was
     assert job.error == "lost run 2; gave up after 2 attempts"
@@ -108,12 +100,12 @@ def test_a_requeued_job_keeps_the_reason_its_lost_run_gave(client, runs):
     run, _ = runs.running[job_id]
     run.alive, run.lost = False, "lost"
     runs.reap()
-    job = row(client, job_id)
+    job = job_row(client, job_id)
     assert (job.status, job.error, job.attempts) == (JobState.QUEUED, "lost", 1)
     assert runs.claim()
     runs.running[job_id][0].alive = False  # settled by the run itself: nothing to do
     runs.reap()
-    assert row(client, job_id).status == JobState.RUNNING and not runs.running
+    assert job_row(client, job_id).status == JobState.RUNNING and not runs.running
     with transaction(client.app.state.sessions) as session:
         session.get(Job, job_id).status = JobState.CANCELLED
 
@@ -125,7 +117,7 @@ def test_stop_halts_the_runs_and_gives_their_jobs_back(database_url, client):
     run, _ = dispatcher.running[job_id]
     dispatcher.stop()
     assert run.halted and dispatcher.running == {}
-    job = row(client, job_id)
+    job = job_row(client, job_id)
     assert (job.status, job.attempts, job.claim) == (JobState.QUEUED, 0, None)
     with transaction(client.app.state.sessions) as session:
         session.get(Job, job_id).status = JobState.CANCELLED
@@ -137,7 +129,7 @@ def test_recovery_requeues_a_job_whose_dispatcher_died(client, runs):
     claim = f"{socket.gethostname()}:{gone.stdout.strip()}:dead0000:attempt0"
     job_id = add(client, status=JobState.RUNNING, claim=claim, attempts=1)
     runs.recover()
-    job = row(client, job_id)
+    job = job_row(client, job_id)
     assert (job.status, job.claim, job.attempts) == (JobState.QUEUED, None, 1)
     assert "the worker running it was lost" in job.error
     with transaction(client.app.state.sessions) as session:

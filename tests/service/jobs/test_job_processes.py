@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from support import wait_until
+from support import add_job_row, job_row, wait_until
 
 from mdssb import synthetic
 from service.jobs.process import ProcessDispatcher
@@ -55,16 +55,7 @@ def dispatcher(database_url, client):
 
 
 def submit(client, operator: str, **params) -> str:
-    with transaction(client.app.state.sessions) as session:
-        job = Job(params={"n_bootstrap": 0, **params}, filter={"operator": operator})
-        session.add(job)
-        session.flush()
-        return job.id
-
-
-def job_row(client, job_id: str) -> Job:
-    with transaction(client.app.state.sessions, read_only=True) as session:
-        return session.get(Job, job_id)
+    return add_job_row(client, {"n_bootstrap": 0, **params}, {"operator": operator})
 
 
 def libraries_of(client, job_id: str) -> int:

@@ -129,6 +129,11 @@ def parse_csv(body: bytes, metadata: dict) -> Upload:
                                   max_rows=rules.MAX_SAMPLES + 1)
         except ValueError as e:
             _csv_cell_error(text.splitlines(), names, e)
+        if data.shape[1] != len(names):
+            # Every row is as wide as every other, but not as the header: numpy reads
+            # that without complaint, and a column would be dropped or indexed past.
+            _csv_cell_error(text.splitlines(), names, ValueError(
+                f"{data.shape[1]} cells a row; the header has {len(names)}"))
     else:
         data = np.empty((0, len(names)))
     if len(data) > rules.MAX_SAMPLES:

@@ -77,6 +77,23 @@ def test_csv_and_npz_uploads(client, recording):
     np.testing.assert_array_equal(got["t"], e.t)
 
 
+@pytest.mark.parametrize("cells", [13, 15])
+def test_csv_rows_all_of_another_width_than_the_header_are_refused(client, recording, cells):
+    e = recording
+    rows = np.column_stack([e.t, e.position, e.quaternion, e.force, e.torque,
+                            np.ones(len(e.t))])[:, :cells]
+    text = CSV_COLUMNS + "\n" + "\n".join(",".join(repr(float(v)) for v in row) for row in rows)
+    params = {"tooth": 46, "operator": "surgeon-b", "operator_level": "expert",
+              "successful": "true"}
+    before = count(client)
+    r = client.post("/v1/extractions", content=text.encode(), params=params,
+                    headers={"content-type": "text/csv"})
+    assert r.status_code == 422, r.text
+    assert r.json()["errors"] == [{"field": "body", "detail": f"line 2 (sample 0) has {cells} "
+                                   "cells; the header has 14"}]
+    assert count(client) == before
+
+
 def test_list_filters_and_pagination(client, recording):
     before = count(client)
     ids = []

@@ -536,6 +536,11 @@ def test_csv_non_numeric_cell_names_line_sample_and_column(small):
     assert error.detail == "line 5 (sample 3), column 'py': 'abc' is not a number"
 
 
+def _every_row(text: str, edit) -> str:
+    header, *rows = text.splitlines()
+    return "\n".join([header, *(edit(row) if row else row for row in rows)]) + "\n"
+
+
 @pytest.mark.parametrize(
     ("edit", "field", "fragment"),
     [(lambda s: s.replace("t,px", "t,colour,px", 1), "header", "'colour'"),
@@ -547,9 +552,14 @@ def test_csv_non_numeric_cell_names_line_sample_and_column(small):
       "line 3 (sample 1) has 15 cells; the header has 14"),
      (lambda s: s.split("\n", 1)[0] + "\n", "samples.t", "no samples"),
      (lambda s: _edit_line(s, 4, lambda line: line.rsplit(",", 1)[0]), "body",
-      "line 4 (sample 2) has 13 cells")],
+      "line 4 (sample 2) has 13 cells"),
+     # Every row one cell short, or one too many: as wide as each other, not as the header.
+     (lambda s: _every_row(s, lambda line: line.rsplit(",", 1)[0]), "body",
+      "line 2 (sample 0) has 13 cells; the header has 14"),
+     (lambda s: _every_row(s, lambda line: line + ",1.0"), "body",
+      "line 2 (sample 0) has 15 cells; the header has 14")],
     ids=["unknown", "extra", "repeated", "no-header", "empty", "wide-line", "no-rows",
-         "narrow-line"],
+         "narrow-line", "every-row-narrow", "every-row-wide"],
 )
 def test_bad_csv(small, edit, field, fragment):
     text = to_csv(small["samples"]).decode()

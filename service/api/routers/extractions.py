@@ -85,7 +85,7 @@ def _parse(content_type: str, body: bytes, request: Request):
             raise field_problem("tooth_frame", "must be JSON: {\"position\": [..], "
                                 "\"quaternion\": [..]}") from None
     try:
-        if kind in ("application/json", ""):
+        if kind == "application/json":
             return parse_json(body)
         if kind in ("text/csv", "application/csv"):
             return parse_csv(body, metadata)
@@ -93,8 +93,12 @@ def _parse(content_type: str, body: bytes, request: Request):
             return parse_npz(body, metadata)
     except UploadError as exc:
         raise field_problem(exc.field, exc.detail) from None
-    raise Problem(415, "Unsupported media type",
-                  f"content-type {kind!r}: send application/json, text/csv or application/x-npz")
+    # A body without a type is not taken for JSON: a CSV or npz sent without its
+    # header would be refused as broken JSON, naming the wrong thing.
+    detail = (f"{kind!r} is not an upload's type" if kind else "missing") + \
+        "; send application/json, text/csv or application/x-npz"
+    raise Problem(415, "Unsupported media type", f"Content-Type: {detail}",
+                  [{"field": "Content-Type", "detail": detail}])
 
 
 @router.post("", status_code=201, response_model=ExtractionOut, openapi_extra=_UPLOAD_BODY)
@@ -109,7 +113,7 @@ async def upload_extraction(
 
 
 def _store(request: Request, session, idempotency_key: str | None, body: bytes):
-    content_type = request.headers.get("content-type", "application/json")
+    content_type = request.headers.get("content-type", "")
     # Only a keyed request is ever compared; hashing a 2 MB body costs milliseconds.
     print_ = idempotency.fingerprint(
         content_type.encode(), str(request.query_params).encode(), body,

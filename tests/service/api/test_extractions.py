@@ -228,6 +228,14 @@ def test_oversized_body_unknown_id_and_content_type(client, settings):
     assert r.status_code == 413 and r.headers["content-type"] == "application/problem+json"
     r = client.post("/v1/extractions", content=b"a,b", headers={"content-type": "image/png"})
     assert r.status_code == 415
+    assert r.json()["errors"][0]["field"] == "Content-Type"
+    # Without a Content-Type a body is not read as JSON, not even a JSON one.
+    body = json.dumps(body_of(synthetic.extraction(21, seed=4, duration_s=6.0))).encode()
+    for headers in ({"content-type": ""}, {}):
+        r = client.post("/v1/extractions", content=body, headers=headers)
+        assert r.status_code == 415, r.text
+        assert r.json()["errors"] == [{"field": "Content-Type", "detail": "missing; send "
+                                       "application/json, text/csv or application/x-npz"}]
     r = client.get("/v1/extractions/does-not-exist")
     assert r.status_code == 404 and "does-not-exist" in r.json()["detail"]
     assert count(client) == before

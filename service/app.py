@@ -9,7 +9,7 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI
 from starlette.concurrency import run_in_threadpool
 
-from service.api import errors
+from service.api import access_log, errors
 from service.api.body_limit import BodyLimit
 from service.api.forwarding import Forwarder
 from service.api.routers import extractions, health, jobs, libraries, live, sessions, sweeps, teeth
@@ -27,6 +27,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
+        access_log.install()
         settings.data_dir.mkdir(parents=True, exist_ok=True)
         await run_in_threadpool(migrate.upgrade, settings.url)
         app.state.readiness["migrations"] = True

@@ -12,6 +12,7 @@ import logging
 import math
 from collections.abc import AsyncIterator
 from contextlib import AsyncExitStack, asynccontextmanager
+from urllib.parse import urlencode
 
 import httpx
 from fastapi import Request, Response
@@ -97,10 +98,15 @@ class Forwarder:
         return moved.owner
 
     def _target(self, request: Request, owner: ServiceInstance) -> tuple[str, dict]:
-        url = owner.api_url + request.url.path
-        if request.url.query:
-            url += "?" + request.url.query
         headers = {k: request.headers[k] for k in _PASSED_ON if k in request.headers}
+        # A token given in the query goes on as a header: URLs are logged, headers not.
+        query = [(k, v) for k, v in request.query_params.multi_items() if k != "access_token"]
+        token = request.query_params.get("access_token")
+        if token and "authorization" not in headers:
+            headers["authorization"] = f"Bearer {token}"
+        url = owner.api_url + request.url.path
+        if query:
+            url += "?" + urlencode(query)
         return url, {**headers, FORWARDED_BY: self.name}
 
 

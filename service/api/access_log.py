@@ -1,0 +1,42 @@
+"""The access log without tokens: ``?access_token=`` (the event stream's, for browsers)
+is written as ``access_token=***``. Logs are read by more people than a token should be.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+
+#: The logger uvicorn writes one line per request to.
+ACCESS_LOGGER = "uvicorn.access"
+_TOKEN = re.compile(r"(access_token=)[^&\s\"]*", re.IGNORECASE)
+
+
+def hide_tokens(text: str) -> str:
+    """``text`` with the value of every ``access_token=`` replaced by ``***``.
+
+    Examples
+    --------
+    >>> hide_tokens("GET /v1/sessions/ab/events?access_token=s3cret&x=1")
+    'GET /v1/sessions/ab/events?access_token=***&x=1'
+    """
+    return _TOKEN.sub(r"\1***", text)
+
+
+class HideTokens(logging.Filter):
+    """Rewrites the arguments of a log record (uvicorn passes the path as one)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if isinstance(record.args, tuple):
+            record.args = tuple(hide_tokens(a) if isinstance(a, str) else a
+                                for a in record.args)
+        elif isinstance(record.msg, str):
+            record.msg = hide_tokens(record.msg)
+        return True
+
+
+def install() -> None:
+    """Filter the access log; called at start-up, once uvicorn has set its loggers up."""
+    logger = logging.getLogger(ACCESS_LOGGER)
+    if not any(isinstance(f, HideTokens) for f in logger.filters):
+        logger.addFilter(HideTokens())

@@ -46,7 +46,10 @@ class Settings(BaseSettings):
         description="process (the local pool) or a Dask scheduler's address, tcp://host:port")
     tokens: str = Field(default="", description="Comma-separated role:token pairs.")
     max_body_bytes: int = Field(default=256 * 1024 * 1024, ge=1024,
-                                description="Largest request body accepted.")
+                                description="Largest upload (POST /v1/extractions) accepted.")
+    # A job's filter may list 100,000 extraction ids (3.4 MB of JSON).
+    max_request_bytes: int = Field(default=8 * 1024 * 1024, ge=1024,
+                                   description="Largest body of any other request.")
     max_attempts: int = Field(default=3, ge=1, description="Attempts before a job fails.")
     worker_memory_mb: int = Field(default=0, ge=0,
                                   description="Address-space limit of a job process; 0: none.")

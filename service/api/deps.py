@@ -119,6 +119,12 @@ def _bearer(request: Request, query_token: bool) -> str:
                   headers={"WWW-Authenticate": "Bearer"})
 
 
+def live_session_of(sessions, token: str) -> str | None:
+    """The id of the live session ``token`` was issued with, or None."""
+    with transaction(sessions, read_only=True) as session:
+        return queries.live_session_by_token(session, token_hash(token))
+
+
 def identify(request: Request, session_tokens: bool) -> Caller:
     """The caller of ``request``; ``session_tokens`` also accepts the token of a live
     session (on the session routes), else such a token is unknown."""
@@ -130,12 +136,10 @@ def identify(request: Request, session_tokens: bool) -> Caller:
                     and request.url.path.endswith("/events"))
     if token in roles:
         return Caller(roles[token], token_hash(token))
-    hashed = token_hash(token)
     if session_tokens:
-        with transaction(request.app.state.sessions, read_only=True) as session:
-            session_id = queries.live_session_by_token(session, hashed)
+        session_id = live_session_of(request.app.state.sessions, token)
         if session_id is not None:
-            return Caller(SESSION, hashed, session_id)
+            return Caller(SESSION, token_hash(token), session_id)
     raise Problem(401, "Unauthorized", "unknown token", headers={"WWW-Authenticate": "Bearer"})
 
 

@@ -11,7 +11,7 @@ from starlette.concurrency import run_in_threadpool
 
 from service.api import access_log, errors
 from service.api.body_guard import BodyGuard
-from service.api.deps import live_session_of
+from service.api.deps import live_session_of, token_hash
 from service.api.forwarding import Forwarder
 from service.api.routers import extractions, health, jobs, libraries, live, sessions, sweeps, teeth
 from service.jobs import make_dispatcher
@@ -72,6 +72,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.include_router(module.router)
     app.add_middleware(
         BodyGuard, token_roles=settings.token_roles,
-        session_token=lambda token: live_session_of(app.state.sessions, token) is not None,
+        session_token=lambda token: live_session_of(app.state.sessions,
+                                                    token_hash(token)) is not None,
         upload_limit=settings.max_body_bytes, limit=settings.max_request_bytes)
     return app

@@ -94,7 +94,7 @@ class Caller:
         if self.role not in roles:
             raise Problem(403, "Forbidden", f"the {self.role} role may not do this")
 
-    def may_read(self, row) -> None:
+    def require_reader_of(self, row) -> None:
         """403 unless the caller may read live session ``row``: a teacher, the session's
         own token, or the student who started it."""
         if self.teacher or (self.role == SESSION and self.session_id == row.id):
@@ -119,10 +119,10 @@ def _bearer(request: Request, query_token: bool) -> str:
                   headers={"WWW-Authenticate": "Bearer"})
 
 
-def live_session_of(sessions, token: str) -> str | None:
-    """The id of the live session ``token`` was issued with, or None."""
+def live_session_of(sessions, hashed: str) -> str | None:
+    """The id of the live session whose token has the hash ``hashed``, or None."""
     with transaction(sessions, read_only=True) as session:
-        return queries.live_session_by_token(session, token_hash(token))
+        return queries.live_session_by_token(session, hashed)
 
 
 def identify(request: Request, session_tokens: bool) -> Caller:
@@ -137,9 +137,10 @@ def identify(request: Request, session_tokens: bool) -> Caller:
     if token in roles:
         return Caller(roles[token], token_hash(token))
     if session_tokens:
-        session_id = live_session_of(request.app.state.sessions, token)
+        hashed = token_hash(token)
+        session_id = live_session_of(request.app.state.sessions, hashed)
         if session_id is not None:
-            return Caller(SESSION, token_hash(token), session_id)
+            return Caller(SESSION, hashed, session_id)
     raise Problem(401, "Unauthorized", "unknown token", headers={"WWW-Authenticate": "Bearer"})
 
 

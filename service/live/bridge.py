@@ -152,7 +152,7 @@ class LiveBridge:
     # -- sessions, for the REST routes ----------------------------------------------------
 
     def prepare(self, row: LiveSession) -> SessionCore:
-        """The core of a new session (raises ValueError for a bad tooth frame)."""
+        """The core of a new session (raises mdssb.InputError for a bad tooth frame)."""
         with transaction(self.db, read_only=True) as db:
             return new_core(db, row)
 
@@ -208,7 +208,7 @@ def new_core(db: Session, row: LiveSession) -> SessionCore:
     ------
     LookupError
         The session's library is not stored.
-    ValueError
+    mdssb.InputError
         The labeller refuses the session's tooth frame.
     """
     prevalence = queries.library_prevalence(db, row.library_id)

@@ -243,7 +243,7 @@ def _readable_row(read: Reads, session_id: str, caller: Caller):
     """The session's row, if it exists and ``caller`` may read it (404, 403)."""
     row = read(lambda db: queries.get_live_session(db, session_id))
     found(row, "session", session_id)
-    caller.may_read(row)
+    caller.require_reader_of(row)
     return row
 
 

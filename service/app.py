@@ -10,9 +10,10 @@ from fastapi import FastAPI
 from starlette.concurrency import run_in_threadpool
 
 from service.api import access_log, errors
-from service.api.body_guard import BodyGuard
+from service.api.body_guard import BodyGuard, LoopbackGuard
 from service.api.deps import live_session_of, token_hash
 from service.api.forwarding import Forwarder
+from service.api.limits import StreamSlots
 from service.api.routers import extractions, health, jobs, libraries, live, sessions, sweeps, teeth
 from service.jobs import make_dispatcher
 from service.live.bridge import LiveBridge
@@ -21,6 +22,12 @@ from service.store import migrate
 from service.store.engine import make_engine, make_sessionmaker
 
 log = logging.getLogger("mdssb.service")
+
+
+def _session_state(sessions, token: str):
+    """The state of the live session ``token`` is of, or None."""
+    found = live_session_of(sessions, token_hash(token))
+    return None if found is None else found[1]
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -67,12 +74,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.sessions = make_sessionmaker(app.state.engine)
     app.state.readiness = {"migrations": False, "zenoh": False}
     app.state.live = None
+    app.state.streams = StreamSlots()  # event streams open here, per caller
     errors.install(app)
     for module in (health, teeth, extractions, jobs, libraries, sweeps, sessions, live):
         app.include_router(module.router)
     app.add_middleware(
         BodyGuard, token_roles=settings.token_roles,
-        session_token=lambda token: live_session_of(app.state.sessions,
-                                                    token_hash(token)) is not None,
+        session_token=lambda token: _session_state(app.state.sessions, token),
         upload_limit=settings.max_body_bytes, limit=settings.max_request_bytes)
+    if not settings.token_roles:
+        # Outermost: a request from a page elsewhere is refused before anything else.
+        app.add_middleware(LoopbackGuard)
     return app

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import ipaddress
 import socket
 from functools import cached_property
@@ -13,6 +14,30 @@ from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 ROLES = ("admin", "researcher", "student")
+
+
+#: The longest name a token may have: that of a session's student.
+MAX_NAME_CHARS = 200
+
+
+def _token_entries(value: str) -> list[tuple[str, str, str | None]]:
+    """``(role, token, name or None)`` of each comma-separated entry of MDSSB_TOKENS:
+    ``role:token`` or ``role:token:name`` (so a token holds no ``:``)."""
+    out = []
+    for entry in filter(None, (p.strip() for p in value.split(","))):
+        role, _, rest = entry.partition(":")
+        token, named, name = rest.partition(":")
+        out.append((role, token, name.strip() if named else None))
+    return out
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` (a name or an address, IPv6 without brackets) is this machine's
+    loopback: ``localhost`` or an address of 127.0.0.0/8 or ::1."""
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return host.lower() == "localhost"
 
 
 class Settings(BaseSettings):
@@ -40,11 +65,20 @@ class Settings(BaseSettings):
         description="Comma-separated Zenoh listen endpoints; port 0 picks a free port.")
     zenoh_connect: str = Field(default="", description="Comma-separated endpoints to connect to.")
     zenoh_multicast: bool = Field(default=False, description="Zenoh multicast scouting.")
+    # service.live.transport.MAX_MESSAGE_BYTES: the 4 MiB payload limit and 64 KiB.
+    zenoh_max_message_bytes: int = Field(
+        default=4 * 1024 * 1024 + 64 * 1024, ge=64 * 1024,
+        description="Largest Zenoh message taken in; a larger one is dropped unread.")
+    zenoh_config: Path | None = Field(
+        default=None,
+        description="A Zenoh JSON5 configuration file (authentication, access control, "
+                    "TLS); the other zenoh_* settings are set over it.")
     workers: int = Field(default=2, ge=0, le=64, description="Worker processes of the job pool.")
     executor: str = Field(
         default="process",
         description="process (the local pool) or a Dask scheduler's address, tcp://host:port")
-    tokens: str = Field(default="", description="Comma-separated role:token pairs.")
+    tokens: str = Field(default="", description="Comma-separated role:token or "
+                        "role:token:name entries.")
     max_body_bytes: int = Field(default=256 * 1024 * 1024, ge=1024,
                                 description="Largest upload (POST /v1/extractions) accepted.")
     # A job's filter may list 100,000 extraction ids (3.4 MB of JSON).
@@ -53,6 +87,28 @@ class Settings(BaseSettings):
     max_attempts: int = Field(default=3, ge=1, description="Attempts before a job fails.")
     worker_memory_mb: int = Field(default=0, ge=0,
                                   description="Address-space limit of a job process; 0: none.")
+    # Bounded live sessions (docs/live.md, "Limits"). 720,000 is 2 h at 100 Hz, as
+    # service.live.core.MAX_SAMPLES.
+    session_max_samples: int = Field(
+        default=720_000, ge=1, le=2**53,
+        description="Samples a live session holds at most: seq 0 to this minus 1.")
+    session_idle_s: float = Field(
+        default=600.0, ge=1.0,
+        description="A live session that took no new sample for this long ends by itself.")
+    max_sessions_per_student: int = Field(
+        default=3, ge=1, description="Active live sessions a student token may have at once.")
+    max_sessions_per_teacher: int = Field(
+        default=250, ge=1,
+        description="Active live sessions an admin or researcher token (without tokens: "
+                    "everyone together) may have at once.")
+    max_streams_per_student: int = Field(
+        default=10, ge=1,
+        description="Open event streams a student token, or a session token, may hold on "
+                    "one instance.")
+    max_streams_per_teacher: int = Field(
+        default=100, ge=1,
+        description="Open event streams an admin or researcher token (without tokens: "
+                    "everyone together) may hold on one instance.")
 
     @field_validator("zenoh_mode")
     @classmethod
@@ -60,6 +116,23 @@ class Settings(BaseSettings):
         if value not in ("router", "peer", "client"):
             raise ValueError("must be router, peer or client")
         return value
+
+    @field_validator("zenoh_config", mode="before")
+    @classmethod
+    def _zenoh_config(cls, value) -> Path | None:
+        if value is None or not str(value).strip():
+            return None
+        path = Path(str(value).strip()).expanduser()
+        if not path.is_file():
+            raise ValueError(f"MDSSB_ZENOH_CONFIG: {path} is not a file")
+        import zenoh  # the service extra, needed only when a file is named
+
+        try:
+            zenoh.Config.from_file(str(path))
+        except zenoh.ZError as e:
+            raise ValueError(f"MDSSB_ZENOH_CONFIG: {path} is not a Zenoh configuration "
+                             f"({e})") from None
+        return path
 
     @field_validator("executor")
     @classmethod
@@ -100,20 +173,28 @@ class Settings(BaseSettings):
     @field_validator("tokens")
     @classmethod
     def _tokens(cls, value: str) -> str:
-        for pair in filter(None, (p.strip() for p in value.split(","))):
-            role, _, token = pair.partition(":")
+        for k, (role, token, name) in enumerate(_token_entries(value), start=1):
             if role not in ROLES or not token:
-                raise ValueError(f"{pair!r} is not role:token with a role in {ROLES}")
+                raise ValueError(f"entry {k} is not role:token or role:token:name with a "
+                                 f"role in {ROLES}")
+            if name is not None and not 0 < len(name) <= MAX_NAME_CHARS:
+                raise ValueError(f"entry {k} ({role}): a name after the token must have 1 to "
+                                 f"{MAX_NAME_CHARS} characters")
         return value
 
     @cached_property
     def token_roles(self) -> dict[str, str]:
         """Token -> role."""
-        out = {}
-        for pair in filter(None, (p.strip() for p in self.tokens.split(","))):
-            role, _, token = pair.partition(":")
-            out[token] = role
-        return out
+        return {token: role for role, token, _ in _token_entries(self.tokens)}
+
+    @cached_property
+    def token_names(self) -> dict[str, str]:
+        """Token -> the name of whoever holds it: the one given (``role:token:name``),
+        else ``<role>-`` and the first 12 hex digits of the token's SHA-256, the same on
+        every start and telling nothing of the token."""
+        return {token: name if name is not None else
+                f"{role}-{hashlib.sha256(token.encode()).hexdigest()[:12]}"
+                for role, token, name in _token_entries(self.tokens)}
 
     @property
     def url(self) -> str:
@@ -133,10 +214,7 @@ class Settings(BaseSettings):
 
     @property
     def loopback_only(self) -> bool:
-        try:
-            return ipaddress.ip_address(self.host).is_loopback
-        except ValueError:
-            return self.host == "localhost"
+        return is_loopback(self.host)
 
     def check_bind(self) -> str | None:
         """Refuse to serve beyond loopback without tokens; say so when open on loopback."""

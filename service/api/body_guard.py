@@ -1,24 +1,39 @@
-"""What a request must be before its body is read: from a known caller, and small.
+"""What a request must be before its body is read: from a known caller, and small;
+and, without tokens, addressed to loopback.
 
 Reading a body costs memory and time before any route runs, so two things are decided
-from the headers alone, as an ASGI middleware:
+from the headers alone, as an ASGI middleware (`BodyGuard`):
 
 - with tokens configured, a request that carries a body must bear a token the service
-  knows: one of ``MDSSB_TOKENS`` or a live session's (401 otherwise); what that caller
-  may do is then the route's to say;
+  knows: one of ``MDSSB_TOKENS`` or an active live session's (401 otherwise; 403 for
+  the token of a session that has ended, which only reads); what that caller may do
+  is then the route's to say;
 - a body may be at most ``upload_limit`` bytes on ``POST /v1/extractions`` and
   ``limit`` bytes elsewhere (413 otherwise), checked on the declared length and again
   as the body arrives.
+
+Without tokens everyone is admin, and the service listens on loopback only; a web page
+the teacher visits must not reach it all the same, by DNS rebinding (a name of the
+page's that resolves to 127.0.0.1) or by sending a form there. So `LoopbackGuard`
+answers only a request whose ``Host`` is a loopback name or address (``localhost``,
+``127.0.0.1``, ``[::1]``, any port), and whose ``Origin``, when it has one, is a
+loopback origin; anything else is refused with 403 naming the header. With tokens it
+is not installed: a deployment behind a proxy has names of its own, and a page cannot
+send the teacher's token.
 """
 
 from __future__ import annotations
 
 import json
 from collections.abc import Callable
+from urllib.parse import urlsplit
 
 from starlette.concurrency import run_in_threadpool
 
+from service.api.deps import READ_ONLY
 from service.api.errors import PROBLEM
+from service.settings import is_loopback
+from service.store.states import SessionState
 
 #: The routes that take recordings: the only ones with the upload limit.
 UPLOADS = (("POST", "/v1/extractions"),)
@@ -34,14 +49,15 @@ class BodyGuard:
     token_roles : dict
         ``Settings.token_roles``; empty: no tokens, nobody is asked for one.
     session_token : callable
-        Whether a token is a live session's (a database read, run off the event loop);
-        asked only for a token that is not one of ``token_roles``.
+        The state of the live session a token is of, None when it is no session's (a
+        database read, run off the event loop); asked only for a token that is not one
+        of ``token_roles``.
     upload_limit, limit : int
         Bytes a body may have on an upload route, and on any other.
     """
 
-    def __init__(self, app, token_roles: dict[str, str], session_token: Callable[[str], bool],
-                 upload_limit: int, limit: int):
+    def __init__(self, app, token_roles: dict[str, str],
+                 session_token: Callable[[str], str | None], upload_limit: int, limit: int):
         self.app, self.token_roles, self.session_token = app, token_roles, session_token
         self.upload_limit, self.limit = upload_limit, limit
 
@@ -53,9 +69,11 @@ class BodyGuard:
         has_body = b"transfer-encoding" in headers or (
             declared is not None and declared != b"0")
         if has_body and self.token_roles:
-            problem = await self._unknown_caller(headers.get(b"authorization", b""))
-            if problem is not None:
-                return await _answer(send, 401, "Unauthorized", problem,
+            refused = await self._refused_caller(headers.get(b"authorization", b""))
+            if refused == READ_ONLY:
+                return await _answer(send, 403, "Forbidden", refused)
+            if refused is not None:
+                return await _answer(send, 401, "Unauthorized", refused,
                                      [(b"www-authenticate", b"Bearer")])
         limit = (self.upload_limit if (scope["method"], scope["path"]) in UPLOADS
                  else self.limit)
@@ -77,24 +95,82 @@ class BodyGuard:
         except _TooLarge:
             await _too_large(send, limit)
 
-    async def _unknown_caller(self, authorization: bytes) -> str | None:
-        """Why the caller is not one a body is taken from, or None when it is."""
+    async def _refused_caller(self, authorization: bytes) -> str | None:
+        """Why the caller is not one a body is taken from (`READ_ONLY`: a session's token
+        that only reads), or None when it is."""
         scheme, _, token = authorization.decode("latin-1").partition(" ")
         token = token.strip()
         if scheme.lower() != "bearer" or not token:
             return "send Authorization: Bearer <token>"
-        if token in self.token_roles or await run_in_threadpool(self.session_token, token):
+        if token in self.token_roles:
             return None
-        return "unknown token"
+        state = await run_in_threadpool(self.session_token, token)
+        if state == SessionState.ACTIVE:
+            return None
+        return "unknown token" if state is None else READ_ONLY
+
+
+class LoopbackGuard:
+    """Refuse (403) a request not addressed to loopback, or sent from a page that is
+    not served from loopback: for the service without tokens.
+
+    Parameters
+    ----------
+    app
+        The ASGI application behind it.
+    """
+
+    def __init__(self, app):
+        self.app = app
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        hosts = [v for k, v in scope.get("headers", []) if k == b"host"]
+        origins = [v for k, v in scope.get("headers", []) if k == b"origin"]
+        if len(hosts) != 1 or not _loopback_authority(hosts[0].decode("latin-1")):
+            shown = ", ".join(repr(h.decode("latin-1")) for h in hosts) or "none"
+            return await _refused(send, "Host", f"{shown} is not a loopback name or address")
+        if len(origins) > 1 or (origins and not _loopback_origin(origins[0].decode("latin-1"))):
+            shown = ", ".join(repr(o.decode("latin-1")) for o in origins)
+            return await _refused(send, "Origin", f"{shown} is not a page served from loopback")
+        return await self.app(scope, receive, send)
+
+
+def _loopback_authority(authority: str) -> bool:
+    """Whether ``host[:port]`` names a loopback host (IPv6 in brackets)."""
+    if authority.startswith("["):
+        host, bracket, port = authority[1:].partition("]")
+        if not bracket or (port and not port.startswith(":")):
+            return False
+        port = port[1:]
+    else:
+        host, _, port = authority.partition(":")
+        if ":" in port:
+            return False
+    return bool(host) and (port == "" or port.isdigit()) and is_loopback(host)
+
+
+def _loopback_origin(origin: str) -> bool:
+    """Whether ``scheme://host[:port]`` is a page served from loopback."""
+    parts = urlsplit(origin)
+    return (parts.scheme in ("http", "https") and not parts.path and not parts.query
+            and _loopback_authority(parts.netloc))
+
+
+async def _refused(send, header: str, why: str) -> None:
+    detail = (f"{header}: {why}; without MDSSB_TOKENS the service answers only requests "
+              "to localhost, 127.0.0.1 or [::1], from pages served there")
+    await _answer(send, 403, "Forbidden", detail, errors=[{"field": header, "detail": why}])
 
 
 async def _too_large(send, limit: int) -> None:
     await _answer(send, 413, "Content too large", f"the body exceeds {limit} bytes")
 
 
-async def _answer(send, status: int, title: str, detail: str, headers=()) -> None:
+async def _answer(send, status: int, title: str, detail: str, headers=(), errors=()) -> None:
     body = json.dumps({"type": "about:blank", "title": title, "status": status,
-                       "detail": detail, "instance": None, "errors": []}).encode()
+                       "detail": detail, "instance": None, "errors": list(errors)}).encode()
     await send({"type": "http.response.start", "status": status,
                 "headers": [(b"content-type", PROBLEM.encode()),
                             (b"content-length", str(len(body)).encode()), *headers]})

@@ -25,6 +25,7 @@ from service.api.errors import Problem
 from service.settings import ROLES
 from service.store import queries
 from service.store.engine import transaction
+from service.store.states import SessionState
 
 T = TypeVar("T")
 _AFTER_COMMIT = "mdssb_after_commit"
@@ -75,19 +76,30 @@ def get_reads(request: Request) -> Reads:
 class Caller:
     """Who calls, from the bearer token.
 
-    ``role`` is admin, researcher or student (a token of ``MDSSB_TOKENS``; everyone is
-    admin when no tokens are set, and the service then serves loopback only) or
-    ``session`` (the token a live session was started with, good for that session
-    only, with ``session_id`` naming it).
+    ``role`` is admin, researcher or student (a token of ``MDSSB_TOKENS``, with its
+    ``name``; everyone is admin when no tokens are set, and the service then serves
+    loopback only) or ``session`` (the token a live session was started with, good for
+    that session only, with ``session_id`` naming it; read-only once it has ``ended``).
     """
 
     role: str
     token_hash: str | None = None
     session_id: str | None = None
+    #: The token's name (`Settings.token_names`); None without tokens, or for a session.
+    name: str | None = None
+    #: A session token whose session has ended: it reads, and writes nothing.
+    ended: bool = False
 
     @property
     def teacher(self) -> bool:
         return self.role in TEACHERS
+
+    @property
+    def student_hash(self) -> str | None:
+        """A student's token hash: a student sees the experts' extractions and those
+        promoted from its own sessions only (`queries.get_extraction`), and no job.
+        None for a teacher, who sees everything."""
+        return self.token_hash if self.role == STUDENT else None
 
     def require(self, *roles: str) -> None:
         """403 unless the caller has one of ``roles``."""
@@ -119,8 +131,8 @@ def _bearer(request: Request, query_token: bool) -> str:
                   headers={"WWW-Authenticate": "Bearer"})
 
 
-def live_session_of(sessions, hashed: str) -> str | None:
-    """The id of the live session whose token has the hash ``hashed``, or None."""
+def live_session_of(sessions, hashed: str) -> tuple[str, SessionState] | None:
+    """``(id, state)`` of the live session whose token has the hash ``hashed``, or None."""
     with transaction(sessions, read_only=True) as session:
         return queries.live_session_by_token(session, hashed)
 
@@ -128,28 +140,43 @@ def live_session_of(sessions, hashed: str) -> str | None:
 def identify(request: Request, session_tokens: bool) -> Caller:
     """The caller of ``request``; ``session_tokens`` also accepts the token of a live
     session (on the session routes), else such a token is unknown."""
-    roles = request.app.state.settings.token_roles
+    settings = request.app.state.settings
+    roles = settings.token_roles
     if not roles:
         return Caller(ADMIN)
     # A browser's EventSource cannot send headers, so the event stream takes ?access_token=.
     token = _bearer(request, query_token=session_tokens
                     and request.url.path.endswith("/events"))
     if token in roles:
-        return Caller(roles[token], token_hash(token))
+        return Caller(roles[token], token_hash(token), name=settings.token_names[token])
     if session_tokens:
         hashed = token_hash(token)
-        session_id = live_session_of(request.app.state.sessions, hashed)
-        if session_id is not None:
-            return Caller(SESSION, hashed, session_id)
+        found = live_session_of(request.app.state.sessions, hashed)
+        if found is not None:
+            session_id, state = found
+            return Caller(SESSION, hashed, session_id, ended=state == SessionState.ENDED)
     raise Problem(401, "Unauthorized", "unknown token", headers={"WWW-Authenticate": "Bearer"})
 
 
-def allow(*roles: str, session_tokens: bool = False):
-    """A dependency giving the `Caller`, refused with 403 unless it has one of ``roles``."""
+#: The methods that change nothing: all an ended session's token may still send.
+_READS = ("GET", "HEAD")
+#: Why anything else from that token is refused (403).
+READ_ONLY = "the session has ended: its token only reads"
+
+
+def allow(*roles: str, session_tokens: bool = False, ended_session_writes: bool = False):
+    """A dependency giving the `Caller`, refused with 403 unless it has one of ``roles``.
+
+    The token of an ended session only reads: any other method is a 403, unless
+    ``ended_session_writes`` says the route answers it itself (ending a session that has
+    ended is a 409 for every caller).
+    """
 
     def check(request: Request) -> Caller:
         caller = identify(request, session_tokens)
         caller.require(*roles)
+        if caller.ended and request.method not in _READS and not ended_session_writes:
+            raise Problem(403, "Forbidden", READ_ONLY)
         return caller
 
     return check
@@ -184,4 +211,7 @@ Reader = Annotated[Caller, Depends(allow(ADMIN, RESEARCHER, STUDENT))]
 Writer = Annotated[Caller, Depends(allow(*TEACHERS))]
 #: Any known caller, a live session's own token included; the route decides the rest.
 AnyCaller = Annotated[Caller, Depends(allow(*TEACHERS, STUDENT, SESSION, session_tokens=True))]
+#: `AnyCaller` on a route that answers an ended session's token itself, whatever it asks.
+EndingCaller = Annotated[Caller, Depends(allow(*TEACHERS, STUDENT, SESSION, session_tokens=True,
+                                               ended_session_writes=True))]
 Pagination = Annotated[Paging, Depends(get_paging)]

@@ -7,9 +7,10 @@ The body of ``POST /v1/extractions`` arrives in one of three forms (docs/api.md)
 * npz (`parse_npz`): a numpy archive of the five arrays, metadata from the query
   parameters and optionally from a ``metadata`` entry in the archive.
 
-Each reader returns an `Upload` or raises `UploadError`, whose ``field`` names what
-to fix; the API turns it into a problem+json 422 with ``errors: [{"field": ...,
-"detail": ...}]``. What an upload must be, whatever its form, is in
+Each reader returns an `Upload` or raises `UploadError`, whose ``errors`` name every
+problem found, each with the field to fix (``field`` and ``detail`` are the first);
+the API turns it into a problem+json 422 with ``errors: [{"field": ..., "detail":
+...}, ...]``. What an upload must be, whatever its form, is in
 `service.ingest.rules`.
 """
 

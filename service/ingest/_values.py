@@ -13,7 +13,7 @@ from itertools import chain
 
 import numpy as np
 
-from service.ingest.errors import UploadError
+from service.ingest.errors import Problems, UploadError
 
 #: How the components of a row are named in messages, by the row's width.
 COMPONENTS = {1: "", 3: " (x, y, z)", 4: " (w, x, y, z)"}
@@ -86,23 +86,31 @@ def _path(prefix: str, key: str) -> str:
     return f"{prefix}.{key}" if prefix else key
 
 
-def checked_object(value, path: str, allowed, required=()) -> dict:
-    """Check a JSON object's keys: no duplicates, no unknown keys, required ones there."""
+def json_object(value, path: str) -> dict:
+    """``value`` if it is a JSON object, else an `UploadError` naming ``path``."""
     if not isinstance(value, dict):
         raise UploadError(path or "body", f"expected a JSON object, got {kind_of(value)}")
+    return value
+
+
+def checked_object(value, path: str, allowed, required=()) -> dict:
+    """Check a JSON object's keys: no duplicates, no unknown keys, required ones there.
+
+    Not an object at all is an `UploadError` of its own (`json_object`); otherwise every
+    key at fault is named in one (a repeated key, each unknown key, each missing one).
+    """
+    json_object(value, path)
+    problems = Problems()
     if isinstance(value, _DuplicateKeys):
-        raise UploadError(_path(path, value.duplicate), "key given more than once")
-    unknown = [k for k in value if k not in allowed]
-    if unknown:
-        names = ", ".join(repr(k) for k in unknown)
-        raise UploadError(
-            _path(path, unknown[0]),
-            f"unknown field{'s' if len(unknown) > 1 else ''} {names}; expected "
-            + ", ".join(allowed),
-        )
+        problems.add(_path(path, value.duplicate), "key given more than once")
+    for key in value:
+        if key not in allowed:
+            problems.add(_path(path, key), f"unknown field {key!r}; expected "
+                         + ", ".join(allowed))
     for key in required:
         if key not in value:
-            raise UploadError(_path(path, key), "required")
+            problems.add(_path(path, key), "required")
+    problems.raise_found()
     return value
 
 

@@ -18,8 +18,8 @@ import numpy as np
 
 from mdssb import SAMPLE_ARRAYS
 from service.ingest import rules
-from service.ingest.errors import UploadError
-from service.ingest.rules import Upload, metadata_fields, upload_from_arrays
+from service.ingest.errors import Problems, UploadError
+from service.ingest.rules import Upload, finish_upload, metadata_fields
 
 #: CSV columns and the array each one fills, in storage order.
 CSV_COLUMNS = {
@@ -85,8 +85,16 @@ def parse_csv(body: bytes, metadata: dict) -> Upload:
         ``"header"`` for an unknown, repeated or absent header row; ``"samples.<array>"``
         for a missing column, a bad cell (naming line, sample and column) or a failed
         recording check; ``"body"`` for undecodable text or a line of the wrong width.
+        The metadata's problems come with the body's, and every problem of the header
+        at once; of the rows, the first bad one is named.
     """
-    meta = metadata_fields(metadata, from_query=True)
+    problems = Problems()
+    meta = problems.check(metadata_fields, metadata, from_query=True)
+    return finish_upload(problems, meta, problems.check(_arrays, body))
+
+
+def _arrays(body) -> dict[str, np.ndarray]:
+    """The sample arrays of a CSV body; every problem of its header at once."""
     if isinstance(body, str):
         text = body.removeprefix("\ufeff")
     else:
@@ -104,18 +112,20 @@ def parse_csv(body: bytes, metadata: dict) -> Upload:
             "header", f"the first line must name the columns ({expected}), got numbers: "
             f"{header.strip()[:60]!r}"
         )
+    problems = Problems()
     unknown = [name for name in names if name not in CSV_COLUMNS]
     if unknown:
         s = "s" if len(unknown) > 1 else ""
-        raise UploadError(
+        problems.add(
             "header", f"unknown column{s} {', '.join(map(repr, unknown))}; expected {expected}"
         )
     repeated = sorted({name for name in names if names.count(name) > 1})
     if repeated:
-        raise UploadError("header", "repeated column " + ", ".join(map(repr, repeated)))
+        problems.add("header", "repeated column " + ", ".join(map(repr, repeated)))
     for name, (array, _) in CSV_COLUMNS.items():
         if name not in names:
-            raise UploadError(f"samples.{array}", f"CSV column {name!r} is missing")
+            problems.add(f"samples.{array}", f"CSV column {name!r} is missing")
+    problems.raise_found()
 
     if rest.strip():
         try:
@@ -143,4 +153,4 @@ def parse_csv(body: bytes, metadata: dict) -> Upload:
     for array, width in SAMPLE_ARRAYS.items():
         cols = [column[name] for name, (a, _) in CSV_COLUMNS.items() if a == array]
         arrays[array] = np.ascontiguousarray(data[:, cols[0]] if width == 1 else data[:, cols])
-    return upload_from_arrays(meta, arrays)
+    return arrays

@@ -29,12 +29,13 @@ import numpy as np
 
 from mdssb import SAMPLE_ARRAYS
 from service.ingest import rules
-from service.ingest._values import checked_object, loads, numbers
-from service.ingest.errors import UploadError
+from service.ingest._values import checked_object, json_object, loads, numbers
+from service.ingest.errors import Problems, UploadError
 from service.ingest.rules import (
     METADATA_KEYS,
     REQUIRED_METADATA,
     Upload,
+    finish_upload,
     metadata_fields,
     too_many,
     upload_from_arrays,
@@ -80,30 +81,46 @@ def parse_json(body: bytes) -> Upload:
     Raises
     ------
     UploadError
-        ``"body"`` when the body is not a JSON object; otherwise naming the key or the
-        array (see `service.ingest.rules`).
+        ``"body"`` when the body is not a JSON object; otherwise naming every key and
+        array at fault (see `service.ingest.rules`): the metadata and each array are
+        checked whatever the others hold, and the recording checks run once every array
+        was read.
     """
     if not isinstance(body, str | bytes | bytearray):
         body = bytes(body)  # e.g. a memoryview, which json does not read
     upload = _fast_json(body)
     if upload is not None:
         return upload
-    obj = checked_object(loads(body, "body"), "", (*METADATA_KEYS, "samples"),
-                  (*REQUIRED_METADATA, "samples"))
-    meta = metadata_fields({k: v for k, v in obj.items() if k != "samples"})
-    samples = checked_object(obj["samples"], "samples", tuple(SAMPLE_ARRAYS), tuple(SAMPLE_ARRAYS))
-    t = samples["t"]
+    obj = json_object(loads(body, "body"), "")
+    problems = Problems()
+    # The metadata keys are metadata_fields' to name; unknown ones are named here.
+    problems.check(checked_object, obj, "", (*METADATA_KEYS, "samples"), ("samples",))
+    meta = problems.check(metadata_fields, {k: v for k, v in obj.items() if k in METADATA_KEYS})
+    arrays = problems.check(_arrays, obj["samples"]) if "samples" in obj else None
+    return finish_upload(problems, meta, arrays)
+
+
+def _arrays(samples) -> dict[str, np.ndarray]:
+    """The arrays of the ``samples`` object, or every problem of each one."""
+    problems = Problems()
+    problems.check(checked_object, json_object(samples, "samples"), "samples",
+                   tuple(SAMPLE_ARRAYS), tuple(SAMPLE_ARRAYS))
+    t = samples.get("t")
     # Before any conversion, so an oversized upload costs no more memory than its text.
     if isinstance(t, list) and len(t) > rules.MAX_SAMPLES:
         raise too_many(len(t))
     n = len(t) if isinstance(t, list) else None
     arrays = {}
     for name, width in SAMPLE_ARRAYS.items():
+        if name not in samples:
+            continue
         value = samples[name]
         if name != "t" and n and isinstance(value, list) and len(value) != n:
-            raise UploadError(f"samples.{name}", f"has {len(value)} rows but t has {n} samples")
-        arrays[name] = numbers(f"samples.{name}", value, width)
-    return upload_from_arrays(meta, arrays)
+            problems.add(f"samples.{name}", f"has {len(value)} rows but t has {n} samples")
+            continue
+        arrays[name] = problems.check(numbers, f"samples.{name}", value, width)
+    problems.raise_found()
+    return arrays
 
 
 def _fast_json(body: str | bytes | bytearray) -> Upload | None:

@@ -1,7 +1,13 @@
 """What an extraction must be to be stored: its metadata, its arrays, the limits.
 
 Every reader (`service.ingest.json_reader`, `csv_reader`, `npz_reader`) ends in
-`upload_from_arrays`, so one set of rules holds whatever the form of the upload.
+`finish_upload`, the recording checks of `upload_from_arrays`, so one set of rules
+holds whatever the form of the upload.
+
+Every problem found is reported at once (`UploadError.errors`): the metadata's, each
+key's on its own, and the body's, each array's on its own where one does not depend on
+another. The recording checks (`mdssb.validate_recording`) run once every array was
+read, and name their first problem; so does a CSV for its rows.
 
 Field names
 -----------
@@ -43,8 +49,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from mdssb import SAMPLE_ARRAYS, InputError, teeth, validate_recording
-from service.ingest._values import COMPONENTS, checked_object, kind_of, loads, numbers
-from service.ingest.errors import UploadError
+from service.ingest._values import (
+    COMPONENTS,
+    checked_object,
+    json_object,
+    kind_of,
+    loads,
+    numbers,
+)
+from service.ingest.errors import Problems, UploadError
 
 #: Upper bound on samples per upload: 2,000,000 is over five hours at 100 Hz, while a
 #: study recording is about a minute. Read at call time, so it can be reconfigured.
@@ -155,15 +168,10 @@ def _tooth_frame(value) -> dict | None:
         return None
     frame = checked_object(value, "tooth_frame", ("position", "quaternion"),
                            ("position", "quaternion"))
-    out = {}
-    for key, n in (("position", 3), ("quaternion", 4)):
-        field = f"tooth_frame.{key}"
-        arr = numbers(field, frame[key], 1, item="value")
-        if arr.shape != (n,):
-            raise UploadError(field, f"expected {n} numbers{COMPONENTS[n]}, got {len(arr)}")
-        if not np.isfinite(arr).all():
-            raise UploadError(field, f"value {int(np.argmax(~np.isfinite(arr)))} is not finite")
-        out[key] = arr
+    problems = Problems()
+    out = {key: problems.check(_frame_part, key, n, frame[key])
+           for key, n in (("position", 3), ("quaternion", 4))}
+    problems.raise_found()
     if np.linalg.norm(out["quaternion"]) < _MIN_QUATERNION_NORM:
         raise UploadError(
             "tooth_frame.quaternion", "norm below 0.5; a rotation needs a unit quaternion"
@@ -172,30 +180,73 @@ def _tooth_frame(value) -> dict | None:
     return {key: arr.tolist() for key, arr in out.items()}
 
 
-def _string(raw: dict, key: str, limit: int, *, strip: bool, required: bool) -> str:
-    value = raw.get(key)
-    if value is None and not required:
-        return ""
+def _frame_part(key: str, n: int, value) -> np.ndarray:
+    field = f"tooth_frame.{key}"
+    arr = numbers(field, value, 1, item="value")
+    if arr.shape != (n,):
+        raise UploadError(field, f"expected {n} numbers{COMPONENTS[n]}, got {len(arr)}")
+    if not np.isfinite(arr).all():
+        raise UploadError(field, f"value {int(np.argmax(~np.isfinite(arr)))} is not finite")
+    return arr
+
+
+def _string(key: str, value, limit: int, *, strip: bool) -> str:
     if not isinstance(value, str):
         raise UploadError(key, f"expected a string, got {kind_of(value)}")
     if strip:
         value = value.strip()
-    if required and not value:
+    if key in REQUIRED_METADATA and not value:
         raise UploadError(key, "must not be empty")
     if len(value) > limit:
         raise UploadError(key, f"at most {limit} characters, got {len(value)}")
     return value
 
 
+def _spelled(key: str, value):
+    """A query parameter's value as metadata: ``successful`` may be ``"true"`` or
+    ``"false"``, and ``tooth_frame`` is JSON text."""
+    if key == "successful" and isinstance(value, str) and value in ("true", "false"):
+        return value == "true"
+    if key == "tooth_frame" and isinstance(value, str):
+        return loads(value, "tooth_frame")
+    return value
+
+
 def query_spellings(raw: dict) -> dict:
     """Query-parameter spellings of metadata: ``"true"``/``"false"`` and a JSON
     ``tooth_frame``."""
-    raw = dict(raw)
-    if isinstance(raw.get("successful"), str) and raw["successful"] in ("true", "false"):
-        raw["successful"] = raw["successful"] == "true"
-    if isinstance(raw.get("tooth_frame"), str):
-        raw["tooth_frame"] = loads(raw["tooth_frame"], "tooth_frame")
-    return raw
+    return {key: _spelled(key, value) for key, value in raw.items()}
+
+
+#: What an optional key is when it is absent (or JSON null).
+_DEFAULTS = {"specimen": "", "notes": "", "tooth_frame": None}
+
+
+def _value(key: str, value, from_query: bool):
+    """One metadata value, checked (see `metadata_fields`)."""
+    if from_query:
+        value = _spelled(key, value)
+    if key == "tooth":
+        try:
+            return teeth.tooth(value).fdi
+        except InputError as e:
+            raise UploadError("tooth", e.detail) from None
+    if key == "operator_level":
+        if value not in LEVELS:
+            got = repr(value) if isinstance(value, str) else kind_of(value)
+            raise UploadError("operator_level", f"must be 'expert' or 'student', got {got}")
+        return value
+    if key == "successful":
+        if not isinstance(value, bool):
+            got = repr(value) if isinstance(value, str) else kind_of(value)
+            allowed = "true or false" + (' (or the strings "true", "false")'
+                                         if from_query else "")
+            raise UploadError("successful", f"must be {allowed}, got {got}")
+        return value
+    if key == "tooth_frame":
+        return _tooth_frame(value)
+    limit = _MAX_NOTES_CHARS if key == "notes" else _MAX_ID_CHARS
+    return _string(key, value, limit, strip=key != "notes")
 
 
 def metadata_fields(raw: dict, *, from_query: bool = False) -> dict:
@@ -220,35 +271,23 @@ def metadata_fields(raw: dict, *, from_query: bool = False) -> dict:
     Raises
     ------
     UploadError
-        Naming the first offending key: an unknown or missing key, an invalid tooth
-        (the message of :func:`mdssb.teeth.tooth`), a wrong type, an empty or too long
+        Naming every offending key, unknown or repeated keys first, then the others in
+        the order of :data:`METADATA_KEYS`: a missing key, an invalid tooth (the
+        message of :func:`mdssb.teeth.tooth`), a wrong type, an empty or too long
         string, a level other than expert/student, a malformed tooth frame.
     """
-    if from_query and isinstance(raw, dict):
-        raw = query_spellings(raw)
-    raw = checked_object(raw, "", METADATA_KEYS, REQUIRED_METADATA)
-    try:
-        fdi = teeth.tooth(raw["tooth"]).fdi
-    except InputError as e:
-        raise UploadError("tooth", e.detail) from None
-    level = raw["operator_level"]
-    if level not in LEVELS:
-        got = repr(level) if isinstance(level, str) else kind_of(level)
-        raise UploadError("operator_level", f"must be 'expert' or 'student', got {got}")
-    successful = raw["successful"]
-    if not isinstance(successful, bool):
-        got = repr(successful) if isinstance(successful, str) else kind_of(successful)
-        allowed = "true or false" + (' (or the strings "true", "false")' if from_query else "")
-        raise UploadError("successful", f"must be {allowed}, got {got}")
-    return {
-        "tooth": fdi,
-        "operator": _string(raw, "operator", _MAX_ID_CHARS, strip=True, required=True),
-        "operator_level": level,
-        "successful": successful,
-        "specimen": _string(raw, "specimen", _MAX_ID_CHARS, strip=True, required=False),
-        "notes": _string(raw, "notes", _MAX_NOTES_CHARS, strip=False, required=False),
-        "tooth_frame": _tooth_frame(raw.get("tooth_frame")),
-    }
+    problems = Problems()
+    problems.check(checked_object, json_object(raw, ""), "", METADATA_KEYS)
+    out = {}
+    for key in METADATA_KEYS:
+        if key in _DEFAULTS and raw.get(key) is None:
+            out[key] = _DEFAULTS[key]
+        elif key not in raw:
+            problems.add(key, "required")
+        else:
+            out[key] = problems.check(_value, key, raw[key], from_query)
+    problems.raise_found()
+    return out
 
 
 def too_many(n: int) -> UploadError:
@@ -258,8 +297,9 @@ def too_many(n: int) -> UploadError:
 def upload_from_arrays(meta: dict, arrays: dict[str, np.ndarray]) -> Upload:
     """An `Upload` from checked metadata (`metadata_fields`) and sample arrays.
 
-    Every reader ends here, and so does a live session kept as an extraction: the
-    library's recording checks (`mdssb.validate_recording`) run on the arrays.
+    Every reader ends here (through `finish_upload`), and so does a live session kept
+    as an extraction: the library's recording checks (`mdssb.validate_recording`) run
+    on the arrays.
 
     Raises
     ------
@@ -267,6 +307,22 @@ def upload_from_arrays(meta: dict, arrays: dict[str, np.ndarray]) -> Upload:
         ``"samples.<array>"`` naming the array and sample at fault, or ``"samples"``
         for a fault of the whole recording.
     """
+    return Upload(**meta, **checked_recording(arrays))
+
+
+def finish_upload(problems: Problems, meta: dict | None,
+                  arrays: dict[str, np.ndarray] | None) -> Upload:
+    """The `Upload` of a reader, or every problem it found: ``problems`` so far,
+    ``meta`` (None: it had problems) and the arrays read (None: reading them had
+    problems, so the recording checks are not run either)."""
+    recording = None if arrays is None else problems.check(checked_recording, arrays)
+    problems.raise_found()
+    return Upload(**meta, **recording)
+
+
+def checked_recording(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The sample arrays after the library's recording checks, as an `Upload` holds
+    them (see `upload_from_arrays`)."""
     if len(arrays["t"]) > MAX_SAMPLES:
         raise too_many(len(arrays["t"]))
     try:
@@ -280,7 +336,5 @@ def upload_from_arrays(meta: dict, arrays: dict[str, np.ndarray]) -> Upload:
         raise UploadError("samples", str(e)) from None
     # validate_recording divided every row by its norm; keep the rows that were unit.
     quaternion = unit_rows(np.asarray(arrays["quaternion"], dtype=np.float64))
-    return Upload(
-        **meta, t=rec.t, position=rec.position, quaternion=quaternion, force=rec.force,
-        torque=rec.torque,
-    )
+    return {"t": rec.t, "position": rec.position, "quaternion": quaternion,
+            "force": rec.force, "torque": rec.torque}

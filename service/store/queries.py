@@ -39,8 +39,24 @@ def add_extraction(session: Session, metadata: dict, arrays: dict[str, np.ndarra
     return row
 
 
-def get_extraction(session: Session, extraction_id: str) -> Extraction | None:
-    return session.get(Extraction, extraction_id)
+def _seen_by(query, student: str | None):
+    """``query`` of extractions narrowed to what the student whose token has the hash
+    ``student`` sees: every extraction but a student's, and those promoted from its own
+    live sessions. None: a teacher, who sees everything."""
+    if student is None:
+        return query
+    own = select(LiveSession.extraction_id).where(LiveSession.owner_hash == student,
+                                                  LiveSession.extraction_id.is_not(None))
+    return query.where(or_(Extraction.operator_level != "student", Extraction.id.in_(own)))
+
+
+def get_extraction(session: Session, extraction_id: str, student: str | None = None
+                   ) -> Extraction | None:
+    """The extraction, if it is stored and (``student``: see `_seen_by`) seen."""
+    if student is None:
+        return session.get(Extraction, extraction_id)
+    return session.scalar(_seen_by(select(Extraction).where(Extraction.id == extraction_id),
+                                   student))
 
 
 _SAMPLE_COLUMNS = [getattr(ExtractionSamples, name) for name in SAMPLE_ARRAYS]
@@ -58,8 +74,10 @@ def extraction_samples(session: Session, extraction_id: str) -> dict[str, np.nda
     return _decode_samples(getattr(row, name) for name in SAMPLE_ARRAYS)
 
 
-def list_extractions(session: Session, filters: dict, limit: int, offset: int):
-    query = select(Extraction)
+def list_extractions(session: Session, filters: dict, limit: int, offset: int,
+                     student: str | None = None):
+    """A page of the extractions ``filters`` select among those seen (`_seen_by`)."""
+    query = _seen_by(select(Extraction), student)
     for name in EXTRACTION_FILTERS:
         value = filters.get(name)
         if value is not None:
@@ -307,9 +325,12 @@ def get_live_session(session: Session, session_id: str) -> LiveSession | None:
     return session.get(LiveSession, session_id)
 
 
-def live_session_by_token(session: Session, token_hash: str) -> str | None:
-    """The id of the session a session-scoped token (by its hash) belongs to."""
-    return session.scalar(select(LiveSession.id).where(LiveSession.token_hash == token_hash))
+def live_session_by_token(session: Session, token_hash: str
+                          ) -> tuple[str, SessionState] | None:
+    """``(id, state)`` of the session a session-scoped token (by its hash) belongs to."""
+    found = session.execute(select(LiveSession.id, LiveSession.state)
+                            .where(LiveSession.token_hash == token_hash)).first()
+    return None if found is None else (found[0], SessionState(found[1]))
 
 
 def list_live_sessions(session: Session, filters: dict, limit: int, offset: int):
@@ -373,6 +394,33 @@ def live_session_states(session: Session) -> list[tuple[str, SessionState, str |
     """(id, state, owning instance) of every live session."""
     return [tuple(r) for r in session.execute(
         select(LiveSession.id, LiveSession.state, LiveSession.instance))]
+
+
+def orphaned_live_sessions(session: Session, alive_since) -> list[str]:
+    """Ids of the active live sessions whose instance is none or has not heartbeated
+    after ``alive_since`` (stopped or gone): no instance labels them."""
+    alive = select(ServiceInstance.name).where(ServiceInstance.heartbeat_at > alive_since)
+    return list(session.scalars(select(LiveSession.id).where(
+        LiveSession.state == SessionState.ACTIVE,
+        or_(LiveSession.instance.is_(None), LiveSession.instance.not_in(alive)))))
+
+
+def active_live_sessions_of(session: Session, owner_hash: str | None) -> list[str]:
+    """Ids of the active live sessions started with the token of hash ``owner_hash``
+    (None: on a service without tokens)."""
+    return list(session.scalars(select(LiveSession.id).where(
+        LiveSession.state == SessionState.ACTIVE,
+        LiveSession.owner_hash.is_not_distinct_from(owner_hash))))
+
+
+def lock_session_starts(session: Session, owner_hash: str | None) -> None:
+    """Hold, until the transaction ends, the right to start a session with the token of
+    hash ``owner_hash``, so that of two starts at once only one counts the caller's
+    active sessions before the other's is stored. PostgreSQL: an advisory lock; SQLite
+    runs one writing transaction at a time already."""
+    if session.get_bind().dialect.name == "postgresql":
+        session.execute(select(func.pg_advisory_xact_lock(
+            func.hashtextextended(f"mdssb-session-starts:{owner_hash or ''}", 0))))
 
 
 def sessions_owned_by(session: Session, ids: list[str], instance: str,

@@ -8,9 +8,11 @@ optionally, ``notes`` and ``tooth_frame`` (JSON: ``{"position": [..], "quaternio
 
 Every row and every recording is checked, with the service's own rules, before the
 first upload, so a folder with one bad file stores nothing and the report names every
-problem at once. Each upload carries an ``Idempotency-Key`` made from the file's name,
-bytes and metadata: running the same import again (after an interruption, say) stores
-nothing twice, and a recording deleted since is stored again.
+problem at once: a line for each problem of each file (its metadata's and its
+recording's, as the service would name them). Each upload carries an
+``Idempotency-Key`` made from the file's name, bytes and metadata: running the same
+import again (after an interruption, say) stores nothing twice, and a recording deleted
+since is stored again.
 """
 
 from __future__ import annotations
@@ -75,6 +77,24 @@ def _text(value) -> str:
     return str(value)
 
 
+def _checked(path: Path, row: dict) -> tuple[bytes | None, list[tuple[str, str]], str | None]:
+    """The recording's bytes, every ``(field, detail)`` problem of its metadata and its
+    recording as the service names them, and why the file cannot be read (None: it
+    can; its metadata is then checked alone)."""
+    try:
+        body, unreadable = path.read_bytes(), None
+    except OSError as e:
+        body, unreadable = None, e.strerror
+    try:
+        if body is None:
+            metadata_fields(row, from_query=True)
+        else:
+            parse_csv(body, row)  # the metadata too
+    except UploadError as e:
+        return body, e.errors, unreadable
+    return body, [], unreadable
+
+
 def plan(folder: Path, metadata: str | None = None) -> tuple[list[Planned], list[str]]:
     """Check everything; the uploads to make, or the problems (then upload nothing)."""
     folder = Path(folder)
@@ -100,16 +120,13 @@ def plan(folder: Path, metadata: str | None = None) -> tuple[list[Planned], list
         if isinstance(row.get("successful"), str):
             # Spreadsheets and pandas write True/FALSE; the service's form is lower case.
             row["successful"] = row["successful"].strip().lower()
-        try:
-            meta = metadata_fields(row, from_query=True)
-            body = path.read_bytes()
-            parse_csv(body, row)
-        except UploadError as e:
-            problems.append(f"{where} ({name}): {e.field}: {e.detail}")
+        body, found, unreadable = _checked(path, row)
+        problems += [f"{where} ({name}): {field}: {detail}" for field, detail in found]
+        if unreadable is not None:
+            problems.append(f"{where}: file: {name}: {unreadable}")
+        if found or unreadable is not None:
             continue
-        except OSError as e:
-            problems.append(f"{where}: file: {name}: {e.strerror}")
-            continue
+        meta = metadata_fields(row, from_query=True)
         # The name too: two files with equal bytes and metadata are two recordings.
         digest = hashlib.sha256(b"\0".join([name.encode(), body, json.dumps(
             meta, sort_keys=True).encode()])).hexdigest()

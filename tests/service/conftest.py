@@ -29,7 +29,9 @@ def settings(database_url, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def client(settings):
-    with TestClient(create_app(settings)) as c:
+    # Without tokens the service answers requests to loopback only (the TestClient's
+    # own default, Host: testserver, is refused).
+    with TestClient(create_app(settings), base_url="http://127.0.0.1") as c:
         yield c
 
 

@@ -486,15 +486,20 @@ class API:
 
     # -- live sessions --------------------------------------------------------------------
 
-    def start_session(self, library_id: str, tooth: int, student: str, *,
+    def start_session(self, library_id: str, tooth: int, student: str | None = None, *,
                       idempotency_key: str | None = None, **extra) -> SessionCreated:
         """Start a live session (``POST /v1/sessions``).
 
-        ``extra``: ``tooth_frame`` and ``lookahead_s`` (0.1-10 s, default 1). The answer
-        holds the session's Zenoh keys, its token and the ``endpoints`` to connect to;
+        ``student``: with a student token, None (the default): the session is the
+        token's own student's, and another name is refused (`AuthError`, 403); a
+        teacher's token names the student (`ValidationFailed` without one). ``extra``:
+        ``tooth_frame`` and ``lookahead_s`` (0.1-10 s, default 1). The answer holds the
+        session's Zenoh keys, its token and the ``endpoints`` to connect to;
         `mdssb_client.StudentSession` does the streaming.
         """
-        body = {"library_id": library_id, "tooth": tooth, "student": student}
+        body = {"library_id": library_id, "tooth": tooth}
+        if student is not None:
+            body["student"] = student
         for key, value in extra.items():
             body[key] = _encode.tooth_frame(value) if key == "tooth_frame" else \
                 _encode.plain(value)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import io
-import json
 from typing import Annotated, Literal
 
 import numpy as np
@@ -15,14 +14,13 @@ from service.api import idempotency
 from service.api.deps import DbSession, Pagination, Reader, Writer
 from service.api.errors import ERROR_RESPONSES, Problem, field_problem, found, not_found
 from service.api.schemas import ExtractionOut, FeaturesOut, Page, SamplesOut
-from service.ingest import UploadError, parse_csv, parse_json, parse_npz
+from service.ingest import METADATA_KEYS, UploadError, parse_csv, parse_json, parse_npz
 from service.store import queries
 
 router = APIRouter(prefix="/v1/extractions", tags=["extractions"], responses=ERROR_RESPONSES)
 
 _ROUTE = "POST /v1/extractions"
 _NPZ = ("application/x-npz", "application/octet-stream", "application/npz")
-_METADATA_PARAMS = ("tooth", "operator", "operator_level", "successful", "specimen", "notes")
 
 def _rows(width: int, name: str) -> dict:
     return {"type": "array", "minItems": 1, "description": name, "items": {
@@ -77,13 +75,8 @@ _UPLOAD_BODY = {
 
 def _parse(content_type: str, body: bytes, request: Request):
     kind = content_type.split(";")[0].strip().lower()
-    metadata = {k: v for k, v in request.query_params.items() if k in _METADATA_PARAMS}
-    if "tooth_frame" in request.query_params:
-        try:
-            metadata["tooth_frame"] = json.loads(request.query_params["tooth_frame"])
-        except ValueError:
-            raise field_problem("tooth_frame", "must be JSON: {\"position\": [..], "
-                                "\"quaternion\": [..]}") from None
+    # tooth_frame is JSON text, read with the rest of the metadata.
+    metadata = {k: v for k, v in request.query_params.items() if k in METADATA_KEYS}
     try:
         if kind == "application/json":
             return parse_json(body)
@@ -91,8 +84,8 @@ def _parse(content_type: str, body: bytes, request: Request):
             return parse_csv(body, metadata)
         if kind in _NPZ:
             return parse_npz(body, metadata)
-    except UploadError as exc:
-        raise field_problem(exc.field, exc.detail) from None
+    except UploadError as exc:  # every problem found, each naming its field
+        raise Problem(422, "Invalid request", str(exc), exc.to_dicts()) from None
     # A body without a type is not taken for JSON: a CSV or npz sent without its
     # header would be refused as broken JSON, naming the wrong thing.
     detail = (f"{kind!r} is not an upload's type" if kind else "missing") + \
@@ -131,7 +124,7 @@ def _store(request: Request, session, idempotency_key: str | None, body: bytes):
 
 @router.get("", response_model=Page[ExtractionOut])
 def list_extractions(
-    session: DbSession, _: Reader, paging: Pagination,
+    session: DbSession, caller: Reader, paging: Pagination,
     tooth: Annotated[int | None, Query(ge=11, le=85)] = None,
     group: Literal["incisor", "canine", "premolar", "molar"] | None = None,
     jaw: Literal["upper", "lower"] | None = None,
@@ -141,17 +134,20 @@ def list_extractions(
 ):
     filters = {"tooth": tooth, "group": group, "jaw": jaw, "operator": operator,
                "operator_level": level, "successful": successful}
-    rows, total = queries.list_extractions(session, filters, paging.limit, paging.offset)
+    rows, total = queries.list_extractions(session, filters, paging.limit, paging.offset,
+                                           caller.student_hash)
     return {"items": rows, "total": total}
 
 
-def _extraction(session, extraction_id: str):
-    return found(queries.get_extraction(session, extraction_id), "extraction", extraction_id)
+def _extraction(session, extraction_id: str, caller):
+    """The extraction, or a 404: also for a student, one of another student's."""
+    return found(queries.get_extraction(session, extraction_id, caller.student_hash),
+                 "extraction", extraction_id)
 
 
 @router.get("/{extraction_id}", response_model=ExtractionOut)
-def get_extraction(extraction_id: str, session: DbSession, _: Reader):
-    return _extraction(session, extraction_id)
+def get_extraction(extraction_id: str, session: DbSession, caller: Reader):
+    return _extraction(session, extraction_id, caller)
 
 
 @router.get(
@@ -159,9 +155,9 @@ def get_extraction(extraction_id: str, session: DbSession, _: Reader):
     responses={200: {"content": {"application/x-npz": {}},
                      "description": "JSON columns, or an .npz with ?format=npz"}},
 )
-def get_samples(extraction_id: str, session: DbSession, _: Reader,
+def get_samples(extraction_id: str, session: DbSession, caller: Reader,
                 format: Literal["json", "npz"] = "json"):
-    _extraction(session, extraction_id)
+    _extraction(session, extraction_id, caller)
     arrays = queries.extraction_samples(session, extraction_id)
     if format == "npz":
         buffer = io.BytesIO()
@@ -171,9 +167,9 @@ def get_samples(extraction_id: str, session: DbSession, _: Reader,
 
 
 @router.get("/{extraction_id}/features", response_model=FeaturesOut)
-def get_features(extraction_id: str, session: DbSession, _: Reader,
+def get_features(extraction_id: str, session: DbSession, caller: Reader,
                  channels: Annotated[str, Query(max_length=200)] = "rx,ry,rz"):
-    row = _extraction(session, extraction_id)
+    row = _extraction(session, extraction_id, caller)
     names = [c.strip() for c in channels.split(",") if c.strip()]
     unknown = [c for c in names if c not in CHANNELS]
     if unknown or not names:

@@ -10,8 +10,8 @@ from fastapi import APIRouter, BackgroundTasks, Header, Request
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag
 
 from service.api import idempotency
-from service.api.deps import DbSession, Pagination, Reader, Writer
-from service.api.errors import ERROR_RESPONSES, Problem, found
+from service.api.deps import STUDENT, DbSession, Pagination, Reader, Writer
+from service.api.errors import ERROR_RESPONSES, Problem, found, not_found
 from service.api.schemas import JobKindName, JobStatus
 from service.jobs.params import JobFilter, JobParams, SweepGrid
 from service.store import queries
@@ -114,14 +114,20 @@ def submit_job(job: JobIn, session: DbSession, _: Writer, request: Request,
 
 
 @router.get("", response_model=JobPage)
-def list_jobs(session: DbSession, _: Reader, paging: Pagination,
+def list_jobs(session: DbSession, caller: Reader, paging: Pagination,
               status: JobStatus | None = None):
+    """Every job; a student, who cannot submit one, has none."""
+    if caller.role == STUDENT:
+        return {"items": [], "total": 0}
     rows, total = queries.list_jobs(session, status, paging.limit, paging.offset)
     return {"items": rows, "total": total}
 
 
 @router.get("/{job_id}", response_model=JobOut)
-def get_job(job_id: str, session: DbSession, _: Reader):
+def get_job(job_id: str, session: DbSession, caller: Reader):
+    """A job; for a student none exists (404), as it has none of its own."""
+    if caller.role == STUDENT:
+        raise not_found("job", job_id)
     return found(queries.get_job(session, job_id), "job", job_id)
 
 

@@ -148,14 +148,16 @@ def get_fourier(library_id: str, session: DbSession, _: Reader):
 
 
 @router.get("/{library_id}/extractions/{extraction_id}/labels", response_model=ExtractionLabels)
-def get_labels(library_id: str, extraction_id: str, read: ShortReads, _: Reader):
+def get_labels(library_id: str, extraction_id: str, read: ShortReads, caller: Reader):
     """Segment labels and primitive spans of any stored extraction.
 
     One the library was built from answers with its training labels (``source:
     "training"``, even if it was deleted since); any other is preprocessed the way the
-    library was and labelled with its clusters (``source: "predicted"``).
+    library was and labelled with its clusters (``source: "predicted"``). A student
+    gets those of the extractions it sees only (404 for another student's).
     """
     row = read(lambda db: _library(db, library_id))
+    _require_seen(read, caller, extraction_id)
     model = _model(row)
     index = _training_index(row, model, extraction_id)
     if index is not None:
@@ -179,6 +181,15 @@ def get_labels(library_id: str, extraction_id: str, read: ShortReads, _: Reader)
     }
 
 
+def _require_seen(read, caller, extraction_id: str) -> None:
+    """404, as for an extraction not stored, unless a student caller sees it (a teacher
+    sees every one, a deleted training extraction too)."""
+    student = caller.student_hash
+    if student is not None and read(
+            lambda db: queries.get_extraction(db, extraction_id, student)) is None:
+        raise not_found("extraction", extraction_id)
+
+
 def _training_index(row, model, extraction_id: str) -> int | None:
     if not hasattr(model, "segment_labels_"):
         return None  # stored without training labels: label it like a new one
@@ -195,12 +206,13 @@ def _training_index(row, model, extraction_id: str) -> int | None:
 def get_figure(library_id: str,
                name: Annotated[str, Path(max_length=64,
                                          pattern=r"^[a-z]+(-[0-9]+)?(\.(png|svg))?$")],
-               read: ShortReads, _: Reader,
+               read: ShortReads, caller: Reader,
                format: Literal["png", "svg"] | None = None):
     """A figure of the library by name: ``library``, ``primitive-<id>``, ``occurrence``,
     ``prevalence``, ``fourier`` or ``segmentation-<index>`` (index into the library's
     ``extraction_ids``), with an optional ``.png``/``.svg`` suffix or ``?format=``
-    (default PNG; the suffix decides when both are given)."""
+    (default PNG; the suffix decides when both are given). A student draws the
+    segmentation of an extraction it sees only (404 for another student's)."""
     stem, fmt = figure_format(name, format)
     plots = plotting()
 
@@ -217,6 +229,8 @@ def get_figure(library_id: str,
     elif key == "fourier":
         kw["table"] = row.fourier
     features = None
+    if key.startswith("segmentation-"):
+        _require_seen(read, caller, row.extraction_ids[int(key.split("-", 1)[1])])
     if key.startswith(_NEEDS_FEATURES):
         drawn = sorted(_drawn_extractions(key, model))
         recordings = read(lambda db: queries.recordings(

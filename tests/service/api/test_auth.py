@@ -69,8 +69,10 @@ def library_id(secured):
 
 
 def start(secured, library_id, token):
-    r = secured.post("/v1/sessions", headers=auth(token),
-                     json={"library_id": library_id, "tooth": 21, "student": token})
+    body = {"library_id": library_id, "tooth": 21}
+    if not token.startswith("s"):  # a student's session is its token's own name's
+        body["student"] = token
+    r = secured.post("/v1/sessions", headers=auth(token), json=body)
     assert r.status_code == 201, r.text
     return r.json()
 

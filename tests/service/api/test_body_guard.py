@@ -31,8 +31,8 @@ def _call(guard: BodyGuard, headers: list[tuple[bytes, bytes]], method="POST",
     return sent[0]["status"], sent[0]["headers"], json.loads(sent[1]["body"])
 
 
-def _no_session(token: str) -> bool:
-    return False
+def _no_session(token: str) -> None:
+    return None
 
 
 def _app(*_):

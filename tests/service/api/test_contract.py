@@ -25,7 +25,10 @@ from service.settings import Settings
 # fixture below runs its lifespan (migrations) around the tests and removes its folder.
 _FOLDER = Path(tempfile.mkdtemp(prefix="mdssb-contract-"))
 app = create_app(Settings(data_dir=_FOLDER, workers=0, max_body_bytes=2_000_000))
-schema = schemathesis.openapi.from_asgi("/openapi.json", app)
+# Without tokens the service answers requests to loopback only: not to schemathesis's
+# default Host (testserver).
+schema = schemathesis.openapi.from_asgi("/openapi.json", app, headers={"host": "127.0.0.1"})
+schema.config.update(base_url="http://127.0.0.1")
 
 
 @pytest.fixture(scope="module", autouse=True)

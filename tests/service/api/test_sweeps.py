@@ -25,7 +25,7 @@ GRID = {"l_seg": [50, 100], "m_sim": ["auto", 0.001], "q": [0.5]}
 def pool(database_url, tmp_path_factory):
     settings = Settings(database_url=database_url, data_dir=tmp_path_factory.mktemp("sweeps"),
                         workers=1)
-    with TestClient(create_app(settings)) as client:
+    with TestClient(create_app(settings), base_url="http://127.0.0.1") as client:
         for e in synthetic.library(10, seed=13):
             body = e.to_dict()
             body["operator"] = "sweep-test"

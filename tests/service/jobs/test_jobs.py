@@ -17,7 +17,7 @@ from service.store.models import Job, Library
 def pool(database_url, tmp_path_factory):
     settings = Settings(database_url=database_url, data_dir=tmp_path_factory.mktemp("jobs"),
                         workers=1, max_attempts=2)
-    with TestClient(create_app(settings)) as client:
+    with TestClient(create_app(settings), base_url="http://127.0.0.1") as client:
         for i, e in enumerate(synthetic.library(8, seed=9)):
             body = e.to_dict()
             body["operator"] = "pool-test"

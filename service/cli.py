@@ -16,14 +16,14 @@ import sys
 
 #: The import names of what ``pip install 'mdssb[service]'`` brings.
 SERVICE_EXTRA = ("fastapi", "uvicorn", "sqlalchemy", "alembic", "pydantic",
-                 "pydantic_settings", "httpx", "msgspec", "matplotlib", "zenoh")
+                 "pydantic_settings", "httpx", "msgspec", "matplotlib", "zenoh", "cryptography")
 #: The client SDK with its ``live`` extra, which demo, import and replay are written on.
-CLIENT_SDK = ("mdssb_client", "zenoh")
+CLIENT_SDK = ("mdssb_client", "zenoh", "cryptography")
 _INSTALL_SERVICE = "pip install 'mdssb[service]'"
 _INSTALL_SDK = "pip install -e 'clients/python[live]'"
 
 _FLAGS = ("host", "port", "database_url", "data_dir", "workers", "zenoh_mode", "zenoh_listen",
-          "zenoh_connect", "executor", "advertise_url")
+          "zenoh_connect", "zenoh_config", "executor", "advertise_url")
 
 
 def _installed(name: str) -> bool:
@@ -138,6 +138,8 @@ def main(argv=None) -> int:
     p.add_argument("--zenoh-mode", choices=("router", "peer", "client"))
     p.add_argument("--zenoh-listen", help="comma-separated endpoints, e.g. tcp/127.0.0.1:7447")
     p.add_argument("--zenoh-connect", help="comma-separated endpoints")
+    p.add_argument("--zenoh-config", help="a Zenoh JSON5 configuration file (authentication, "
+                                          "access control, TLS)")
     p.add_argument("--advertise-url", help="the URL other instances reach this one at "
                                            "(default http://HOST:PORT)")
     p.set_defaults(run=_requires(serve))

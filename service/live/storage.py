@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import threading
+from collections.abc import Callable
 
 import numpy as np
 
@@ -39,13 +40,19 @@ class Storage:
     def __init__(self, sessions, owned: OwnedSessions, busy: Busy):
         self.db, self.owned, self.busy = sessions, owned, busy
 
-    def run(self, stop: threading.Event) -> None:
-        """Store every `STORE_S` until ``stop`` is set (the store thread)."""
+    def run(self, stop: threading.Event, then: Callable[[], object] | None = None) -> None:
+        """Store every `STORE_S` until ``stop`` is set (the store thread), calling
+        ``then`` after each pass (`IdleSessions.sweep`)."""
         while not stop.wait(STORE_S):
             try:
                 self.store()
             except Exception:  # the database may be briefly away; rows are kept
                 log.exception("storing live samples failed")
+            if then is not None:
+                try:
+                    then()
+                except Exception:
+                    log.exception("the pass after storing live samples failed")
 
     def store(self) -> None:
         """Write every session's new rows and counts in one transaction."""

@@ -220,7 +220,8 @@ class LiveSession(Base):
                                                 default=SessionState.ACTIVE, index=True)
     #: sha256 of the session-scoped token; the token itself is shown once.
     token_hash: Mapped[str] = mapped_column(String(64), unique=True)
-    #: sha256 of the student token that started it (None: a teacher's or open service).
+    #: sha256 of the token that started it (None: an open service, or a teacher's
+    #: session from before the per-caller limits).
     owner_hash: Mapped[str | None] = mapped_column(String(64), nullable=True, index=True)
     last_seq: Mapped[int | None] = mapped_column(BigInteger, nullable=True)
     counts: Mapped[dict] = mapped_column(JSON, default=dict)

@@ -21,11 +21,11 @@ def prevalence(fitted, expert_groups):
                                n_bootstrap=0)
 
 
-def session(fitted, prevalence, e, lookahead_s=1.0):
+def session(fitted, prevalence, e, lookahead_s=1.0, now=0.0, **setup):
     tooth = teeth.tooth(e.tooth)
     setup = SessionSetup(id="s", tooth=tooth.fdi, group=tooth.group, tooth_name=tooth.name,
-                         lookahead_s=lookahead_s, tooth_frame=e.tooth_frame)
-    return SessionCore(setup, fitted, prevalence)
+                         lookahead_s=lookahead_s, tooth_frame=e.tooth_frame, **setup)
+    return SessionCore(setup, fitted, prevalence, now=now)
 
 
 def feed(live, batches, clock=None):
@@ -236,3 +236,69 @@ def test_feedback_compares_the_student_with_the_experts(fitted, prevalence, reco
     assert feedback["experts"] == [pytest.approx(v) for v in
                                    prevalence["values"][prevalence["groups"].index("incisor")]]
     assert feedback["n_samples"] == live.labeller.n_segments * fitted.l_seg
+
+
+def test_a_seq_beyond_the_cap_is_refused_never_stored_and_makes_no_gap(fitted, prevalence,
+                                                                       recording):
+    rows = rows_of(recording)[:600]
+    forged = rows[300:301].copy()
+    forged[0, 0] = 1e12  # the forged row of the finding
+    live = session(fitted, prevalence, recording)
+    assert live.setup.max_samples == 720_000  # 2 h at 100 Hz
+    events = feed(live, [rows[:300], forged, rows[300:]]) + live.end(now=1e9)
+    rejected = [ev for ev in events if ev["type"] == "rejected"]
+    assert [ev["count"] for ev in rejected] == [1]
+    assert rejected[0]["reasons"] == [
+        "seq 1000000000000: beyond the session's 720,000 samples (seq 0 to 719,999)"]
+    assert not [ev for ev in events if ev["type"] == "gap"]
+    assert live.counts["missing"] == live.counts["gaps"] == 0
+    assert live.counts["stored"] == 600 and live.last_seq == 599
+    assert stored_seqs(live) == list(range(600))
+    assert events[-1] == {"type": "ended", "segments": 6, "last_seq": 599}
+
+
+def test_samples_past_the_cap_are_refused(fitted, prevalence, recording):
+    rows = rows_of(recording)[:800]
+    live = session(fitted, prevalence, recording, max_samples=500)
+    events = feed(live, [rows[i:i + 50] for i in range(0, 800, 50)])
+    assert live.counts["stored"] == 500 and live.counts["rejected"] == 300
+    assert live.last_seq == 499 and stored_seqs(live) == list(range(500))
+    reasons = [r for ev in events if ev["type"] == "rejected" for r in ev["reasons"]]
+    assert reasons[0] == "seq 500: beyond the session's 500 samples (seq 0 to 499)"
+    # Out of order or resent, a row past the cap is refused all the same.
+    live.receive(rows[[650, 10, 499]], now=9.0)
+    assert live.advance(now=9.0)[-2:] == [
+        {"type": "duplicate", "count": 2, "from_seq": 10, "to_seq": 499},
+        {"type": "rejected", "count": 1,
+         "reasons": ["seq 650: beyond the session's 500 samples (seq 0 to 499)"]}]
+    assert live.counts["missing"] == 0 and live.take_unstored() is None
+
+
+def test_a_restore_leaves_out_stored_rows_beyond_the_cap(fitted, prevalence, recording):
+    rows = rows_of(recording)[:600].copy()
+    rows[599, 0] = 1e12  # stored before the cap existed
+    again = session(fitted, prevalence, recording)
+    again.restore(rows, {}, now=0.0)
+    assert again.last_seq == 598 and again.counts["missing"] == 0
+
+
+def test_a_session_is_idle_once_no_new_sample_came_for_idle_s(fitted, prevalence,
+                                                              recording):
+    rows = rows_of(recording)[:300]
+    live = session(fitted, prevalence, recording, now=100.0)
+    # From its start: a session nobody streams to is idle too.
+    assert live.idle_since == 100.0 and live.idle_left(now=104.0, idle_s=10.0) == 6.0
+    assert not live.is_idle(now=109.9, idle_s=10.0) and live.is_idle(now=110.0, idle_s=10.0)
+    live.receive(rows[:100], now=105.0)
+    assert live.idle_since == 105.0 and not live.is_idle(now=110.0, idle_s=10.0)
+    # Resent, refused or beyond the cap: only a new sample counts as activity.
+    bad = rows[100:101].copy()
+    bad[0, 6] = np.nan
+    live.receive(rows[:100], now=108.0)
+    live.receive(bad, now=108.0)
+    assert live.idle_since == 105.0 and live.is_idle(now=115.0, idle_s=10.0)
+    live.end(now=116.0)
+    assert not live.is_idle(now=1e9, idle_s=10.0)  # an ended session is not idle
+    again = session(fitted, prevalence, recording, now=0.0)
+    again.restore(rows[:100], {}, now=500.0)  # rebuilt: idle from the rebuild on
+    assert again.idle_since == 500.0

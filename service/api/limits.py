@@ -1,0 +1,111 @@
+"""Per-caller limits of the live session routes (docs/live.md, "Limits").
+
+- Active sessions (``MDSSB_MAX_SESSIONS_PER_STUDENT``, ``..._PER_TEACHER``) are counted
+  in the database when a session starts (`check_session_start`), so the limit holds
+  across instances; a repeated start with the same ``Idempotency-Key`` is answered
+  before it and counts nothing.
+- Open event streams (``MDSSB_MAX_STREAMS_PER_STUDENT``, ``..._PER_TEACHER``) are
+  counted in memory, per instance (`StreamSlots`): a slot is taken before the stream
+  starts and given back when it ends, however it ends (the session ended, the client
+  went away).
+
+A caller is its bearer token: a student token, a session's own token (a student's limits
+too), an admin or researcher token (a teacher's); without ``MDSSB_TOKENS`` every caller
+is the one admin. Over a limit the answer is 429, a problem naming the setting, with
+``Retry-After``.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+from sqlalchemy.orm import Session
+
+from service.api.deps import SESSION, STUDENT, Caller
+from service.api.errors import PROBLEM, Problem, ProblemDetails
+from service.store import queries
+
+#: ``Retry-After`` of a refused event stream. A slot frees the moment one of the
+#: caller's streams closes, which the service cannot foresee; a retry is one request.
+STREAM_RETRY_AFTER_S = 5
+
+#: OpenAPI description of the answer of a route over a per-caller limit.
+TOO_MANY = {429: {
+    "model": ProblemDetails,
+    "description": "Over a per-caller limit (docs/live.md, Limits); the problem names the "
+                   "setting",
+    "headers": {"Retry-After": {"description": "seconds before a slot may be free",
+                                "schema": {"type": "integer", "minimum": 1}}},
+    "content": {PROBLEM: {"schema": {"$ref": "#/components/schemas/ProblemDetails"}}}}}
+
+
+def _kind(caller: Caller) -> str:
+    return "student" if caller.role in (STUDENT, SESSION) else "teacher"
+
+
+def _who(caller: Caller) -> str:
+    return f"this {caller.role} token" if caller.token_hash else "a service without tokens"
+
+
+def _too_many(setting: str, detail: str, retry_after: float) -> Problem:
+    detail = f"{detail} (MDSSB_{setting.upper()})"
+    return Problem(429, "Too many requests", detail, [{"field": setting, "detail": detail}],
+                   headers={"Retry-After": str(max(1, math.ceil(retry_after)))})
+
+
+def check_session_start(db: Session, settings, bridge, caller: Caller) -> None:
+    """429 when ``caller`` has as many active sessions as it may; call it in the unit of
+    work that adds the session, which then holds the caller's starts (see
+    `queries.lock_session_starts`).
+
+    ``Retry-After`` is the time until the first of the caller's sessions ends by itself
+    should no sample come (`LiveBridge.idle_left`): exact for an abandoned session this
+    instance labels, ``MDSSB_SESSION_IDLE_S`` at most otherwise. Ending a session frees
+    its slot at once.
+    """
+    setting = f"max_sessions_per_{_kind(caller)}"
+    limit = getattr(settings, setting)
+    queries.lock_session_starts(db, caller.token_hash)
+    active = queries.active_live_sessions_of(db, caller.token_hash)
+    if len(active) >= limit:
+        raise _too_many(setting, f"{_who(caller)} has {len(active)} active sessions, the "
+                        f"most it may have at once; end one, or one ends by itself after "
+                        f"{settings.session_idle_s:g} s without a sample",
+                        bridge.idle_left(active))
+
+
+class StreamSlots:
+    """The event streams open on this instance, per caller token."""
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._held: dict[str, int] = {}
+
+    def held(self, token_hash: str | None) -> int:
+        """Streams open for the caller whose token has the hash ``token_hash``."""
+        with self._lock:
+            return self._held.get(token_hash or "", 0)
+
+    @contextmanager
+    def hold(self, caller: Caller, settings) -> Iterator[None]:
+        """One slot of ``caller``'s for as long as the block runs; 429 when it holds as
+        many as it may."""
+        setting = f"max_streams_per_{_kind(caller)}"
+        limit, key = getattr(settings, setting), caller.token_hash or ""
+        with self._lock:
+            held = self._held.get(key, 0)
+            if held >= limit:
+                raise _too_many(setting, f"{_who(caller)} has {held} event streams open on "
+                                "this instance, the most it may; close one",
+                                STREAM_RETRY_AFTER_S)
+            self._held[key] = held + 1
+        try:
+            yield
+        finally:
+            with self._lock:
+                self._held[key] -= 1
+                if not self._held[key]:
+                    del self._held[key]

@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/bench_live.py --sessions 200 --duration 60
     .venv/bin/python benchmarks/bench_live.py --sessions 50,100,200,300,400 --duration 60
+    .venv/bin/python benchmarks/bench_live.py --sessions 1,50,100 --duration 30 --flood
 
 Starts `mdssb serve` (SQLite in a temporary folder, Zenoh router on a free loopback
 port), stores a library from 40 synthetic expert extractions through a real job, and
@@ -10,6 +11,12 @@ in client mode) then streams a synthetic recording into every session in real ti
 5 samples a message (every 50 ms, each sent once its last sample is due), the
 sessions' starts spread over one second, and records when each label event arrives. After
 the run the sessions are ended and their stored counts compared with what was sent.
+
+``--flood`` runs the service with tokens, so every session is sealed
+(docs/live.md), and runs each N twice, in turn: as above, then with a hostile peer
+(tests/service/attacker.py) that starts 3 s into the run: a subscriber to ``mdssb/**``
+that never reads, and 400 junk messages of 256 KiB, half on the first sessions' samples
+keys, half on keys of sessions that do not exist.
 
 Reported per N: samples sent and stored (lost = sent - stored), the label delay (from
 the window's last sample leaving the rig to its segment event arriving; the
@@ -40,6 +47,8 @@ from service.live.transport import free_port  # noqa: E402
 from service.tools.rig import Rig, rows_of  # noqa: E402
 
 LOOKAHEAD_S = 1.0
+ATTACKER = os.path.join(os.path.dirname(__file__), "..", "tests", "service", "attacker.py")
+BENCH_TOKENS = "admin:bench-admin"
 BATCH = 5
 TEETH = (11, 21, 13, 33, 24, 45, 16, 36)
 
@@ -55,13 +64,16 @@ def cpu_seconds(pid: int) -> float:
 
 def rig_main(args) -> None:
     """Stream every session in real time from one process; write what arrived."""
-    sessions = json.loads(args.sessions_json)
+    tokens = json.loads(args.sessions_json)  # session id -> token, or None: plain
+    sessions = list(tokens)
     recordings = [rows_of(synthetic.extraction(tooth, seed=100 + i, duration_s=args.duration))
                   for i, tooth in enumerate(TEETH)]
     rig = Rig(args.endpoint)
     try:
         rows = {}
         for i, s in enumerate(sessions):
+            if tokens[s]:
+                rig.seal(s, tokens[s])
             rig.listen(s)
             rig.publisher(s)
             rows[s] = recordings[i % len(recordings)]
@@ -110,12 +122,14 @@ def rig_main(args) -> None:
 # -- the orchestration --------------------------------------------------------------------
 
 
-def serve(folder: str, port: int, zenoh_port: int) -> subprocess.Popen:
+def serve(folder: str, port: int, zenoh_port: int, tokens: str = "") -> subprocess.Popen:
     process = subprocess.Popen(
         [sys.executable, "-m", "service.cli", "serve", "--port", str(port), "--data-dir",
          folder, "--workers", "1", "--log-level", "warning",
          "--zenoh-listen", f"tcp/127.0.0.1:{zenoh_port}"],
-        start_new_session=True, env={**os.environ, "MDSSB_TOKENS": ""})
+        start_new_session=True, env={**os.environ, "MDSSB_TOKENS": tokens,
+                                     # hundreds of sessions from one caller (docs/live.md)
+                                     "MDSSB_MAX_SESSIONS_PER_TEACHER": "100000"})
     for _ in range(300):
         try:
             if httpx.get(f"http://127.0.0.1:{port}/readyz").status_code == 200:
@@ -138,14 +152,24 @@ def build_library(client: httpx.Client) -> str:
     return state["library_id"]
 
 
-def run(client, service, endpoint, library_id, n: int, duration: float) -> dict:
-    sessions = [client.post("/v1/sessions", json={
+def run(client, service, endpoint, library_id, n: int, duration: float,
+        flood: bool = False) -> dict:
+    started = [client.post("/v1/sessions", json={
         "library_id": library_id, "tooth": TEETH[i % len(TEETH)], "student": f"bench-{i}",
-        "lookahead_s": LOOKAHEAD_S}).json()["id"] for i in range(n)]
-    busy_before = client.get("/v1/live").json()["busy"]  # also resets lag_s
+        "lookahead_s": LOOKAHEAD_S}).json() for i in range(n)]
+    sessions = [s["id"] for s in started]
+    tokens = {s["id"]: s["token"] if s.get("sealing") else None for s in started}
+    before = client.get("/v1/live").json()  # also resets lag_s
+    busy_before = before["busy"]
+    attacker = None
+    if flood:
+        attacker = subprocess.Popen(
+            [sys.executable, ATTACKER, "--endpoint", endpoint, "--messages", "400",
+             "--size", str(256 * 1024), "--after", "3", "--hold", str(duration),
+             *(f"--session={s}" for s in sessions[:8])], stdout=subprocess.PIPE, text=True)
     with tempfile.NamedTemporaryFile(suffix=".json") as out:
         rig = subprocess.Popen([sys.executable, __file__, "--rig", "--endpoint", endpoint,
-                                "--sessions-json", json.dumps(sessions), "--duration",
+                                "--sessions-json", json.dumps(tokens), "--duration",
                                 str(duration), "--out", out.name])
         # The service's CPU while the rig streams (its start-up, generating the
         # recordings, is not the service's).
@@ -164,6 +188,7 @@ def run(client, service, endpoint, library_id, n: int, duration: float) -> dict:
         stop.set()
         cpu1, wall1 = cpu_seconds(service.pid), time.time()
         result = json.load(open(out.name))
+    attack = json.loads(attacker.communicate(timeout=120)[0]) if attacker else None
     after = client.get("/v1/live").json()
     busy_after = after["busy"]
     stored = {}
@@ -174,7 +199,9 @@ def run(client, service, endpoint, library_id, n: int, duration: float) -> dict:
     delays = np.asarray(result["delays"])
     wall = wall1 - wall0
     return {
-        "sessions": n, "duration_s": duration,
+        "sessions": n, "duration_s": duration, "sealed": any(tokens.values()),
+        "flood": attack and {**attack, **{k: after["stats"][k] - before["stats"][k] for k in (
+            "unsealed_messages", "unknown_session_messages", "unsent_messages")}},
         "samples_sent": sent, "samples_stored": sum(stored.values()),
         "samples_lost": sent - sum(stored.values()),
         "segment_events": result["segments"],
@@ -196,6 +223,8 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--sessions", default="200", help="comma-separated N to run")
     parser.add_argument("--duration", type=float, default=60.0)
+    parser.add_argument("--flood", action="store_true",
+                        help="sealed sessions (tokens) and a hostile peer")
     parser.add_argument("--rig", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--endpoint", help=argparse.SUPPRESS)
     parser.add_argument("--sessions-json", help=argparse.SUPPRESS)
@@ -207,13 +236,16 @@ def main() -> None:
     port, zenoh_port = free_port(), free_port()
     endpoint = f"tcp/127.0.0.1:{zenoh_port}"
     with tempfile.TemporaryDirectory() as folder:
-        service = serve(folder, port, zenoh_port)
+        service = serve(folder, port, zenoh_port, tokens=BENCH_TOKENS if args.flood else "")
+        headers = {"Authorization": f"Bearer {BENCH_TOKENS.partition(':')[2]}"}
         try:
-            with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=120) as client:
+            with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=120,
+                              headers=headers if args.flood else None) as client:
                 library_id = build_library(client)
                 for n in (int(x) for x in args.sessions.split(",")):
-                    print(json.dumps(run(client, service, endpoint, library_id, n,
-                                         args.duration)), flush=True)
+                    for flood in (False, True) if args.flood else (False,):
+                        print(json.dumps(run(client, service, endpoint, library_id, n,
+                                             args.duration, flood)), flush=True)
         finally:
             os.killpg(service.pid, signal.SIGTERM)
             service.wait(timeout=30)

@@ -8,9 +8,11 @@
   and the ones it took over from an instance that is gone) and their takeover and
   release; its `ownership.Presence` heartbeats on a thread of its own;
 - `labelling.LabellingLoop`: the tick that labels them;
-- `storage.Storage`: the writes of their rows, counts and ends.
+- `storage.Storage`: the writes of their rows, counts and ends;
+- `idle.IdleSessions`: the end of the sessions that took no sample for
+  ``MDSSB_SESSION_IDLE_S``.
 
-Three threads, none of them Zenoh's own:
+Four threads, none of them Zenoh's own:
 
 - *drain* (`Transport.drain`) blocks on the subscriber's bounded FIFO channel and moves
   every message to an unbounded in-process queue at once, so Zenoh's channel never
@@ -20,7 +22,9 @@ Three threads, none of them Zenoh's own:
   feedback;
 - *store* (`Storage.run`) writes the rows received since its last pass, and the
   counts, every second, so a rig that reconnects after a restart resends from
-  ``last_seq``.
+  ``last_seq``; then it ends the sessions that are idle (`IdleSessions.sweep`).
+- *send* (`Transport.send`) puts the events and feedback the others queued, so that a
+  peer that stops reading holds up nobody's labelling.
 
 Zenoh is only called from these threads and from request handlers, never from a
 Zenoh callback. Job processes are spawned, so they never inherit this session.
@@ -35,12 +39,14 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from functools import partial
 
 from sqlalchemy.orm import Session
 
 from mdssb import teeth
 from service.live import ownership
-from service.live.core import SessionCore, SessionSetup
+from service.live.core import MAX_SAMPLES, SessionCore, SessionSetup
+from service.live.idle import IdleSessions
 from service.live.labelling import LabellingLoop
 from service.live.ownership import OwnedElsewhere, OwnedSessions, Presence
 from service.live.storage import Storage
@@ -74,12 +80,18 @@ class LiveBridge:
         #: Seconds spent per stage since start, to say where the time goes.
         self.busy = Busy()
         self.transport = Transport(settings, self.busy)
-        self.owned = OwnedSessions(sessions, self.name, build=new_core, on_drop=self._drop)
+        #: Payloads are sealed with each session's token (service.live.sealing) whenever
+        #: the service has tokens; plain on an open loopback service.
+        self.sealed = bool(settings.token_roles)
+        self._build = partial(new_core, sealed=self.sealed,
+                              max_samples=settings.session_max_samples)
+        self.owned = OwnedSessions(sessions, self.name, build=self._build, on_drop=self._drop)
         self.presence = Presence(sessions, self.name, settings.api_url,
                                  on_beat=self.owned.release_lost)
         self.labelling = LabellingLoop(self.transport.inbox, self.owned,
-                                       self.transport.publish, self.busy)
+                                       self.transport.publish, self.busy, sealed=self.sealed)
         self.storage = Storage(sessions, self.owned, self.busy)
+        self.idle = IdleSessions(sessions, self.owned, settings.session_idle_s, self.end)
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
 
@@ -94,7 +106,8 @@ class LiveBridge:
         self.transport.subscribe()
         for name, target, args in (("drain", self.transport.drain, ()),
                                    ("work", self.labelling.run, (self._stop,)),
-                                   ("store", self.storage.run, (self._stop,))):
+                                   ("store", self.storage.run, (self._stop, self.idle.sweep)),
+                                   ("send", self.transport.send, (self._stop,))):
             thread = threading.Thread(target=target, args=args, name=f"mdssb-live-{name}",
                                       daemon=True)
             thread.start()
@@ -141,8 +154,9 @@ class LiveBridge:
 
     @property
     def stats(self) -> dict[str, int]:
-        """Messages and samples taken, and those no session here could use."""
-        return self.labelling.stats
+        """Messages and samples taken, those no session here could use, and the events
+        not sent because nothing was being sent (``unsent_messages``)."""
+        return {**self.labelling.stats, "unsent_messages": self.transport.dropped}
 
     def take_lag(self) -> float:
         """The longest wait of a message between arrival and labelling since the last
@@ -154,11 +168,19 @@ class LiveBridge:
     def prepare(self, row: LiveSession) -> SessionCore:
         """The core of a new session (raises mdssb.InputError for a bad tooth frame)."""
         with transaction(self.db, read_only=True) as db:
-            return new_core(db, row)
+            return self._build(db, row)
 
     def register(self, session_id: str, core: SessionCore) -> None:
         """Start labelling a session whose row is committed."""
         self.owned.register(session_id, core)
+
+    def reseal(self, session_id: str, token_hash: str) -> None:
+        """Seal a session labelled here with the keys of its new token (a repeated start
+        gives one); an instance that rebuilds it reads the new one from its row."""
+        core = self.owned.snapshot().get(session_id)
+        if core is not None and self.sealed:
+            with core.lock:
+                core.reseal(bytes.fromhex(token_hash))
 
     def expect(self, session_id: str) -> None:
         """Take the samples of an active session this bridge did not know of (and the
@@ -187,22 +209,37 @@ class LiveBridge:
             rows = core.take_unstored()
             snapshot = core.snapshot()
             log_ = list(core.events)
-        if not self.storage.finish(session_id, rows, snapshot, log_):
+        try:
+            stored = self.storage.finish(session_id, rows, snapshot, log_)
+        except Exception:  # kept for the next try (IdleSessions tries again)
+            if rows is not None:
+                with core.lock:
+                    core.put_back_unstored(rows)
+            raise
+        if not stored:
             # Taken over while this instance was presumed gone: its end is not ours.
             self.owned.release([session_id])
             raise OwnedElsewhere(session_id, None)
         # Published once stored, so a rig never hears of an end that did not happen.
-        self.transport.publish(session_id, "labels", events)
-        self.transport.publish(session_id, "feedback", feedback)
+        self.transport.publish(session_id, "labels", events, core.seal_of("labels"))
+        self.transport.publish(session_id, "feedback", feedback, core.seal_of("feedback"))
         self.owned.ended(session_id)
         return core
+
+    def idle_left(self, session_ids: list[str]) -> float:
+        """Seconds until the first of these active sessions ends by itself, should no
+        sample come (`IdleSessions.left`)."""
+        return self.idle.left(session_ids)
 
     def _drop(self, session_id: str) -> None:
         self.labelling.forget(session_id)
 
 
-def new_core(db: Session, row: LiveSession) -> SessionCore:
-    """The core of the session ``row``, its library read in transaction ``db``.
+def new_core(db: Session, row: LiveSession, sealed: bool = False,
+             max_samples: int = MAX_SAMPLES) -> SessionCore:
+    """The core of the session ``row``, its library read in transaction ``db``; its
+    payloads sealed with the session's token when ``sealed``; holding at most
+    ``max_samples`` samples. It starts now (`time.monotonic`) for its idle time.
 
     Raises
     ------
@@ -218,8 +255,10 @@ def new_core(db: Session, row: LiveSession) -> SessionCore:
     tooth = teeth.tooth(row.tooth)
     setup = SessionSetup(id=row.id, tooth=tooth.fdi, group=tooth.group,
                          tooth_name=tooth.name, lookahead_s=row.lookahead_s,
-                         tooth_frame=row.tooth_frame)
-    return SessionCore(setup, model, prevalence)
+                         tooth_frame=row.tooth_frame,
+                         token_digest=bytes.fromhex(row.token_hash) if sealed else None,
+                         max_samples=max_samples)
+    return SessionCore(setup, model, prevalence, now=time.monotonic())
 
 
 def _model_text(db: Session, library_id: str) -> str:

@@ -16,6 +16,13 @@ Rules (documented in docs/live.md):
   recording stays complete) but not labelled: its window has been labelled.
 - A row whose ``t`` does not follow the last labelled sample's is refused for
   labelling (and reported); it stays stored, since it is what the rig sent.
+- A session holds at most ``max_samples`` samples: a row whose ``seq`` is
+  ``max_samples`` or more is refused (a ``rejected`` reason naming its ``seq``), never
+  stored and never the end of a gap. As each ``seq`` is kept once, this bounds both the
+  samples stored and the ``seq`` range, so ``missing`` stays below ``max_samples``.
+- A session is idle once no new sample was stored for ``idle_s`` (duplicates and
+  refused rows do not count), from its start, its last new sample or its rebuild
+  (`restore`), whichever is last (`idle_since`); the bridge then ends it.
 """
 
 from __future__ import annotations
@@ -27,6 +34,7 @@ import numpy as np
 
 from mdssb import analysis
 from mdssb.stream import StreamingLabeller
+from service.live.sealing import Seal, session_seals
 from service.live.wire import check_rows
 from service.store.states import SessionState
 
@@ -34,6 +42,9 @@ from service.store.states import SessionState
 MAX_STEP_S = 60.0
 #: Reasons quoted in one ``rejected`` event; the count covers them all.
 _QUOTED_REASONS = 5
+#: Samples a session holds at most unless told otherwise: 2 h at 100 Hz (the service's
+#: default of ``MDSSB_SESSION_MAX_SAMPLES``).
+MAX_SAMPLES = 720_000
 
 
 @dataclass(frozen=True)
@@ -46,6 +57,10 @@ class SessionSetup:
     tooth_name: str
     lookahead_s: float = 1.0
     tooth_frame: dict | None = None
+    #: SHA-256 of the session's token when its payloads are sealed (service.live.sealing).
+    token_digest: bytes | None = None
+    #: Samples the session holds at most: ``seq`` 0 to ``max_samples - 1``.
+    max_samples: int = MAX_SAMPLES
 
 
 def _counts() -> dict[str, int]:
@@ -65,12 +80,18 @@ class SessionCore:
         The fitted library the session is labelled with.
     expert_prevalence : dict
         The library's prevalence table (`mdssb.analysis.prevalence`).
+    now : float
+        When the session starts, on the caller's monotonic clock (see `idle_since`).
     """
 
-    def __init__(self, setup: SessionSetup, model, expert_prevalence: dict):
+    def __init__(self, setup: SessionSetup, model, expert_prevalence: dict,
+                 now: float = 0.0):
         self.setup = setup
         self.model = model
         self.expert_prevalence = expert_prevalence
+        #: The `Seal` of each of the session's keys; None when payloads are plain.
+        self.seals: dict[str, Seal] | None
+        self.reseal(setup.token_digest)
         self.labeller = StreamingLabeller(model, setup.lookahead_s,
                                           tooth_frame=setup.tooth_frame)
         self.lock = threading.Lock()
@@ -79,6 +100,8 @@ class SessionCore:
         self.last_seq: int | None = None
         self.events: list[dict] = []  # everything reported, in order: the SSE replay
         self.feedback: dict | None = None
+        #: When the session started, last stored a new sample or was rebuilt.
+        self.idle_since = now
         self._seen: set[int] = set()
         self._max_seen = -1
         self._next_seq = 0
@@ -93,6 +116,15 @@ class SessionCore:
         self._refused = 0
         self._duplicates: list[int] = []
         self._labelled_since_feedback = True
+
+    def reseal(self, token_digest: bytes | None) -> None:
+        """Seal with the keys of another token (a new one given for the session), or
+        not at all (None)."""
+        self.seals = session_seals(self.setup.id, token_digest) if token_digest else None
+
+    def seal_of(self, kind: str) -> Seal | None:
+        """The `Seal` of the session's key of ``kind``, or None when payloads are plain."""
+        return self.seals[kind] if self.seals else None
 
     # -- input ------------------------------------------------------------------------
 
@@ -111,7 +143,7 @@ class SessionCore:
             if problems:
                 self.refuse(len(problems), problems)
                 rows = rows[good]
-        self._accept(rows, now)
+        self._accept(self._within_cap(rows), now)
 
     def refuse(self, count: int, reasons: list[str]) -> None:
         """Count samples (or messages) that could not be used, for the next event."""
@@ -119,6 +151,18 @@ class SessionCore:
         self._refused += count
         room = _QUOTED_REASONS - len(self._refusals)
         self._refusals.extend(reasons[:max(room, 0)])
+
+    def _within_cap(self, rows: np.ndarray) -> np.ndarray:
+        """``rows`` without those whose ``seq`` is beyond `SessionSetup.max_samples`,
+        which are refused."""
+        cap = self.setup.max_samples
+        if len(rows) == 0 or rows[:, 0].max() < cap:
+            return rows
+        over = rows[:, 0] >= cap
+        self.refuse(int(over.sum()), [
+            f"seq {int(seq)}: beyond the session's {cap:,} samples (seq 0 to {cap - 1:,})"
+            for seq in rows[over, 0][:_QUOTED_REASONS]])
+        return rows[~over]
 
     def _accept(self, rows: np.ndarray, now: float) -> None:
         if len(rows) == 0:
@@ -134,6 +178,7 @@ class SessionCore:
             self.counts["stored"] += len(rows)
             self._next_seq = last
             self._max_seen = self.last_seq = last - 1
+            self.idle_since = now
             return
         for row in rows:
             seq = int(row[0])
@@ -144,6 +189,7 @@ class SessionCore:
             self._seen.add(seq)
             self._unstored.append(row[None, :])
             self.counts["stored"] += 1
+            self.idle_since = now
             if seq < self._max_seen:
                 self.counts["reordered"] += 1
             self._max_seen = max(self._max_seen, seq)
@@ -278,6 +324,15 @@ class SessionCore:
 
     # -- results ----------------------------------------------------------------------
 
+    def idle_left(self, now: float, idle_s: float) -> float:
+        """Seconds until the session is idle for ``idle_s`` (0 or less: it is)."""
+        return self.idle_since + idle_s - now
+
+    def is_idle(self, now: float, idle_s: float) -> bool:
+        """Whether the session is active and took no new sample for ``idle_s`` (the
+        bridge then ends it)."""
+        return self.state == SessionState.ACTIVE and self.idle_left(now, idle_s) <= 0
+
     @property
     def has_waiting(self) -> bool:
         """Rows wait for a missing predecessor (the caller should advance again)."""
@@ -343,8 +398,11 @@ class SessionCore:
         in the same order, in pieces of half a window, so that each push readies at
         most one window as live messages do (a push that readies several filters them
         in one chunk, which moves labels near the threshold). The counts are the stored
-        ones.
+        ones. Rows beyond `SessionSetup.max_samples` (stored under a larger cap) are left
+        out. The session is idle from ``now`` on, as the time of its last sample is not
+        stored.
         """
+        rows = rows[rows[:, 0] < self.setup.max_samples]
         rows = rows[np.argsort(rows[:, 0], kind="stable")]
         step = max(self.labeller.l_seg // 2, 1)
         for lo in range(0, len(rows), step):
@@ -354,3 +412,4 @@ class SessionCore:
         self._refusals, self._refused, self._duplicates = [], 0, []
         self.counts.update({k: v for k, v in (counts or {}).items() if k in self.counts})
         self.events = [e for e in self.events if e["type"] in ("segment", "primitive", "gap")]
+        self.idle_since = now

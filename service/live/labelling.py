@@ -25,8 +25,9 @@ import numpy as np
 from mdssb.stream import StreamingLabeller
 from service.live.core import SessionCore
 from service.live.ownership import ELSEWHERE, OwnedElsewhere, OwnedSessions
+from service.live.sealing import Seal, SealError
 from service.live.timing import Busy
-from service.live.wire import all_usable, decode, session_of
+from service.live.wire import ROW_WIDTH, all_usable, decode, session_of
 from service.store.states import SessionState
 
 log = logging.getLogger("mdssb.live")
@@ -51,17 +52,22 @@ class LabellingLoop:
     owned : OwnedSessions
         The sessions to label.
     publish : callable
-        ``publish(session_id, channel, payload)`` (`Transport.publish`).
+        ``publish(session_id, channel, payload, seal)`` (`Transport.publish`).
     busy : Busy
         Where the time of decoding, labelling and feedback is added up.
+    sealed : bool
+        Whether payloads are sealed (`service.live.sealing`): then a message for an
+        ended session gets no answer, as there is no key left to seal one with.
     """
 
     def __init__(self, inbox: queue.SimpleQueue, owned: OwnedSessions,
-                 publish: Callable[[str, str, object], None], busy: Busy):
+                 publish: Callable[[str, str, object, Seal | None], None], busy: Busy,
+                 sealed: bool = False):
         self.inbox, self.owned, self.publish, self.busy = inbox, owned, publish, busy
+        self.sealed = sealed
         self.stats = {"messages": 0, "samples": 0, "unknown_session_messages": 0,
                       "ended_session_messages": 0, "unreadable_messages": 0,
-                      "other_instance_messages": 0}
+                      "other_instance_messages": 0, "unsealed_messages": 0}
         #: Longest wait of a message between arrival and labelling (reset when read).
         self.lag_s = 0.0
         self._last_notice: dict[str, float] = {}
@@ -105,7 +111,7 @@ class LabellingLoop:
         sessions = self.owned.snapshot()
         self._receive(by_session, sessions, now)
         for session_id, batch in self._advance(by_session, sessions, now).items():
-            self.publish(session_id, "labels", batch)
+            self.publish(session_id, "labels", batch, sessions[session_id].seal_of("labels"))
         if now >= self._next_feedback_pass:  # a look at every session ten times a second
             self._next_feedback_pass = now + _FEEDBACK_PASS_S
             for session_id, core in sessions.items():
@@ -188,17 +194,26 @@ class LabellingLoop:
             self.stats["unknown_session_messages"] += n_messages
             return None
         self.stats["ended_session_messages"] += n_messages
-        if now - self._last_notice.get(session_id, -np.inf) >= _NOTICE_S:
+        if not self.sealed and now - self._last_notice.get(session_id, -np.inf) >= _NOTICE_S:
             self._last_notice[session_id] = now
             self.publish(session_id, "labels", [{
                 "type": "rejected", "count": n_messages,
-                "reasons": ["the session has ended"]}])
+                "reasons": ["the session has ended"]}], None)
         return None
 
     def _decode(self, core: SessionCore, payloads: list[bytes]) -> np.ndarray:
         """The readable rows of one session's messages; the unreadable ones refused."""
         readable = []
+        seal = core.seal_of("samples")
         for payload in payloads:
+            if seal is not None:
+                try:
+                    payload = seal.open(payload)
+                except SealError as e:
+                    self.stats["unsealed_messages"] += 1
+                    with core.lock:
+                        core.refuse(1, [f"payload: {e}"])
+                    continue
             decoded = decode(payload)
             if decoded.problems:
                 if not len(decoded.rows):
@@ -206,7 +221,7 @@ class LabellingLoop:
                 with core.lock:
                     core.refuse(decoded.refused, decoded.problems)
             readable.append(decoded.rows)
-        return np.concatenate(readable)
+        return np.concatenate(readable) if readable else np.zeros((0, ROW_WIDTH))
 
     def _maybe_feedback(self, session_id: str, core: SessionCore, now: float) -> None:
         last = self._last_feedback.get(session_id, -np.inf)
@@ -216,7 +231,7 @@ class LabellingLoop:
             feedback = core.compute_feedback(force=now - last >= _FEEDBACK_AT_LEAST_S)
         if feedback is not None:
             self._last_feedback[session_id] = now
-            self.publish(session_id, "feedback", feedback)
+            self.publish(session_id, "feedback", feedback, core.seal_of("feedback"))
 
 
 def _label(due: list[tuple[str, SessionCore]], events: dict[str, list[dict]]) -> None:

@@ -64,6 +64,8 @@ def keys(session_id: str) -> dict[str, str]:
 
 #: Every session's samples: what the service subscribes to.
 SAMPLES_KEYS = session_key("*", "samples")
+#: Every key of every session.
+ALL_KEYS = f"{_PREFIX}/**"
 
 
 @dataclass

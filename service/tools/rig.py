@@ -9,6 +9,7 @@ the timing of a rig that sends each message once its last sample is measured.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import threading
 import time
@@ -17,6 +18,7 @@ import numpy as np
 import zenoh
 
 from mdssb import SAMPLE_ARRAYS
+from service.live.sealing import Seal, SealError, session_seals
 from service.live.transport import zenoh_config
 from service.live.wire import encode_rows, session_key
 
@@ -75,6 +77,15 @@ class Rig:
         self.received: dict[str, list[tuple[float, bytes]]] = {}
         self._subscribers = []
         self._publishers = {}
+        self._digests: dict[str, bytes] = {}  # SHA-256 of the token of a sealed session
+        self._sealers: dict[str, Seal] = {}
+
+    def seal(self, session_id: str, token: str) -> None:
+        """Seal what is sent to the session, and open what comes from it, with its token
+        (a service with tokens: the session's ``sealing`` is mdssb.sealed.v1)."""
+        self._digests[session_id] = hashlib.sha256(token.encode()).digest()
+        self._sealers[session_id] = session_seals(session_id,
+                                                  self._digests[session_id])["samples"]
 
     def listen(self, session_id: str) -> None:
         """Collect the session's labels and feedback, with the time each arrived."""
@@ -104,8 +115,9 @@ class Rig:
         return self._publishers[key]
 
     def send(self, session_id: str, payload: bytes) -> None:
-        """Put one payload, as it is, on the session's samples key."""
-        self.publisher(session_id).put(payload)
+        """Put one payload on the session's samples key, sealed if `seal` was called."""
+        sealer = self._sealers.get(session_id)
+        self.publisher(session_id).put(sealer.seal(payload) if sealer else payload)
 
     def stream(self, session_id: str, rows: np.ndarray, batch: int = 5,
                speed: float = 1.0) -> list[float]:
@@ -121,11 +133,19 @@ class Rig:
 
     def events(self, session_id: str, channel: str = "labels") -> list[tuple[float, dict]]:
         """Events received so far on ``channel`` (labels or feedback), flattened, each
-        with its arrival time."""
+        with its arrival time; of a sealed session, those whose seal verifies."""
         with self._lock:
             messages = list(self.received.get(session_key(session_id, channel), []))
+        # A fresh key each call: every message is opened again, in order.
+        digest = self._digests.get(session_id)
+        seal = session_seals(session_id, digest)[channel] if digest else None
         out = []
         for arrived, payload in messages:
+            if seal is not None:
+                try:
+                    payload = seal.open(payload)
+                except SealError:
+                    continue
             value = json.loads(payload)
             out.extend((arrived, e) for e in (value if isinstance(value, list) else [value]))
         return out

@@ -1,7 +1,7 @@
 """A rig process for the end-to-end tests (`service.tools.rig.Rig` in a process of its own)::
 
     python tests/service/rig.py --endpoint tcp/127.0.0.1:7447 --session ID \
-        --tooth 11 --seed 7 --duration 20 --speed 1 --batch 5 --out result.json \
+        [--token TOKEN] --tooth 11 --seed 7 --duration 20 --speed 1 --batch 5 --out result.json \
         --end-url http://127.0.0.1:8000/v1/sessions/ID/end
 
 It streams a synthetic recording as ``mdssb.sample.v1`` rows (``--speed 1`` is real
@@ -28,6 +28,8 @@ def main() -> None:
     parser.add_argument("--endpoint", required=True)
     parser.add_argument("--session", required=True, action="append")
     parser.add_argument("--tooth", type=int, default=11)
+    parser.add_argument("--token", action="append", default=[],
+                        help="the token of the --session of the same position: seals")
     parser.add_argument("--seed", type=int, default=7)
     parser.add_argument("--duration", type=float, default=20.0)
     parser.add_argument("--speed", type=float, default=1.0)
@@ -37,12 +39,15 @@ def main() -> None:
                         help="seconds to keep listening after the last sample")
     parser.add_argument("--end-url", action="append", default=[],
                         help="POST here after the last sample (ends a session over REST)")
+    parser.add_argument("--bearer", help="the token the --end-url requests send")
     parser.add_argument("--out", required=True)
     args = parser.parse_args()
     e = synthetic.extraction(args.tooth, seed=args.seed, duration_s=args.duration)
     rows = rows_of(e)[args.first_seq:]
     rig = Rig(args.endpoint)
     try:
+        for session_id, token in zip(args.session, args.token, strict=False):
+            rig.seal(session_id, token)
         for session_id in args.session:
             rig.listen(session_id)
             rig.publisher(session_id)
@@ -53,8 +58,9 @@ def main() -> None:
             thread.start()
         for thread in threads:
             thread.join()
+        headers = {"Authorization": f"Bearer {args.bearer}"} if args.bearer else {}
         for url in args.end_url:
-            httpx.post(url, timeout=30).raise_for_status()
+            httpx.post(url, timeout=30, headers=headers).raise_for_status()
         time.sleep(args.linger)
         result = {s: {"sent": sent[s], "t": rows[:, 1].tolist(),
                       "labels": rig.events(s), "feedback": rig.events(s, "feedback")}

@@ -102,10 +102,10 @@ def expert_library_over_http(client: httpx.Client, n: int = 12, seed: int = 5) -
 
 def start_service(data_dir, port: int, *, workers: int = 2, zenoh_port: int | None = None,
                   database_url: str | None = None, log=None,
-                  args: tuple[str, ...] = ()) -> subprocess.Popen:
+                  args: tuple[str, ...] = (), tokens: str = "") -> subprocess.Popen:
     """`mdssb serve` in a process group of its own, once /readyz answers 200.
 
-    ``args`` are further `mdssb serve` flags.
+    ``args`` are further `mdssb serve` flags; ``tokens`` its ``MDSSB_TOKENS``.
     """
     command = [sys.executable, "-m", "service.cli", "serve", "--host", "127.0.0.1",
                "--port", str(port), "--data-dir", str(data_dir), "--workers", str(workers),
@@ -118,7 +118,7 @@ def start_service(data_dir, port: int, *, workers: int = 2, zenoh_port: int | No
     # A session of its own, so one killpg reaches the service and its job processes.
     process = subprocess.Popen(command, start_new_session=True,
                                stdout=log or subprocess.DEVNULL, stderr=log or subprocess.DEVNULL,
-                               env={**os.environ, "MDSSB_TOKENS": ""})
+                               env={**os.environ, "MDSSB_TOKENS": tokens})
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
         try:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import atexit
 import json
 import logging
+import os
 import queue
 import threading
 import time
@@ -21,6 +22,7 @@ from typing import Any
 from . import wire
 from .errors import Conflict, ConnectionFailed, MDSSBError, ServerError, WaitTimeout
 from .models import SessionCreated, SessionState
+from .sealing import FORMAT, SealedKey, SealError
 
 log = logging.getLogger("mdssb_client")
 
@@ -38,14 +40,39 @@ def _zenoh():
     return zenoh
 
 
-def client_config(zenoh, endpoint: str):
+#: Largest Zenoh message taken in, as on the service (its ``MDSSB_ZENOH_MAX_MESSAGE_BYTES``
+#: default): a 4 MiB payload and room for a seal and framing. Zenoh's own default, 1 GiB,
+#: would let any peer on the link make this process buffer that much.
+MAX_MESSAGE_BYTES = 4 * 1024 * 1024 + 64 * 1024
+
+
+def client_config(zenoh, endpoint: str, base=None):
     """Client mode, connected to one explicit endpoint, no multicast scouting: a rig
-    talks to the service it was told about and nothing else on the network."""
-    config = zenoh.Config()
-    config.insert_json5("mode", '"client"')
-    config.insert_json5("connect/endpoints", json.dumps([endpoint]))
-    config.insert_json5("scouting/multicast/enabled", "false")
+    talks to the service it was told about and nothing else on the network.
+
+    ``base`` (a ``zenoh.Config`` or the path of a Zenoh JSON5 file, never changed) holds
+    what the service's Zenoh network asks of a rig: ``transport/auth/usrpwd``, TLS in
+    ``transport/link/tls``. The mode, the endpoint, multicast (off), the largest message
+    (`MAX_MESSAGE_BYTES`) and shared memory (off) are set over it, whatever it says.
+    """
+    config = zenoh.Config() if base is None else zenoh_config_of(zenoh, base)
+    for key, value in {"mode": "client", "connect/endpoints": [endpoint],
+                       "scouting/multicast/enabled": False,
+                       "transport/link/rx/max_message_size": MAX_MESSAGE_BYTES,
+                       "transport/shared_memory/enabled": False}.items():
+        config.insert_json5(key, json.dumps(value))
     return config
+
+
+def zenoh_config_of(zenoh, base):
+    """A new ``zenoh.Config``: a copy of ``base``, or read from the JSON5 (or JSON, YAML)
+    file it names; ValueError if the file cannot be read."""
+    if isinstance(base, zenoh.Config):
+        return zenoh.Config.from_json5(str(base))
+    try:
+        return zenoh.Config.from_file(os.fspath(base))
+    except zenoh.ZError as exc:
+        raise ValueError(f"zenoh_config: {base} is not a Zenoh configuration ({exc})") from None
 
 
 _open_links: set[_Link] = set()
@@ -77,8 +104,9 @@ def _track(link: _Link) -> None:
 class _Link:
     """One open Zenoh session with the session's publisher and subscribers."""
 
-    def __init__(self, zenoh, endpoint: str, keys: SessionCreated, inbox: queue.SimpleQueue):
-        self.session = zenoh.open(client_config(zenoh, endpoint))
+    def __init__(self, zenoh, endpoint: str, keys: SessionCreated, inbox: queue.SimpleQueue,
+                 zenoh_config=None):
+        self.session = zenoh.open(client_config(zenoh, endpoint, zenoh_config))
         self.closed = False
         _track(self)
         try:
@@ -98,10 +126,11 @@ class _Link:
     def matched(self) -> bool:
         return bool(self.publisher.matching_status.matching)
 
-    def put(self, payload: bytes) -> None:
+    def put(self, payload: bytes, seal: Callable[[bytes], bytes] | None = None) -> None:
         step = MAX_ROWS_PER_MESSAGE * wire.ROW_BYTES
         for lo in range(0, len(payload), step):
-            self.publisher.put(payload[lo:lo + step])
+            chunk = payload[lo:lo + step]
+            self.publisher.put(chunk if seal is None else seal(chunk))
 
     def close(self) -> None:
         if self.closed:
@@ -132,11 +161,18 @@ class StudentSession:
         The expert library the session is labelled with.
     tooth : int
         FDI code of the tooth being extracted.
-    student : str
-        The student's id.
+    student : str, optional
+        The student's name. With a student token, leave it out: the session is the
+        token's own student's (another name is refused); a teacher's token names one.
     endpoint : str, optional
         Zenoh endpoint to connect to, e.g. ``tcp/127.0.0.1:7447``; default the first of
         the ``endpoints`` the service answers when the session starts.
+    zenoh_config : str, os.PathLike or zenoh.Config, optional
+        What the service's Zenoh network asks of a rig (user and password, TLS
+        certificates): a Zenoh JSON5 file's path, or a ``zenoh.Config``, read here (a
+        file that cannot be read is a ValueError now). Client mode, the endpoint, no
+        multicast scouting, the largest message and no shared memory are set over it
+        (`client_config`). See the service's docs/operations.md, "Securing the live path".
     on_event : callable, optional
         Called with each event dict (label events, and feedback with ``"type":
         "feedback"``) on a thread of this object's own, never on Zenoh's.
@@ -153,10 +189,12 @@ class StudentSession:
     ...     final = live.end()
     """
 
-    def __init__(self, client, *, library_id: str, tooth: int, student: str,
-                 endpoint: str | None = None,
+    def __init__(self, client, *, library_id: str, tooth: int, student: str | None = None,
+                 endpoint: str | None = None, zenoh_config=None,
                  on_event: Callable[[dict], Any] | None = None, **extra):
         self._zenoh = _zenoh()
+        self._zenoh_config = (None if zenoh_config is None
+                              else zenoh_config_of(self._zenoh, zenoh_config))
         self.client = client
         self.library_id, self.tooth, self.student = library_id, tooth, student
         self.endpoint = endpoint
@@ -166,6 +204,10 @@ class StudentSession:
         self.created: SessionCreated | None = None
         #: Every label event received, in order of arrival.
         self.received: list[dict] = []
+        #: Messages refused because they were not sealed with this session's token (a
+        #: sealed session only): forged, altered or replayed.
+        self.refused = 0
+        self._seals: dict[str, SealedKey] | None = None
         self._feedback: dict | None = None
         self._sent = bytearray()  # every row sent, to resend what the service lost
         self._next_seq = 0
@@ -240,6 +282,7 @@ class StudentSession:
             return self.created
         self.created = self.client.start_session(self.library_id, self.tooth, self.student,
                                                  **self._extra)
+        self._seals = self._seals_of(self.created)
         if self.endpoint is None:
             if not self.created.endpoints:
                 raise MDSSBError("the service named no Zenoh endpoint; pass endpoint=")
@@ -251,11 +294,25 @@ class StudentSession:
             self._connect(time.monotonic() + timeout)
         return self.created
 
+    @staticmethod
+    def _seals_of(created: SessionCreated) -> dict[str, SealedKey] | None:
+        if created.sealing is None:
+            return None
+        if created.sealing != FORMAT:
+            raise MDSSBError(f"the service seals payloads as {created.sealing!r}; this "
+                             f"client knows {FORMAT} only")
+        return {key.rpartition("/")[2]: SealedKey(key, created.token)
+                for key in (created.samples_key, created.labels_key, created.feedback_key)}
+
+    def _seal(self) -> Callable[[bytes], bytes] | None:
+        return self._seals["samples"].seal if self._seals else None
+
     def _connect(self, deadline: float) -> None:
         zenoh = self._zenoh
         while True:
             try:
-                link = _Link(zenoh, self.endpoint, self.created, self._inbox)
+                link = _Link(zenoh, self.endpoint, self.created, self._inbox,
+                             self._zenoh_config)
                 break
             except zenoh.ZError as exc:
                 if time.monotonic() >= deadline:
@@ -299,7 +356,7 @@ class StudentSession:
             self._sent += payload
             self._next_seq += n
             if self._link is not None:
-                self._link.put(payload)
+                self._link.put(payload, self._seal())
         return range(first, first + n)
 
     def resume(self, timeout: float = 60.0) -> int:
@@ -334,7 +391,7 @@ class StudentSession:
             state = self.client.session(self.created.id)
             first = 0 if state.last_seq is None else state.last_seq + 1
             missing = bytes(self._sent[first * wire.ROW_BYTES:])
-            self._link.put(missing)
+            self._link.put(missing, self._seal())
             self._resent += len(missing) // wire.ROW_BYTES
         return len(missing) // wire.ROW_BYTES
 
@@ -441,12 +498,20 @@ class StudentSession:
             if item is _STOP:
                 return
             key, payload = item
+            kind = key.rpartition("/")[2]
+            if self._seals is not None:
+                try:
+                    payload = self._seals[kind].open(payload)
+                except (KeyError, SealError) as exc:
+                    self.refused += 1
+                    log.warning("refused a message on %s: %s", key, exc)
+                    continue
             try:
                 value = json.loads(payload)
             except ValueError:
                 log.warning("unreadable message on %s", key)
                 continue
-            feedback = key.endswith("/feedback")
+            feedback = kind == "feedback"
             for event in value if isinstance(value, list) else [value]:
                 if not isinstance(event, dict):
                     continue

@@ -327,6 +327,9 @@ class SessionCreated(SessionSummary):
 
     token: str
     endpoints: list[str] = Field(default_factory=list)
+    sealing: str | None = Field(
+        default=None, description="mdssb.sealed.v1 when every payload is sealed with the "
+                                  "token; None: plain")
 
 
 class SessionState(SessionSummary):

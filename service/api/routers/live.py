@@ -19,7 +19,8 @@ class LiveOut(BaseModel):
     active_sessions: int
     stats: dict[str, int] = Field(description="messages and samples taken, and messages "
                                               "refused: unknown or ended session, one "
-                                              "another instance labels, unreadable")
+                                              "another instance labels, unreadable, "
+                                              "unsealed; events not sent")
     busy: dict[str, float] = Field(description="seconds spent per stage since start")
     lag_s: float = Field(description="longest wait of a sample message between its arrival "
                                      "and its processing since the last call")

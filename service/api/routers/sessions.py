@@ -11,7 +11,7 @@ import json
 import secrets
 from collections.abc import AsyncIterator, Callable
 from datetime import datetime
-from typing import Annotated
+from typing import Annotated, Literal
 
 from fastapi import APIRouter, Depends, Header, Query, Request
 from fastapi.responses import JSONResponse
@@ -20,7 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from starlette.concurrency import run_in_threadpool
 
 from mdssb import InputError, teeth
-from service.api import idempotency
+from service.api import idempotency, limits
 from service.api.deps import (
     SESSION,
     STUDENT,
@@ -28,6 +28,7 @@ from service.api.deps import (
     AnyCaller,
     Caller,
     DbSession,
+    EndingCaller,
     Pagination,
     Reads,
     ShortReads,
@@ -42,6 +43,7 @@ from service.jobs.params import Integer
 from service.live import ownership
 from service.live.bridge import LiveBridge
 from service.live.ownership import OwnedElsewhere
+from service.live.sealing import FORMAT as SEALED_FORMAT
 from service.live.wire import ROW_WIDTH, keys
 from service.store import queries
 from service.store.states import SessionState
@@ -60,7 +62,10 @@ class SessionIn(BaseModel):
     library_id: str = Field(min_length=1, max_length=64)
     tooth: Integer = Field(ge=11, le=85, description="FDI code",
                            json_schema_extra={"enum": _FDI_CODES})
-    student: str = Field(min_length=1, max_length=200)
+    student: str | None = Field(
+        default=None, min_length=1, max_length=200,
+        description="whose session it is: for a student token, its own name (the default; "
+                    "another is refused with 403); a teacher names any student (required)")
     tooth_frame: ToothFrameIn | None = None
     lookahead_s: float = Field(default=1.0, ge=0.1, le=10.0,
                                description="signal needed past a window before it is "
@@ -97,9 +102,16 @@ class SessionSummary(BaseModel):
     ended_at: datetime | None
 
 
+#: How the session's payloads travel (docs/live.md, "Sealed payloads").
+Sealing = Annotated[Literal["mdssb.sealed.v1"] | None, Field(
+    description="mdssb.sealed.v1: every payload on the session's keys is sealed with its "
+                "token; null: plain (a service without tokens, on loopback)")]
+
+
 class SessionCreated(SessionSummary):
     token: str = Field(description="good for this session only; shown once")
     endpoints: list[str] = Field(description="where the service's Zenoh session listens")
+    sealing: Sealing
 
 
 class SessionOut(SessionSummary):
@@ -107,6 +119,7 @@ class SessionOut(SessionSummary):
         description="where the rig of an active session connects: the Zenoh endpoints of "
                     "the instance that labels it (after a takeover, the new one's); empty "
                     "once it has ended")
+    sealing: Sealing
     counts: Counts
     labels: dict = Field(description="segment_labels (one cluster per window, -1: none) "
                                      "and primitives (instances with start/end samples)")
@@ -145,11 +158,16 @@ def _state(bridge: LiveBridge, row) -> dict:
         with live.lock:
             snapshot = live.snapshot()
         return {**_summary(row), **snapshot, "state": row.state,
-                "endpoints": bridge.endpoints}
+                "endpoints": bridge.endpoints, "sealing": _sealing(bridge)}
     summary = row.summary or {}
     return {**_summary(row), "counts": row.counts or {},
             "labels": summary.get("labels") or {"segment_labels": [], "primitives": []},
-            "feedback": summary.get("feedback"), "endpoints": []}
+            "feedback": summary.get("feedback"), "endpoints": [],
+            "sealing": _sealing(bridge)}
+
+
+def _sealing(bridge: LiveBridge) -> str | None:
+    return SEALED_FORMAT if bridge.sealed else None
 
 
 def _here_or_forwarded(request: Request, answer: Callable[[], dict]):
@@ -160,7 +178,7 @@ def _here_or_forwarded(request: Request, answer: Callable[[], dict]):
         return request.app.state.forwarder.send(request, moved)
 
 
-@router.post("", status_code=201, response_model=SessionCreated)
+@router.post("", status_code=201, response_model=SessionCreated, responses=limits.TOO_MANY)
 def start_session(body: SessionIn, request: Request, session: DbSession, caller: AnyCaller,
                   idempotency_key: Annotated[str | None, Header(max_length=200)] = None):
     if caller.role == SESSION:
@@ -178,13 +196,15 @@ def start_session(body: SessionIn, request: Request, session: DbSession, caller:
     except InputError as e:
         raise field_problem(e.field, e.detail) from None
     found(queries.get_library(session, body.library_id), "library", body.library_id)
+    student = _student(body, caller)
+    limits.check_session_start(session, request.app.state.settings, bridge, caller)
     token = secrets.token_urlsafe(32)
     row = queries.add_live_session(
         session, library_id=body.library_id, tooth=tooth.fdi, group=tooth.group,
-        student=body.student, lookahead_s=body.lookahead_s,
+        student=student, lookahead_s=body.lookahead_s,
         tooth_frame=body.tooth_frame.model_dump() if body.tooth_frame else None,
         token_hash=token_hash(token),
-        owner_hash=caller.token_hash if caller.role == STUDENT else None, counts={},
+        owner_hash=caller.token_hash, counts={},
         instance=bridge.name)
     try:
         live = bridge.prepare(row)
@@ -192,7 +212,8 @@ def start_session(body: SessionIn, request: Request, session: DbSession, caller:
         raise field_problem("tooth_frame", str(e)) from None
     # Stored without its token: the service keeps only the token's hash.
     out = SessionCreated.model_validate(
-        {**_summary(row), "token": "", "endpoints": bridge.endpoints}).model_dump(mode="json")
+        {**_summary(row), "token": "", "endpoints": bridge.endpoints,
+         "sealing": _sealing(bridge)}).model_dump(mode="json")
     answer = idempotency.respond(session, idempotency_key, _ROUTE, print_, 201, out)
     if answer.headers.get("Idempotent-Replayed"):
         # A concurrent request with the same key stored its session first; this row was
@@ -202,6 +223,19 @@ def start_session(body: SessionIn, request: Request, session: DbSession, caller:
     # is sent), so stored samples never precede their row.
     after_commit(session, lambda: bridge.register(row.id, live))
     return {**out, "token": token}
+
+
+def _student(body: SessionIn, caller: Caller) -> str:
+    """Whose session it is: a student's own (its token's name), a teacher's choice."""
+    if caller.role == STUDENT:
+        if body.student is not None and body.student != caller.name:
+            detail = f"a student token starts sessions of its own student, {caller.name!r}"
+            raise Problem(403, "Forbidden", f"student: {detail}",
+                          [{"field": "student", "detail": detail}])
+        return caller.name
+    if body.student is None:
+        raise field_problem("student", "required: the student whose session it is")
+    return body.student
 
 
 def _replayed(session, bridge: LiveBridge, answer: JSONResponse) -> JSONResponse:
@@ -219,6 +253,9 @@ def _replayed(session, bridge: LiveBridge, answer: JSONResponse) -> JSONResponse
     owner = ownership.live_owner(session, row.instance, bridge.name)
     if owner is None and row.state == SessionState.ACTIVE:
         bridge.expect(row.id)
+    # The rig will seal with the new token; the running core must open with it.
+    session_id, hashed = row.id, row.token_hash
+    after_commit(session, lambda: bridge.reseal(session_id, hashed))
     return JSONResponse({**out, "token": token,
                          "endpoints": owner.endpoints if owner else bridge.endpoints},
                         status_code=answer.status_code, headers={"Idempotent-Replayed": "true"})
@@ -259,7 +296,7 @@ def get_session(session_id: str, request: Request, read: ShortReads, caller: Any
 
 
 @router.post("/{session_id}/end", response_model=SessionOut)
-def end_session(session_id: str, request: Request, read: ShortReads, caller: AnyCaller):
+def end_session(session_id: str, request: Request, read: ShortReads, caller: EndingCaller):
     row = _readable_row(read, session_id, caller)
     if row.state == SessionState.ENDED:
         raise Problem(409, "Conflict", "the session has already ended",
@@ -298,7 +335,7 @@ def promote_session(session_id: str, body: PromoteIn, session: DbSession, caller
             "force": rows[:, 9:12], "torque": rows[:, 12:15]})
     except UploadError as e:
         raise Problem(422, "Invalid request", f"the stored samples: {e}",
-                      [e.to_dict()]) from None
+                      e.to_dicts()) from None
     extraction = queries.add_extraction(session, upload.metadata(), upload.arrays())
     row.extraction_id = extraction.id
     return extraction
@@ -316,22 +353,26 @@ def _event_source(bridge: LiveBridge, read: Reads, session_id: str, caller: Call
 async def _events(session_id: str, request: Request, caller: AnyCaller, read: ShortReads,
                   last_event_id: Annotated[str | None, Header(max_length=20)] = None):
     """The events to stream, here or from the owner; checked before streaming starts, so
-    that an error is an error answer. Held open until the stream ends."""
+    that an error is an error answer. Held open until the stream ends, with one of the
+    caller's stream slots (`limits.StreamSlots`)."""
     bridge = bridge_of(request)
-    try:
-        live, stored = await run_in_threadpool(_event_source, bridge, read, session_id, caller)
-    except OwnedElsewhere as moved:
-        async with request.app.state.forwarder.events(request, moved) as events:
-            yield events
-        return
-    start = int(last_event_id) + 1 if last_event_id and last_event_id.isdigit() else 0
-    yield _local_events(request, live, stored, start)
+    with request.app.state.streams.hold(caller, request.app.state.settings):
+        try:
+            live, stored = await run_in_threadpool(_event_source, bridge, read, session_id,
+                                                   caller)
+        except OwnedElsewhere as moved:
+            async with request.app.state.forwarder.events(request, moved) as events:
+                yield events
+            return
+        start = int(last_event_id) + 1 if last_event_id and last_event_id.isdigit() else 0
+        yield _local_events(request, live, stored, start)
 
 
 @router.get("/{session_id}/events", response_class=EventSourceResponse,
             responses={200: {"description": "The session's events as Server-Sent Events: "
                              "`segment`, `primitive`, `gap`, `duplicate`, `rejected`, "
-                             "`feedback` and a last `ended`; `id` counts events from 0."}})
+                             "`feedback` and a last `ended`; `id` counts events from 0."},
+                       **limits.TOO_MANY})
 async def session_events(events: Annotated[AsyncIterator[ServerSentEvent], Depends(_events)]
                          ) -> AsyncIterator[ServerSentEvent]:
     async for event in events:

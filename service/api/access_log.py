@@ -6,21 +6,33 @@ from __future__ import annotations
 
 import logging
 import re
+from urllib.parse import unquote_plus
 
 #: The logger uvicorn writes one line per request to.
 ACCESS_LOGGER = "uvicorn.access"
-_TOKEN = re.compile(r"(access_token=)[^&\s\"]*", re.IGNORECASE)
+#: A query parameter: its key, and its value up to the next one (or the line's end).
+_PARAMETER = re.compile(r"([?&])([^=&\s\"]*)=([^&\s\"]*)")
+
+
+def _hidden(match: re.Match) -> str:
+    # The key as the service reads it: percent-encoded (access%5Ftoken) is the same key.
+    if unquote_plus(match.group(2)).lower() != "access_token":
+        return match.group(0)
+    return f"{match.group(1)}{match.group(2)}=***"
 
 
 def hide_tokens(text: str) -> str:
-    """``text`` with the value of every ``access_token=`` replaced by ``***``.
+    """``text`` with the value of every ``access_token=`` replaced by ``***``, however its
+    key is encoded.
 
     Examples
     --------
     >>> hide_tokens("GET /v1/sessions/ab/events?access_token=s3cret&x=1")
     'GET /v1/sessions/ab/events?access_token=***&x=1'
+    >>> hide_tokens("GET /v1/sessions/ab/events?x=1&access%5Ftoken=s3cret")
+    'GET /v1/sessions/ab/events?x=1&access%5Ftoken=***'
     """
-    return _TOKEN.sub(r"\1***", text)
+    return _PARAMETER.sub(_hidden, text)
 
 
 class HideTokens(logging.Filter):

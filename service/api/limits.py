@@ -77,6 +77,14 @@ def check_session_start(db: Session, settings, bridge, caller: Caller) -> None:
                         bridge.idle_left(active))
 
 
+def _stream_key(caller: Caller) -> str:
+    """Whose slots a stream takes: a session token's are its session's, since a repeated
+    start (`Idempotency-Key`) hands out a new token for the same session each time."""
+    if caller.role == SESSION:
+        return f"session:{caller.session_id}"
+    return caller.token_hash or ""
+
+
 class StreamSlots:
     """The event streams open on this instance, per caller token."""
 
@@ -84,17 +92,18 @@ class StreamSlots:
         self._lock = threading.Lock()
         self._held: dict[str, int] = {}
 
-    def held(self, token_hash: str | None) -> int:
-        """Streams open for the caller whose token has the hash ``token_hash``."""
+    def held(self, key: str) -> int:
+        """Streams open for a caller: ``key`` is its token's hash, or ``session:<id>`` for
+        the tokens of a session."""
         with self._lock:
-            return self._held.get(token_hash or "", 0)
+            return self._held.get(key, 0)
 
     @contextmanager
     def hold(self, caller: Caller, settings) -> Iterator[None]:
         """One slot of ``caller``'s for as long as the block runs; 429 when it holds as
         many as it may."""
         setting = f"max_streams_per_{_kind(caller)}"
-        limit, key = getattr(settings, setting), caller.token_hash or ""
+        limit, key = getattr(settings, setting), _stream_key(caller)
         with self._lock:
             held = self._held.get(key, 0)
             if held >= limit:

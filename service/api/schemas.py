@@ -138,7 +138,9 @@ class LibraryOut(BaseModel):
     job_id: str
     created_at: datetime
     params: dict
-    extraction_ids: list[str]
+    extraction_ids: list[str | None] = Field(
+        description="the training extractions in order; null: one the caller does not see "
+                    "(another student's)")
     groups: list[str]
     m_sim: float
     m_sim_search: dict | None

@@ -93,6 +93,11 @@ class LiveBridge:
         self.storage = Storage(sessions, self.owned, self.busy)
         self.idle = IdleSessions(sessions, self.owned, settings.session_idle_s, self.end)
         self._stop = threading.Event()
+        #: Set once work and store have stopped: the send thread empties its queue, ends.
+        self._sent = threading.Event()
+        self._ends_lock = threading.Lock()
+        #: Per session being ended: its lock and how many ends hold or wait for it.
+        self._ending: dict[str, tuple[threading.Lock, int]] = {}
         self._threads: list[threading.Thread] = []
 
     # -- life cycle ---------------------------------------------------------------------
@@ -107,7 +112,7 @@ class LiveBridge:
         for name, target, args in (("drain", self.transport.drain, ()),
                                    ("work", self.labelling.run, (self._stop,)),
                                    ("store", self.storage.run, (self._stop, self.idle.sweep)),
-                                   ("send", self.transport.send, (self._stop,))):
+                                   ("send", self.transport.send, (self._sent,))):
             thread = threading.Thread(target=target, args=args, name=f"mdssb-live-{name}",
                                       daemon=True)
             thread.start()
@@ -118,7 +123,10 @@ class LiveBridge:
     def stop(self) -> None:
         """Store what is pending and close the Zenoh session (an open one hangs exit)."""
         self._stop.set()
-        for thread in self._threads[1:]:
+        for thread in self._threads[1:3]:  # work and store, which may still publish
+            thread.join(timeout=10)
+        self._sent.set()  # then what they published is sent
+        for thread in self._threads[3:]:
             thread.join(timeout=10)
         try:
             self.store()
@@ -199,7 +207,26 @@ class LiveBridge:
         return self.owned.get(session_id)
 
     def end(self, session_id: str) -> SessionCore | None:
-        """Label to the end, publish the last events, store everything and the summary."""
+        """Label to the end, publish the last events, store everything and the summary.
+
+        One end of a session at a time (a REST end and the idle sweep may meet): the
+        second finds it ended, or, if the first could not store it, tries again.
+        """
+        with self._ends_lock:
+            lock, waiting = self._ending.get(session_id, (threading.Lock(), 0))
+            self._ending[session_id] = (lock, waiting + 1)
+        try:
+            with lock:
+                return self._end(session_id)
+        finally:
+            with self._ends_lock:
+                lock, waiting = self._ending[session_id]
+                if waiting == 1:
+                    del self._ending[session_id]
+                else:
+                    self._ending[session_id] = (lock, waiting - 1)
+
+    def _end(self, session_id: str) -> SessionCore | None:
         core = self.get(session_id)
         if core is None:
             return None

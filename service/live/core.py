@@ -121,6 +121,8 @@ class SessionCore:
         """Seal with the keys of another token (a new one given for the session), or
         not at all (None)."""
         self.seals = session_seals(self.setup.id, token_digest) if token_digest else None
+        #: SHA-256 of the token the session is sealed with now.
+        self.token_digest = token_digest
 
     def seal_of(self, kind: str) -> Seal | None:
         """The `Seal` of the session's key of ``kind``, or None when payloads are plain."""

@@ -25,7 +25,7 @@ import numpy as np
 from mdssb.stream import StreamingLabeller
 from service.live.core import SessionCore
 from service.live.ownership import ELSEWHERE, OwnedElsewhere, OwnedSessions
-from service.live.sealing import Seal, SealError
+from service.live.sealing import Seal, SealError, WrongKey
 from service.live.timing import Busy
 from service.live.wire import ROW_WIDTH, all_usable, decode, session_of
 from service.store.states import SessionState
@@ -72,6 +72,7 @@ class LabellingLoop:
         self.lag_s = 0.0
         self._last_notice: dict[str, float] = {}
         self._last_owner_check: dict[str, float] = {}
+        self._last_token_check: dict[str, float] = {}
         self._last_feedback: dict[str, float] = {}
         self._next_feedback_pass = 0.0
 
@@ -95,8 +96,9 @@ class LabellingLoop:
         return lag
 
     def forget(self, session_id: str) -> None:
-        """Drop the feedback pacing of a session this instance has stopped labelling."""
+        """Drop the pacing of a session this instance has stopped labelling."""
         self._last_feedback.pop(session_id, None)
+        self._last_token_check.pop(session_id, None)
 
     def tick(self, timeout: float = TICK_S) -> None:
         """Deliver what arrived, advance every session, publish events and feedback."""
@@ -204,11 +206,10 @@ class LabellingLoop:
     def _decode(self, core: SessionCore, payloads: list[bytes]) -> np.ndarray:
         """The readable rows of one session's messages; the unreadable ones refused."""
         readable = []
-        seal = core.seal_of("samples")
         for payload in payloads:
-            if seal is not None:
+            if core.seals is not None:
                 try:
-                    payload = seal.open(payload)
+                    payload = self._open(core, payload)
                 except SealError as e:
                     self.stats["unsealed_messages"] += 1
                     with core.lock:
@@ -222,6 +223,24 @@ class LabellingLoop:
                     core.refuse(decoded.refused, decoded.problems)
             readable.append(decoded.rows)
         return np.concatenate(readable) if readable else np.zeros((0, ROW_WIDTH))
+
+    def _open(self, core: SessionCore, payload: bytes) -> bytes:
+        """A samples payload opened; a seal that does not verify is tried again with the
+        session's stored token if that has changed (once a second at most): a repeated
+        start that another instance answered gave the rig a new one."""
+        try:
+            return core.seal_of("samples").open(payload)
+        except WrongKey:
+            session_id, now = core.setup.id, time.monotonic()
+            if now - self._last_token_check.get(session_id, -np.inf) < _NOTICE_S:
+                raise
+            self._last_token_check[session_id] = now
+            hashed = self.owned.token_hash(session_id)
+            if hashed is None or bytes.fromhex(hashed) == core.token_digest:
+                raise
+            with core.lock:
+                core.reseal(bytes.fromhex(hashed))
+            return core.seal_of("samples").open(payload)
 
     def _maybe_feedback(self, session_id: str, core: SessionCore, now: float) -> None:
         last = self._last_feedback.get(session_id, -np.inf)

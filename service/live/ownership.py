@@ -189,6 +189,12 @@ class OwnedSessions:
                 ident: ELSEWHERE if state == SessionState.ACTIVE and owner in alive else state
                 for ident, state, owner in queries.live_session_states(db)}
 
+    def token_hash(self, session_id: str) -> str | None:
+        """The stored hash of the session's token (a repeated start replaces it)."""
+        with transaction(self.db, read_only=True) as db:
+            row = queries.get_live_session(db, session_id)
+            return row.token_hash if row is not None else None
+
     def snapshot(self) -> dict[str, SessionCore]:
         """The sessions labelled here, as a dict of their own."""
         with self.lock:

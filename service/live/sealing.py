@@ -39,7 +39,8 @@ from cryptography.hazmat.primitives.kdf.hkdf import HKDF
 
 from service.live.wire import KEY_KINDS, session_key
 
-__all__ = ["FORMAT", "MAGIC", "OVERHEAD", "Seal", "SealError", "derive_key", "session_seals"]
+__all__ = ["FORMAT", "MAGIC", "OVERHEAD", "Seal", "SealError", "WrongKey", "derive_key",
+           "session_seals"]
 
 FORMAT = "mdssb.sealed.v1"
 MAGIC = b"MDS\x01"
@@ -54,6 +55,10 @@ OVERHEAD = _HEADER_BYTES + _TAG_BYTES
 
 class SealError(ValueError):
     """A payload that is not sealed, or not sealed for this key, or replayed."""
+
+
+class WrongKey(SealError):
+    """A sealed payload whose seal does not verify: another token, another key, altered."""
 
 
 def derive_key(token_digest: bytes, key_expr: str) -> bytes:
@@ -130,8 +135,8 @@ class Seal:
         try:
             plaintext = self._aead.decrypt(nonce, payload[_HEADER_BYTES:], header + self._bound)
         except InvalidTag:
-            raise SealError("the seal does not verify: sealed with another session's "
-                            "token or key, or altered") from None
+            raise WrongKey("the seal does not verify: sealed with another session's "
+                           "token or key, or altered") from None
         if counter <= self.last_opened:
             raise SealError(f"counter {counter} is not above the last one opened "
                             f"({self.last_opened}): a replay")

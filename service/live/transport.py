@@ -141,7 +141,7 @@ class Transport:
         self.endpoints: list[str] = []
         #: ``(key, payload, arrival time.monotonic())`` of every message taken.
         self.inbox: queue.SimpleQueue = queue.SimpleQueue()
-        #: ``(key, payload, sealed)`` of every message to send (`publish`, `send`).
+        #: ``(key, payload, seal or None)`` of every message to send (`publish`, `send`).
         self._outbox: queue.Queue = queue.Queue(OUTBOX_CAPACITY)
         #: Messages `publish` dropped because the queue was full.
         self.dropped = 0
@@ -182,16 +182,14 @@ class Transport:
 
     def publish(self, session_id: str, channel: str, payload, seal: Seal | None = None
                 ) -> None:
-        """Queue ``payload`` as JSON, sealed with ``seal`` when given, for a session's
+        """Queue ``payload`` as JSON, to be sealed with ``seal`` when given, for a session's
         ``labels`` or ``feedback`` key; nothing for an empty payload. Never waits: when
         the queue is full (nothing is being sent) the payload is dropped and counted."""
         if not payload or self._session is None:
             return
-        data = json.dumps(payload).encode()
-        if seal is not None:
-            data = seal.seal(data)
         try:
-            self._outbox.put_nowait((session_key(session_id, channel), data, seal is not None))
+            self._outbox.put_nowait((session_key(session_id, channel),
+                                     json.dumps(payload).encode(), seal))
         except queue.Full:
             self.dropped += 1
 
@@ -199,19 +197,26 @@ class Transport:
         """Send what `publish` queued until ``stop`` is set and the queue is empty (the
         *send* thread).
 
+        Messages are sealed here, in the order they are sent: a receiver takes only
+        counters above the last one it opened, and two threads publish a session's
+        labels (labelling, and its end).
+
         DROP, not BLOCK: a peer that stops reading fills its own link's queue, and a
         blocking put would hold this thread, and every session's events behind it, for
         as long as Zenoh keeps that link; dropped, the peer loses its own messages only.
         """
         while not (stop.is_set() and self._outbox.empty()):
             try:
-                key, data, sealed = self._outbox.get(timeout=0.1)
+                key, data, seal = self._outbox.get(timeout=0.1)
             except queue.Empty:
                 continue
             try:
                 with self.busy.timed("publish_s"):
-                    self._session.put(key, data, encoding=zenoh.Encoding.APPLICATION_OCTET_STREAM
-                                      if sealed else zenoh.Encoding.APPLICATION_JSON,
+                    if seal is not None:
+                        data = seal.seal(data)
+                    self._session.put(key, data, encoding=zenoh.Encoding.APPLICATION_JSON
+                                      if seal is None else
+                                      zenoh.Encoding.APPLICATION_OCTET_STREAM,
                                       congestion_control=zenoh.CongestionControl.DROP)
             except zenoh.ZError:
                 log.warning("could not publish on %s", key)

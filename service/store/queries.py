@@ -59,6 +59,19 @@ def get_extraction(session: Session, extraction_id: str, student: str | None = N
                                    student))
 
 
+def seen_extraction_ids(session: Session, ids: list[str], student: str | None,
+                        batch: int = 500) -> set[str]:
+    """Which of ``ids`` the student sees (`_seen_by`); None: a teacher, who sees them all,
+    deleted ones included."""
+    if student is None:
+        return set(ids)
+    seen: set[str] = set()
+    for lo in range(0, len(ids), batch):
+        query = select(Extraction.id).where(Extraction.id.in_(ids[lo:lo + batch]))
+        seen.update(session.scalars(_seen_by(query, student)))
+    return seen
+
+
 _SAMPLE_COLUMNS = [getattr(ExtractionSamples, name) for name in SAMPLE_ARRAYS]
 
 

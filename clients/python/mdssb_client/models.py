@@ -206,7 +206,8 @@ class Library(Model):
     job_id: str
     created_at: datetime | None = None
     params: dict[str, Any] = Field(default_factory=dict)
-    extraction_ids: list[str]
+    extraction_ids: list[str | None] = Field(
+        description="the training extractions in order; None: one this caller does not see")
     groups: list[str]
     m_sim: float
     m_sim_search: dict[str, Any] | None = None

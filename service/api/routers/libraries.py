@@ -97,10 +97,13 @@ def list_libraries(session: DbSession, _: Reader, paging: Pagination):
 
 
 @router.get("/{library_id}", response_model=LibraryOut)
-def get_library(library_id: str, session: DbSession, _: Reader):
+def get_library(library_id: str, session: DbSession, caller: Reader):
+    """The library; for a student, the training extractions it does not see (another
+    student's) are ``null`` in ``extraction_ids`` and their instances left out."""
     row = _library(session, library_id)
     model = _model(row)
     ids = row.extraction_ids
+    seen = queries.seen_extraction_ids(session, ids, caller.student_hash)
     primitives = []
     for p in model.primitives_:
         primitives.append({
@@ -109,11 +112,13 @@ def get_library(library_id: str, session: DbSession, _: Reader):
             "energy_share": p.energy_share, "mean_curve": p.mean_curve.tolist(),
             "spread": p.spread.tolist(),
             "instances": [{"extraction_id": ids[i.extraction], "extraction_index": i.extraction,
-                           "start": i.start, "end": i.end} for i in p.instances],
+                           "start": i.start, "end": i.end} for i in p.instances
+                          if ids[i.extraction] in seen],
         })
     return {
         "id": row.id, "job_id": row.job_id, "created_at": row.created_at, "params": row.params,
-        "extraction_ids": ids, "groups": row.groups, "m_sim": float(model.m_sim_),
+        "extraction_ids": [i if i in seen else None for i in ids], "groups": row.groups,
+        "m_sim": float(model.m_sim_),
         # The stability report holds NaN when no bootstrap was run.
         "m_sim_search": _finite(model.m_sim_search_), "stability": _finite(model.stability_),
         "n_clusters": len(model.clusters_), "cluster_sizes": model.cluster_sizes_.tolist(),
@@ -212,7 +217,8 @@ def get_figure(library_id: str,
     ``prevalence``, ``fourier`` or ``segmentation-<index>`` (index into the library's
     ``extraction_ids``), with an optional ``.png``/``.svg`` suffix or ``?format=``
     (default PNG; the suffix decides when both are given). A student draws the
-    segmentation of an extraction it sees only (404 for another student's)."""
+    segmentation of an extraction it sees only (404 for another student's), and the
+    ``library`` and ``primitive-<id>`` figures without the instances of those."""
     stem, fmt = figure_format(name, format)
     plots = plotting()
 
@@ -233,8 +239,10 @@ def get_figure(library_id: str,
         _require_seen(read, caller, row.extraction_ids[int(key.split("-", 1)[1])])
     if key.startswith(_NEEDS_FEATURES):
         drawn = sorted(_drawn_extractions(key, model))
-        recordings = read(lambda db: queries.recordings(
-            db, [row.extraction_ids[k] for k in drawn]))
+        # A student's figure leaves out what another student recorded.
+        recordings = read(lambda db: queries.recordings(db, sorted(
+            queries.seen_extraction_ids(db, [row.extraction_ids[k] for k in drawn],
+                                        caller.student_hash))))
         features = _training_features(row, model, drawn, recordings,
                                       required=key.startswith("segmentation-"))
     return figure_response(plots.figure(key, model, features, row.groups, **kw), fmt, plots)

@@ -28,6 +28,14 @@ def test_the_filter_hides_the_token_in_uvicorns_access_record():
     assert hide_tokens("/v1/teeth?limit=5") == "/v1/teeth?limit=5"
 
 
+def test_a_percent_encoded_key_is_the_same_key_and_is_hidden_too():
+    # Starlette reads access%5Ftoken as access_token, and takes the token.
+    for key in ("access%5Ftoken", "ACCESS_TOKEN", "access%5ftoken", "%61ccess_token"):
+        line = hide_tokens(f"/v1/sessions/x/events?limit=5&{key}={SECRET}")
+        assert SECRET not in line and line.endswith(f"&{key}=***")
+    assert hide_tokens(f"/v1/x?not_access_token={SECRET}").endswith(SECRET)
+
+
 def test_a_forwarded_request_carries_the_token_as_a_header():
     request = Request({"type": "http", "method": "GET", "path": "/v1/sessions/x/events",
                        "query_string": f"access_token={SECRET}&limit=5".encode(),

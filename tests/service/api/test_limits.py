@@ -156,11 +156,33 @@ def test_event_streams_past_the_limit_get_429_and_a_dropped_one_frees_its_slot(
         # The connections were closed with nothing read: the service frees their slots.
         wait_until(lambda: streams.held(token_hash(STUDENT_A)) == 0, "the slots to free",
                    timeout=10)
-        assert streams.held(token_hash(s["token"])) == streams.held(
+        assert streams.held(f"session:{s['id']}") == streams.held(
             token_hash(STUDENT_B)) == 0
         with ExitStack() as stack:
             again = open_streams(served, s["id"], STUDENT_A, 2, stack)
             assert [r.status_code for r in again] == [200, 200]
+
+
+def test_the_new_tokens_of_a_repeated_start_share_their_sessions_stream_slots(
+        served, library_id):
+    # Each repeated start hands out a new token for the same session (the last one
+    # replaces the others), while the streams opened with the earlier ones stay open:
+    # they count as the session's, not as a fresh caller's each.
+    key = {"Idempotency-Key": f"streams-{uuid.uuid4()}"}
+    session_id, answers = None, []
+    with ExitStack() as stack:
+        for _ in range(3):
+            started = post_start(served, library_id, STUDENT_A, **key).json()
+            session_id = started["id"]
+            answers.append(served.stream("GET", f"/v1/sessions/{session_id}/events",
+                                         headers=auth(started["token"])))
+            answers[-1] = stack.enter_context(answers[-1])
+        try:
+            assert [r.status_code for r in answers[:2]] == [200, 200]
+            assert answers[2].status_code == 429
+            assert answers[2].read() and "max_streams_per_student" in answers[2].text
+        finally:
+            served.post(f"/v1/sessions/{session_id}/end", headers=auth(ADMIN))
 
 
 def test_a_stream_that_ends_with_its_session_frees_its_slot(served, library_id):

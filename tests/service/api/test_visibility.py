@@ -127,6 +127,39 @@ def test_library_routes_show_no_other_students_extraction(secured, world):
     assert secured.get(f"{base}/figures/segmentation-0", headers=ANA).status_code == 200
 
 
+def test_a_library_shows_a_student_no_other_students_recording(secured, world):
+    base = f"/v1/libraries/{world['library']}"
+    mine, full = (secured.get(base, headers=h).json() for h in (ANA, TEACHER))
+    ben = world["trained"].index(world["ben"])
+    assert full["extraction_ids"] == world["trained"]
+    assert mine["extraction_ids"] == [None if k == ben else x
+                                      for k, x in enumerate(world["trained"])]
+
+    def instances(library, pid=None):
+        return [i for p in library["primitives"] if pid in (None, p["id"])
+                for i in p["instances"]]
+
+    assert not [i for i in instances(mine) if i["extraction_index"] == ben]
+    assert instances(mine) == [i for i in instances(full) if i["extraction_index"] != ben]
+    with_ben = {p["id"] for p in full["primitives"]
+                if any(i["extraction_index"] == ben for i in p["instances"])}
+    without = {p["id"] for p in full["primitives"]} - with_ben
+    assert with_ben and without, "the fixture's library should have both kinds"
+
+    def figure(name, headers):
+        r = secured.get(f"{base}/figures/{name}.png", headers=headers)
+        assert r.status_code == 200, r.text[:200]
+        return r.content
+
+    # Drawn on the same path from the same data, a figure is the same bytes: Ana's
+    # differs from the teacher's exactly where Ben's instances were left out.
+    for pid in sorted(with_ben)[:1]:
+        assert figure(f"primitive-{pid}", ANA) != figure(f"primitive-{pid}", TEACHER)
+    for pid in sorted(without)[:1]:
+        assert figure(f"primitive-{pid}", ANA) == figure(f"primitive-{pid}", TEACHER)
+    assert figure("library", ANA) != figure("library", TEACHER)
+
+
 def test_a_student_has_no_jobs(secured, world):
     assert secured.get("/v1/jobs", headers=ANA).json() == {"items": [], "total": 0}
     assert secured.get("/v1/jobs", params={"status": "queued"}, headers=ANA

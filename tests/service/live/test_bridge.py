@@ -16,3 +16,57 @@ def test_sessions_take_their_models_from_the_shared_bounded_cache(client, monkey
         assert r.status_code == 201, r.text
         assert client.post(f"/v1/sessions/{r.json()['id']}/end").status_code == 200
     assert len(library_models) == 2
+
+
+def test_what_is_published_while_the_bridge_stops_is_still_sent(settings, tmp_path):
+    # Work and store stop first and may publish on their way out (the last labels, the
+    # end of a session the idle sweep ends); the send thread goes on until they are done.
+    import time
+
+    from fastapi.testclient import TestClient
+
+    from service.app import create_app
+    from service.tools.rig import Rig
+
+    app = create_app(settings.model_copy(update={"data_dir": tmp_path}))
+    with TestClient(app, base_url="http://127.0.0.1") as client:
+        library_id = expert_library(client, n=8, seed=11)
+        session = client.post("/v1/sessions", json={"library_id": library_id, "tooth": 11,
+                                                    "student": "student-stop"}).json()
+        rig = Rig(session["endpoints"][0])
+        try:
+            rig.listen(session["id"])
+            time.sleep(0.5)  # the subscription reaches the service
+            bridge = app.state.live
+            bridge._stop.set()  # as LiveBridge.stop does first
+            time.sleep(0.3)  # longer than the send thread's wait for a message
+            bridge.transport.publish(session["id"], "labels", [{"type": "last"}])
+            assert rig.wait_for(session["id"], "last", timeout=5)
+        finally:
+            rig.close()
+
+
+def test_two_ends_of_one_session_at_once_end_it_once(client):
+    # A REST end and the idle sweep may meet: the second finds the session ended.
+    import threading
+
+    library_id = expert_library(client, n=8, seed=12)
+    session = client.post("/v1/sessions", json={"library_id": library_id, "tooth": 11,
+                                                "student": "student-twice"}).json()
+    bridge = client.app.state.live
+    start, results = threading.Barrier(2), []
+
+    def end():
+        start.wait()
+        results.append(bridge.end(session["id"]))
+
+    threads = [threading.Thread(target=end) for _ in range(2)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join(timeout=30)
+    assert sorted(r is None for r in results) == [False, True]
+    events = client.get(f"/v1/sessions/{session['id']}").json()
+    assert events["state"] == "ended"
+    stream = client.get(f"/v1/sessions/{session['id']}/events").text
+    assert stream.count("event: ended") == 1

@@ -267,3 +267,27 @@ def test_a_repeated_start_gives_a_token_whose_keys_the_running_session_opens(
         rig.close()
     time.sleep(0.1)
     assert state(sealed_client, first["id"])["counts"]["rejected"] == 0
+
+
+def test_a_token_another_instance_handed_out_is_taken_when_its_seal_comes(
+        sealed_client, library_id, endpoint):
+    # A repeated start answered by another instance stores a new token hash that this
+    # one, which labels the session, was never told of.
+    from service.store import queries
+    from service.store.engine import transaction
+
+    s = start(sealed_client, library_id)
+    new_token = "a-token-another-instance-gave"
+    with transaction(sealed_client.app.state.sessions) as db:
+        queries.get_live_session(db, s["id"]).token_hash = digest(new_token).hex()
+    rows = rows_of(synthetic.extraction(11, seed=10, duration_s=5))
+    rig = Rig(endpoint)
+    try:
+        rig.seal(s["id"], new_token)
+        rig.stream(s["id"], rows, batch=50, speed=0)
+        wait_until(lambda: state(sealed_client, s["id"])["counts"]["stored"] == len(rows),
+                   "rows sealed with the new token stored", timeout=20)
+    finally:
+        rig.close()
+    assert state(sealed_client, s["id"])["counts"]["rejected"] == 0
+

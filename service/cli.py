@@ -180,8 +180,12 @@ def main(argv=None) -> int:
     p.add_argument("--tooth-frame", help="the tooth's pose in the sensor frame, as JSON "
                                          "{\"position\": [..], \"quaternion\": [w, x, y, z]}"
                                          " (default: the stored extraction's)")
-    p.add_argument("--student", default="replay")
+    p.add_argument("--student", help="whose session: with a student's --token, that "
+                                     "student (the default); else required, or 'replay' "
+                                     "without a token")
     p.add_argument("--speed", type=float, default=1.0, help="1 = real time")
+    p.add_argument("--zenoh-config", help="the rig's Zenoh configuration file, for a "
+                                          "service that requires a password, rules or TLS")
     p.set_defaults(run=_tool("replay"))
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s %(message)s")

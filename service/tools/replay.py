@@ -53,15 +53,16 @@ class EventPrinter:
         return None
 
 
-def rehearse(client, *, library_id: str, tooth: int, student: str, recording,
-             tooth_frame=None, speed: float = 1.0, batch: int = 5, out=sys.stdout):
+def rehearse(client, *, library_id: str, tooth: int, student: str | None, recording,
+             tooth_frame=None, speed: float = 1.0, batch: int = 5, out=sys.stdout,
+             zenoh_config=None):
     """Stream ``recording`` as a live session and print what comes back.
 
     Parameters
     ----------
     client : mdssb_client.Client
     library_id, tooth, student
-        As for ``POST /v1/sessions``.
+        As for ``POST /v1/sessions`` (``student`` None: a student token's own).
     recording
         Anything with ``t``, ``position``, ``quaternion``, ``force`` and ``torque``.
     tooth_frame : mapping, mdssb_client.ToothFrame or (position, quaternion), optional
@@ -71,6 +72,8 @@ def rehearse(client, *, library_id: str, tooth: int, student: str, recording,
         1 streams in real time; 2 twice as fast.
     batch : int
         Samples per message (5: a message every 50 ms, as a rig sends them).
+    zenoh_config : str, optional
+        The rig's Zenoh configuration file (`StudentSession`'s ``zenoh_config``).
 
     Returns
     -------
@@ -87,7 +90,7 @@ def rehearse(client, *, library_id: str, tooth: int, student: str, recording,
     printer = EventPrinter(float(t[0]), out)
     extra = {} if tooth_frame is None else {"tooth_frame": tooth_frame}
     with StudentSession(client, library_id=library_id, tooth=tooth, student=student,
-                        on_event=printer, **extra) as session:
+                        on_event=printer, zenoh_config=zenoh_config, **extra) as session:
         session.start()
         for lo, hi in paced(t, batch, speed):
             session.send(*(column[lo:hi] for column in columns))
@@ -114,6 +117,9 @@ def run(args) -> int:
     except ValueError as e:
         print(f"mdssb replay: --tooth-frame: not JSON ({e})", file=sys.stderr)
         return 2
+    # Without a token everyone is a teacher, who names the student; a student's token
+    # names its own.
+    student = args.student or (None if args.token else "replay")
     with Client(args.url, token=args.token) as client:
         try:
             if args.csv:
@@ -123,7 +129,7 @@ def run(args) -> int:
                 with open(args.csv, "rb") as f:
                     body = f.read()
                 recording = parse_csv(body, {
-                    "tooth": str(args.tooth), "operator": args.student,
+                    "tooth": str(args.tooth), "operator": student or "replay",
                     "operator_level": "student", "successful": "true",
                     **({"tooth_frame": args.tooth_frame} if args.tooth_frame else {})})
                 tooth = args.tooth
@@ -133,11 +139,15 @@ def run(args) -> int:
                 tooth = args.tooth or stored.tooth
                 if tooth_frame is None:
                     tooth_frame = stored.tooth_frame
-            rehearse(client, library_id=args.library, tooth=tooth, student=args.student,
-                     recording=recording, tooth_frame=tooth_frame, speed=args.speed)
+            rehearse(client, library_id=args.library, tooth=tooth, student=student,
+                     recording=recording, tooth_frame=tooth_frame, speed=args.speed,
+                     zenoh_config=args.zenoh_config)
         except (UploadError, OSError) as e:
             print(f"mdssb replay: {args.csv}: {e}", file=sys.stderr)
             return 1
+        except ValueError as e:  # the SDK refused the --zenoh-config file
+            print(f"mdssb replay: --zenoh-config: {e}", file=sys.stderr)
+            return 2
         except MDSSBError as e:
             print(f"mdssb replay: {e}", file=sys.stderr)
             return 1

@@ -177,6 +177,31 @@ def test_replay_streams_a_csv_recording_in_the_tooth_frame_given(service, librar
     assert_replayed(service, library_id, "csv-rehearsal", e, extraction["id"])
 
 
+def test_replay_with_a_students_token_is_that_students_sealed_session(tmp_path):
+    port, zenoh_port = free_port(), free_port()
+    process = start_service(tmp_path / "data", port, workers=1, zenoh_port=zenoh_port,
+                            tokens="admin:cli-admin,student:cli-student:sara")
+    url, admin = f"http://127.0.0.1:{port}", {"Authorization": "Bearer cli-admin"}
+    try:
+        with httpx.Client(base_url=url, timeout=60, headers=admin) as client:
+            library_id = expert_library_over_http(client, n=12, seed=5)
+            e = synthetic.extraction(21, seed=79, duration_s=6.0)
+            extraction = client.post("/v1/extractions", json=e.to_dict()).json()
+            out = mdssb("replay", "--url", url, "--token", "cli-student", "--library",
+                        library_id, "--extraction", extraction["id"], "--speed", "8")
+            assert out.returncode == 0, out.stderr
+            (session,) = client.get("/v1/sessions", params={"student": "sara"}).json()["items"]
+            state = client.get(f"/v1/sessions/{session['id']}").json()
+            assert state["sealing"] == "mdssb.sealed.v1" and state["state"] == "ended"
+            assert state["counts"]["stored"] == len(e.t) and state["counts"]["rejected"] == 0
+            bad = mdssb("replay", "--url", url, "--token", "cli-student", "--library",
+                        library_id, "--extraction", extraction["id"], "--zenoh-config",
+                        str(tmp_path / "missing.json5"))
+            assert bad.returncode == 2 and "--zenoh-config" in bad.stderr
+    finally:
+        kill_all(process)
+
+
 @pytest.mark.timeout(420)
 def test_demo_tells_the_whole_story_and_stops_its_service(tmp_path):
     figures = tmp_path / "figures"

@@ -67,8 +67,9 @@ class IdleSessions:
         for session_id, core in self.owned.snapshot().items():
             with core.lock:
                 # An ended core still labelled here: its end was not stored (the
-                # database was away), so it is stored again (or an end is being stored
-                # at this moment: storing it twice writes the same).
+                # database was away), so it is stored again; an end being stored at
+                # this moment is waited for (`LiveBridge.end`), and this one finds it
+                # ended.
                 if core.is_idle(now, self.idle_s) or core.state != SessionState.ACTIVE:
                     due.append(session_id)
         due += self._orphans(now)

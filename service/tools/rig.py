@@ -138,7 +138,7 @@ class Rig:
             messages = list(self.received.get(session_key(session_id, channel), []))
         # A fresh key each call: every message is opened again, in order.
         digest = self._digests.get(session_id)
-        seal = session_seals(session_id, digest)[channel] if digest else None
+        seal = Seal(session_key(session_id, channel), digest) if digest else None
         out = []
         for arrived, payload in messages:
             if seal is not None:

@@ -30,7 +30,7 @@ from ._errors import InputError
 
 __all__ = [
     "adjusted_rand_index", "cluster_segments", "leader_cluster_shards", "shard_bounds",
-    "segment_energy", "choose_m_sim", "stability",
+    "segment_energy", "representation_centre", "choose_m_sim", "stability",
 ]
 
 #: Threshold factors at which the stability report re-clusters.
@@ -136,10 +136,35 @@ def _leader_means(chunks, m_sim: float):
     return means, counts
 
 
-def segment_energy(segments) -> np.ndarray:
-    """Mean square of each mean-centred segment (its MSE to a flat, still shape)."""
+def segment_energy(segments, centre=None) -> np.ndarray:
+    """Mean square of each represented segment about ``centre`` (its MSE to it).
+
+    Without a centre, the MSE to a flat, still segment: the centre of the shape
+    representations. A spectrum's magnitudes are never negative, so the still segment
+    is a corner of the library's cloud, not its centre; there the centre is the
+    library's mean spectrum (`representation_centre`).
+    """
     s = np.asarray(segments, dtype=np.float64)
+    if centre is not None:
+        s = s - centre
     return np.mean(s * s, axis=(-2, -1))
+
+
+def representation_centre(per_extraction, representation: str):
+    """Where `segment_energy` measures from: None (the still segment) for ``"shape"``
+    and ``"shape+level"``, the mean of every segment for the spectrum representations.
+
+    The mean-centred shapes of a library average out to (nearly) the still segment, and
+    the level row is centred on the library's mean posture, so the shape
+    representations keep the paper-style rule exactly.
+    """
+    if not representation.startswith("spectrum"):
+        return None
+    total, n = 0.0, 0
+    for s in per_extraction:
+        total = total + np.asarray(s, dtype=np.float64).sum(axis=0)
+        n += len(s)
+    return total / max(n, 1)
 
 
 def choose_m_sim(energies) -> tuple[float, dict]:

@@ -8,11 +8,25 @@ import numbers
 import numpy as np
 
 from . import mining
-from ._auto import choose_m_sim, cluster_segments, segment_energy, shard_bounds, stability
+from ._auto import (
+    choose_m_sim,
+    cluster_segments,
+    representation_centre,
+    segment_energy,
+    shard_bounds,
+    stability,
+)
 from ._cluster import assign
 from ._errors import InputError
 from ._primitive import Instance, Primitive, describe_primitive
-from ._segment import mean_centre, segment
+from ._represent import (
+    LevelScale,
+    check_representation,
+    level_scale,
+    represent,
+    representation_rows,
+)
+from ._segment import segment
 
 __all__ = ["MDSSB"]
 
@@ -70,18 +84,21 @@ _STABILITY_SEGMENTS = 20_000
 
 
 class _Segments:
-    """The mean-centred segments of some extractions, one array per extraction.
+    """The represented segments of some extractions, one array per extraction.
 
     Made anew on each iteration, so a large library is never held segmented whole; a
     plain object rather than a generator, so a shard can be sent to another process.
     """
 
-    def __init__(self, features, l_seg: int):
+    def __init__(self, features, l_seg: int, representation: str = "shape",
+                 level: LevelScale | None = None):
         self.features, self.l_seg = features, l_seg
+        self.representation, self.level = representation, level
 
     def __iter__(self):
         for x in self.features:
-            yield mean_centre(segment(np.asarray(x, dtype=np.float64), self.l_seg))
+            yield represent(segment(np.asarray(x, dtype=np.float64), self.l_seg),
+                            self.representation, self.level)
 
 
 def _jsonable(params):
@@ -98,7 +115,7 @@ class MDSSB:
     l_seg : int
         Segment length in samples (100 = 1 s at 100 Hz).
     m_sim : float or "auto"
-        Similarity threshold on the MSE between mean-centred segments; ``"auto"``
+        Similarity threshold on the MSE between represented segments; ``"auto"``
         chooses it from the data: the median segment energy (docs/algorithm.md).
     q : float
         Mining stops once less than ``q`` of the collapsed labels remain unexplained.
@@ -118,13 +135,24 @@ class MDSSB:
         leader clustered alone (so the shards can run in parallel), and the
         consolidation merges clusters across shards with its own rule, before the one
         re-assignment pass. How far that moves the result is in docs/algorithm.md.
+    representation : str
+        What the clustering compares of each segment: ``"shape"`` (the paper: the
+        mean-centred window), ``"spectrum"`` (per channel, the magnitude spectrum of the
+        mean-centred window: blind to the phase a movement starts at), ``"shape+level"``
+        or ``"spectrum+level"`` (the window's per-channel mean appended, weighted to
+        weigh as much as the rest). When to choose which: docs/algorithm.md. Primitives,
+        their mean curves and instances are in the time domain whatever it is.
 
     Attributes
     ----------
     m_sim_ : float
         The threshold used (chosen or given).
-    clusters_ : ndarray, shape (K, l_seg, D)
-        Cluster means after consolidation.
+    clusters_ : ndarray, shape (K, rows, D)
+        Cluster means after consolidation, in the representation's space: ``rows`` is
+        ``l_seg`` for ``"shape"``, ``l_seg // 2 + 1`` frequency bins for ``"spectrum"``,
+        one more (the level) for the ``+level`` representations.
+    level_scale_ : LevelScale or None
+        Centre and weight of the level row (``+level`` representations only).
     cluster_sizes_ : ndarray of int, shape (K,)
     segment_labels_ : list of ndarray of int
         One label per segment of each extraction, -1 for outliers.
@@ -162,7 +190,7 @@ class MDSSB:
 
     def __init__(
         self, l_seg=100, m_sim=0.01, q=0.5, min_cluster_size=3, n_iter=1, fs=100.0,
-        n_bootstrap=10, random_state=0, n_shards=1,
+        n_bootstrap=10, random_state=0, n_shards=1, representation="shape",
     ):
         self.l_seg = l_seg
         self.m_sim = m_sim
@@ -173,6 +201,7 @@ class MDSSB:
         self.n_bootstrap = n_bootstrap
         self.random_state = random_state
         self.n_shards = n_shards
+        self.representation = representation
 
     def get_params(self) -> dict:
         """The constructor's parameters by name, as given (they are checked by `fit`).
@@ -185,7 +214,7 @@ class MDSSB:
         """
         return {k: getattr(self, k) for k in (
             "l_seg", "m_sim", "q", "min_cluster_size", "n_iter", "fs", "n_bootstrap",
-            "random_state", "n_shards")}
+            "random_state", "n_shards", "representation")}
 
     def __repr__(self) -> str:
         args = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items())
@@ -203,6 +232,7 @@ class MDSSB:
         integer("n_iter", self.n_iter, 1)
         integer("n_bootstrap", self.n_bootstrap, 0)
         integer("n_shards", self.n_shards, 1)
+        check_representation(self.representation)
         if not (isinstance(self.m_sim, str) and self.m_sim == "auto"):
             if (isinstance(self.m_sim, bool) or not isinstance(self.m_sim, numbers.Real)
                     or not np.isfinite(self.m_sim) or self.m_sim <= 0):
@@ -275,15 +305,19 @@ class MDSSB:
                 f"(l_seg={self.l_seg} samples; the longest has {longest})"
             )
         self.m_sim_search_ = self.stability_ = None
+        self.level_scale_ = (
+            level_scale((segment(x, self.l_seg) for x in features), self.representation)
+            if self.representation.endswith("+level") else None)
         if isinstance(self.m_sim, str):
+            centre = representation_centre(self._segments(features), self.representation)
             self.m_sim_, self.m_sim_search_ = choose_m_sim(
-                np.concatenate([segment_energy(s) for s in self._segments(features)])
+                np.concatenate([segment_energy(s, centre) for s in self._segments(features)])
             )
         else:
             self.m_sim_ = float(self.m_sim)
         # One extraction's segments at a time: the library is never copied whole.
         shards = None if self.n_shards == 1 else [
-            _Segments(features[a:b], self.l_seg)
+            _Segments(features[a:b], self.l_seg, self.representation, self.level_scale_)
             for a, b in shard_bounds(len(features), self.n_shards)]
         self.clusters_, self.cluster_sizes_, labels, distances = cluster_segments(
             lambda: self._segments(features), self.m_sim_, self.min_cluster_size, shards, map_
@@ -309,7 +343,24 @@ class MDSSB:
         return self
 
     def _segments(self, features):
-        return iter(_Segments(features, self.l_seg))
+        return iter(_Segments(features, self.l_seg, self.representation, self.level_scale_))
+
+    def represent(self, segments) -> np.ndarray:
+        """The fitted representation of windows ``(N, l_seg, D)``: what `predict` compares.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from mdssb import MDSSB
+        >>> ramp = np.linspace(-1, 1, 10)[:, None]
+        >>> x = 0.1 * np.concatenate([ramp, -ramp] * 5)
+        >>> model = MDSSB(l_seg=10, m_sim=1e-4, min_cluster_size=1,
+        ...               representation="spectrum+level").fit([x], channels=["rz"])
+        >>> model.represent(x.reshape(10, 10, 1)).shape  # 6 bins and the level
+        (10, 7, 1)
+        """
+        self._check_fitted()
+        return represent(segments, self.representation, self.level_scale_)
 
     def _stability(self, features, counts) -> dict:
         order = np.random.default_rng(self.random_state).permutation(len(features))
@@ -445,6 +496,7 @@ class MDSSB:
             "primitives": [p.to_dict() for p in self.primitives_],
             "m_sim_search": self.m_sim_search_,
             "stability": self.stability_,
+            "level_scale": self.level_scale_.to_dict() if self.level_scale_ else None,
         }
         if include_training:
             out["segment_labels"] = [s.tolist() for s in self.segment_labels_]
@@ -475,7 +527,11 @@ class MDSSB:
         model.n_features_in_ = len(model.channels_)
         model.preprocessing_ = data.get("preprocessing")
         clusters = np.asarray(data["clusters"], dtype=np.float64)
-        model.clusters_ = clusters.reshape(-1, model.l_seg, model.n_features_in_)
+        model._check_params()
+        rows = representation_rows(model.l_seg, model.representation)
+        model.clusters_ = clusters.reshape(-1, rows, model.n_features_in_)
+        scale = data.get("level_scale")
+        model.level_scale_ = LevelScale.from_dict(scale) if scale else None
         model.cluster_sizes_ = np.asarray(data["cluster_sizes"], dtype=np.int64)
         model.primitives_ = [Primitive.from_dict(p) for p in data["primitives"]]
         model.m_sim_search_ = data.get("m_sim_search")

@@ -1,4 +1,4 @@
-"""Parameter sweeps: MDSSB over a grid of ``l_seg``, ``m_sim`` and ``q``, each fit scored.
+"""Parameter sweeps: MDSSB over a grid of ``l_seg``, ``m_sim``, ``q`` and ``representation``.
 
 The study chose its parameters by hand. A sweep fits the library once per grid point
 and scores every fit the same way, so a researcher can choose with evidence:
@@ -27,16 +27,16 @@ from ._model import MDSSB, _check_features
 __all__ = ["sweep", "sweep_point"]
 
 
-def sweep(features, *, l_seg=(100,), m_sim=("auto",), q=(0.5,), n_bootstrap: int = 5,
-          min_cluster_size: int = 3, n_iter: int = 1, fs: float = 100.0, random_state=0,
-          map_=map) -> list[dict]:
+def sweep(features, *, l_seg=(100,), m_sim=("auto",), q=(0.5,), representation=("shape",),
+          n_bootstrap: int = 5, min_cluster_size: int = 3, n_iter: int = 1, fs: float = 100.0,
+          random_state=0, map_=map) -> list[dict]:
     """Fit and score MDSSB at every point of a parameter grid.
 
     Parameters
     ----------
     features : list of ndarray, shape (T_k, D)
         Preprocessed extractions, as for `MDSSB.fit`.
-    l_seg, m_sim, q : sequences
+    l_seg, m_sim, q, representation : sequences
         The values to try of each (``m_sim`` may include ``"auto"``); the grid is their
         product, in that order.
     n_bootstrap : int
@@ -67,11 +67,11 @@ def sweep(features, *, l_seg=(100,), m_sim=("auto",), q=(0.5,), n_bootstrap: int
     [(100, 0.0005), (100, 0.001)]
     >>> sorted(rows[0])  # doctest: +NORMALIZE_WHITESPACE
     ['compactness', 'explained', 'kinds', 'l_seg', 'm_sim', 'm_sim_used', 'n_clusters',
-     'n_primitives', 'q', 'stability']
+     'n_primitives', 'q', 'representation', 'stability']
     >>> all(0 <= r["explained"] <= 1 for r in rows)
     True
     """
-    axes = {"l_seg": l_seg, "m_sim": m_sim, "q": q}
+    axes = {"l_seg": l_seg, "m_sim": m_sim, "q": q, "representation": representation}
     for name, values in axes.items():
         if isinstance(values, str | bytes) or not np.iterable(values) or len(values) == 0:
             raise InputError(name, f"expected a non-empty list of values, got {values!r}")
@@ -87,8 +87,9 @@ def sweep(features, *, l_seg=(100,), m_sim=("auto",), q=(0.5,), n_bootstrap: int
     return list(map_(point, *zip(*grid, strict=True)))
 
 
-def sweep_point(features, l_seg, m_sim, q, *, n_bootstrap: int = 5, min_cluster_size: int = 3,
-                n_iter: int = 1, fs: float = 100.0, random_state=0) -> dict:
+def sweep_point(features, l_seg, m_sim, q, representation="shape", *, n_bootstrap: int = 5,
+                min_cluster_size: int = 3, n_iter: int = 1, fs: float = 100.0,
+                random_state=0) -> dict:
     """Fit MDSSB with one set of parameters and score it (see `sweep`).
 
     Examples
@@ -102,7 +103,8 @@ def sweep_point(features, l_seg, m_sim, q, *, n_bootstrap: int = 5, min_cluster_
     (2, 1, 1.0)
     """
     model = MDSSB(l_seg=l_seg, m_sim=m_sim, q=q, min_cluster_size=min_cluster_size,
-                  n_iter=n_iter, fs=fs, n_bootstrap=0, random_state=random_state)
+                  n_iter=n_iter, fs=fs, n_bootstrap=0, random_state=random_state,
+                  representation=representation)
     model.fit(features)
     labels = np.concatenate(model.segment_labels_)
     distances = np.concatenate(model.segment_distances_)
@@ -110,7 +112,8 @@ def sweep_point(features, l_seg, m_sim, q, *, n_bootstrap: int = 5, min_cluster_
     n_samples = sum(model.n_samples_)
     explained = sum(int((s >= 0).sum()) for s in model.sample_labels_) / max(n_samples, 1)
     row = {
-        "l_seg": l_seg, "m_sim": m_sim, "q": q, "m_sim_used": model.m_sim_,
+        "l_seg": l_seg, "m_sim": m_sim, "q": q, "representation": representation,
+        "m_sim_used": model.m_sim_,
         "n_clusters": len(model.clusters_), "n_primitives": len(model.primitives_),
         "kinds": [p.kind for p in model.primitives_],
         "explained": float(explained),

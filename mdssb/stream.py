@@ -25,7 +25,6 @@ from ._cluster import assign
 from ._errors import InputError
 from ._model import MDSSB
 from ._preprocess import Recording, _filtered, _frame, _grid_features, validate_recording
-from ._segment import mean_centre
 
 __all__ = ["StreamingLabeller"]
 
@@ -342,7 +341,8 @@ class StreamingLabeller:
         return events
 
     def _assign(self, windows):
-        labels, distances = assign(mean_centre(windows), self.model.clusters_, self.model.m_sim_)
+        model = self.model
+        labels, distances = assign(model.represent(windows), model.clusters_, model.m_sim_)
         return labels, np.where(np.isfinite(distances), distances, -1.0)
 
     @property

@@ -1172,7 +1172,9 @@ def sweep_scores(rows, *, title: str | None = None) -> Figure:
     """The scores of a parameter sweep (`mdssb.sweep`) as heatmaps over l_seg x m_sim.
 
     One row of panels per ``q``, one panel per score; a missing score (no bootstrap,
-    no clustered segment) is drawn grey.
+    no clustered segment) is drawn grey. A sweep over several representations (or one
+    other than ``"shape"``) has a row per representation and ``q``, grouped by
+    representation, each labelled with its representation.
 
     Parameters
     ----------
@@ -1192,19 +1194,33 @@ def sweep_scores(rows, *, title: str | None = None) -> Figure:
     >>> fig = plots.sweep_scores(rows)
     >>> [ax.get_title() for ax in fig.axes][:2]
     ['share of samples explained', 'label stability (bootstrap ARI)']
+
+    Each representation of the grid gets rows of its own:
+
+    >>> rows += [{**r, "representation": "spectrum"} for r in rows]
+    >>> [ax.get_ylabel() for ax in plots.sweep_scores(rows).axes[::4]]
+    ['shape\\nl_seg (samples), q = 0.5', 'spectrum\\nl_seg (samples), q = 0.5']
     """
     rows = list(rows)
     title = title or "Parameter sweep: what each setting of MDSSB finds"
     if not rows:
         return _empty_figure(title, "Nothing to show: the sweep has no points.")
+
+    def represented(row):  # a row of a sweep made before there was a choice: "shape"
+        return row.get("representation", "shape")
+
     l_segs = list(dict.fromkeys(r["l_seg"] for r in rows))
     m_sims = list(dict.fromkeys(r["m_sim"] for r in rows))
     qs = list(dict.fromkeys(r["q"] for r in rows))
+    representations = list(dict.fromkeys(represented(r) for r in rows))
+    present = {(represented(r), r["q"]) for r in rows}
+    panel_rows = [(rep, q) for rep in representations for q in qs if (rep, q) in present]
+    named = representations != ["shape"]
     fig = _new_figure(4.2 * len(_SWEEP_SCORES),
-                      max(3.0, 0.55 * len(l_segs) + 2.2) * len(qs) + 0.6)
-    axes = fig.subplots(len(qs), len(_SWEEP_SCORES), squeeze=False)
-    for i, q in enumerate(qs):
-        at = {(r["l_seg"], r["m_sim"]): r for r in rows if r["q"] == q}
+                      max(3.0, 0.55 * len(l_segs) + 2.2) * len(panel_rows) + 0.6)
+    axes = fig.subplots(len(panel_rows), len(_SWEEP_SCORES), squeeze=False)
+    for i, (rep, q) in enumerate(panel_rows):
+        at = {(r["l_seg"], r["m_sim"]): r for r in rows if r["q"] == q and represented(r) == rep}
         for j, (key, name, cmap_name, fmt) in enumerate(_SWEEP_SCORES):
             ax = axes[i, j]
             grid = np.array([[np.nan if at.get((seg, m), {}).get(key) is None
@@ -1229,7 +1245,8 @@ def sweep_scores(rows, *, title: str | None = None) -> Figure:
             ax.tick_params(length=0)
             ax.set_xlabel("m_sim", fontsize=_LABEL)
             if j == 0:
-                ax.set_ylabel(f"l_seg (samples), q = {q:g}", fontsize=_LABEL)
+                ax.set_ylabel((f"{rep}\n" if named else "") + f"l_seg (samples), q = {q:g}",
+                              fontsize=_LABEL)
             ax.set_title(name, fontsize=_LABEL)
     fig.suptitle(title, fontsize=_TITLE, fontweight="bold")
     return fig

@@ -8,6 +8,7 @@ from typing import Annotated, Generic, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from service.jobs.params import Representation
 from service.store.states import JobKind, JobState, SessionState
 
 T = TypeVar("T")
@@ -213,6 +214,9 @@ class SweepScores(BaseModel):
     l_seg: int
     m_sim: float | Literal["auto"]
     q: float
+    representation: Representation = Field(
+        default="shape", description="what the clustering compared (a sweep stored before "
+                                     "the representation axis existed: shape)")
     m_sim_used: float = Field(description="the threshold used (the chosen one for auto)")
     n_clusters: int
     n_primitives: int

@@ -73,7 +73,8 @@ def fit_library(ids: list[str], groups: list[str], features: list, params: JobPa
     """
     model = MDSSB(l_seg=params.l_seg, m_sim=params.m_sim, q=params.q,
                   min_cluster_size=params.min_cluster_size, n_iter=params.n_iter,
-                  n_bootstrap=params.n_bootstrap, n_shards=shards_for(params, len(features)))
+                  n_bootstrap=params.n_bootstrap, n_shards=shards_for(params, len(features)),
+                  representation=params.representation)
     model.fit(features, channels=params.channels, preprocessing=params.preprocessing(),
               map_=map_)
     progress(FITTED)
@@ -98,8 +99,8 @@ def score_grid(ids: list[str], features: list, params: JobParams, grid: SweepGri
     The points are independent: an executor's ``map_`` runs them in parallel.
     """
     rows = sweep(features, l_seg=grid.l_seg, m_sim=grid.m_sim, q=grid.q,
-                 n_bootstrap=params.n_bootstrap, min_cluster_size=params.min_cluster_size,
-                 n_iter=params.n_iter, map_=map_)
+                 representation=grid.representation, n_bootstrap=params.n_bootstrap,
+                 min_cluster_size=params.min_cluster_size, n_iter=params.n_iter, map_=map_)
     return {"params": params.model_dump(), "grid": grid.model_dump(),
             "extraction_ids": list(ids), "rows": rows}
 

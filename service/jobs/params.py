@@ -25,6 +25,17 @@ Integer = Annotated[int, BeforeValidator(_integral)]
 
 Channel = Literal["rx", "ry", "rz", "px", "py", "pz", "fx", "fy", "fz", "tx", "ty", "tz"]
 
+#: What the clustering compares of each segment (`mdssb.MDSSB`'s ``representation``).
+Representation = Literal["shape", "spectrum", "shape+level", "spectrum+level"]
+
+_REPRESENTATION_HELP = (
+    'what the clustering compares of each segment: "shape" (the paper, the default) the '
+    'mean-centred window; "spectrum" per channel the magnitude spectrum of that window, '
+    'blind to the phase a movement starts at; "shape+level" and "spectrum+level" the same '
+    "with the window's per-channel mean (the posture) appended. Primitives, mean curves "
+    'and instances stay in the time domain; when to choose which: docs/algorithm.md '
+    '"Segment representations"')
+
 
 class JobParams(BaseModel):
     """MDSSB and preprocessing parameters of a job (docs/api.md), validated at submission."""
@@ -51,6 +62,7 @@ class JobParams(BaseModel):
         "auto"] = Field(default="auto", description=(
             'leader-clustering shards: "auto" is the paper\'s single pass below 2,000 '
             "extractions and one shard per 1,000 above (docs/algorithm.md)"))
+    representation: Representation = Field(default="shape", description=_REPRESENTATION_HELP)
 
     @model_validator(mode="after")
     def _check(self):
@@ -69,7 +81,8 @@ _UNIQUE = {"uniqueItems": True}
 
 
 class SweepGrid(BaseModel):
-    """The values a sweep job tries of ``l_seg``, ``m_sim`` and ``q``; their product."""
+    """The values a sweep job tries of ``l_seg``, ``m_sim``, ``q`` and ``representation``;
+    their product."""
 
     model_config = ConfigDict(extra="forbid", strict=True)
 
@@ -80,14 +93,18 @@ class SweepGrid(BaseModel):
         json_schema_extra=_UNIQUE)
     q: list[Annotated[float, Field(ge=0.0, le=1.0)]] = Field(
         default_factory=lambda: [0.5], min_length=1, max_length=MAX_AXIS, json_schema_extra=_UNIQUE)
+    representation: list[Representation] = Field(
+        default_factory=lambda: ["shape"], min_length=1, max_length=MAX_AXIS,
+        json_schema_extra=_UNIQUE, description="the representations to try (see "
+        "JobParams.representation); rows of the sweep say which each point used")
 
     @model_validator(mode="after")
     def _check(self):
-        for name in ("l_seg", "m_sim", "q"):
+        for name in ("l_seg", "m_sim", "q", "representation"):
             values = getattr(self, name)
             if len(set(values)) != len(values):
                 raise ValueError(f"{name}: {values} names a value twice")
-        points = len(self.l_seg) * len(self.m_sim) * len(self.q)
+        points = len(self.l_seg) * len(self.m_sim) * len(self.q) * len(self.representation)
         if points > MAX_POINTS:
             raise ValueError(f"the grid has {points} points; at most {MAX_POINTS}")
         return self

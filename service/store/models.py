@@ -139,7 +139,8 @@ class Job(Base):
     progress: Mapped[float] = mapped_column(Float, default=0.0)
     params: Mapped[dict] = mapped_column(JSON)
     filter: Mapped[dict] = mapped_column(JSON)
-    #: A sweep's grid: lists of l_seg, m_sim and q.
+    #: A sweep's grid: lists of l_seg, m_sim, q and representation (none in a grid
+    #: stored before that axis: ["shape"]).
     grid: Mapped[dict | None] = mapped_column(JSON, nullable=True)
     library_id: Mapped[str | None] = mapped_column(String(32), nullable=True)
     sweep_id: Mapped[str | None] = mapped_column(String(32), nullable=True)

@@ -14,6 +14,7 @@ from mdssb_client import (
     NotFound,
     Prevalence,
     Sweep,
+    SweepScores,
     ValidationFailed,
 )
 from mdssb_client._flow import Request, json_request
@@ -164,16 +165,17 @@ def test_a_job_builds_a_library_and_its_tables(client, library_job, tmp_path):
 
 def test_a_sweep_scores_its_grid_and_draws_it(client, library_job, tmp_path):
     _, ids = library_job
-    job = client.submit_sweep({"l_seg": [50, 100], "q": [0.3, 0.5]},
+    job = client.submit_sweep({"l_seg": [50, 100], "representation": ("shape", "spectrum")},
                               params={"n_bootstrap": 0}, filter={"ids": ids})
     assert job.kind == "sweep" and job.grid["l_seg"] == [50, 100]
+    assert job.grid["representation"] == ["shape", "spectrum"] and job.grid["q"] == [0.5]
     done = client.wait_for_job(job, progress=False, timeout=120, poll_s=0.1)
     assert done.sweep_id and done.library_id is None and done.executor == "process"
     sweep = client.sweep(done.sweep_id)
     assert isinstance(sweep, Sweep) and sweep.job_id == job.id
     assert sweep.n_extractions == len(ids)
-    assert [(r.l_seg, r.q) for r in sweep.rows] == [(50, 0.3), (50, 0.5), (100, 0.3),
-                                                    (100, 0.5)]
+    assert [(r.l_seg, r.representation) for r in sweep.rows] == [
+        (50, "shape"), (50, "spectrum"), (100, "shape"), (100, "spectrum")]
     assert all(0 <= r.explained <= 1 and r.stability is None for r in sweep.rows)
     assert done.sweep_id in {s.id for s in client.sweeps(page_size=1)}
     png = client.sweep_figure(done.sweep_id, tmp_path / "scores.png")
@@ -183,6 +185,18 @@ def test_a_sweep_scores_its_grid_and_draws_it(client, library_job, tmp_path):
     with pytest.raises(ValidationFailed) as refused:
         client.submit_sweep({"q": [2.0]})
     assert "q" in str(refused.value)
+    with pytest.raises(ValidationFailed) as refused:
+        client.submit_job(params={"representation": "phase"})
+    assert refused.value.fields == ["params.representation"]
+    assert "spectrum+level" in str(refused.value)
+
+
+def test_sweep_rows_of_a_service_without_representations_read_as_shape():
+    row = {"l_seg": 100, "m_sim": "auto", "q": 0.5, "m_sim_used": 0.01, "n_clusters": 3,
+           "n_primitives": 1, "explained": 0.5}
+    assert SweepScores.model_validate(row).representation == "shape"
+    assert SweepScores.model_validate({**row, "representation": "spectrum"}
+                                      ).representation == "spectrum"
 
 
 def test_a_failing_job_raises_job_failed_with_the_servers_error(client):

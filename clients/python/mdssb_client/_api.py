@@ -302,7 +302,10 @@ class API:
         Parameters
         ----------
         params : dict, optional
-            e.g. ``{"l_seg": 100, "m_sim": "auto", "q": 0.5, "n_bootstrap": 0}``.
+            e.g. ``{"l_seg": 100, "m_sim": "auto", "q": 0.5, "n_bootstrap": 0}``;
+            ``"representation"`` is what the clustering compares of each segment:
+            ``"shape"`` (the paper, the default), ``"spectrum"``, ``"shape+level"`` or
+            ``"spectrum+level"`` (the service's docs/algorithm.md says when to choose which).
         filter : dict, optional
             Which extractions, e.g. ``{"operator_level": "expert", "successful": True}`` or
             ``{"ids": [...]}``; the default is the service's (successful expert ones).
@@ -317,7 +320,9 @@ class API:
         ----------
         grid : dict
             The values to try, e.g. ``{"l_seg": [50, 100], "m_sim": ["auto", 0.01],
-            "q": [0.3, 0.5]}`` (their product; at most 200 points).
+            "q": [0.3, 0.5], "representation": ["shape", "spectrum"]}`` (their product;
+            at most 200 points; ``representation`` defaults to ``["shape"]``). Each row
+            of the `Sweep` names its ``representation``.
         params : dict, optional
             What holds at every point; ``n_bootstrap`` sets the resamples behind each
             point's ``stability``.
@@ -419,7 +424,8 @@ class API:
 
     def sweep_figure(self, sweep_id: str, path: str | os.PathLike, *,
                      format: str | None = None) -> Path:
-        """Write a sweep's scores figure (heatmaps over l_seg x m_sim, a row per q).
+        """Write a sweep's scores figure (heatmaps over l_seg x m_sim, a row per q and,
+        with several representations in the grid, per representation).
 
         The format is ``format``, else ``path``'s suffix (``.svg`` gives SVG), else PNG.
         """

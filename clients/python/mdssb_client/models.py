@@ -173,6 +173,9 @@ class SweepScores(Model):
     l_seg: int
     m_sim: float | str
     q: float
+    representation: str = Field(
+        default="shape", description="what the clustering compared: shape, spectrum, "
+        "shape+level or spectrum+level (shape from a service without the choice)")
     m_sim_used: float
     n_clusters: int
     n_primitives: int

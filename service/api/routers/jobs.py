@@ -41,7 +41,8 @@ class SweepJobIn(BaseModel):
     params: JobParams = Field(default_factory=JobParams,
                               description="what holds at every point of the grid")
     filter: JobFilter = Field(default_factory=JobFilter)
-    grid: SweepGrid = Field(description="the values of l_seg, m_sim and q to try")
+    grid: SweepGrid = Field(description="the values of l_seg, m_sim, q and representation "
+                                        "to try")
 
 
 def _kind(body) -> str | None:

@@ -67,17 +67,25 @@ def _finite(value):
     return value
 
 
+def _params(row, representation: str) -> dict:
+    """The job's parameters, with the representation the model was fitted with (a library
+    stored before there was a choice has none in its job's parameters: "shape")."""
+    return {**row.params, "representation": representation}
+
+
 def _summary(row) -> dict:
     def make():
         # Parsed without keeping the model: a listing must not push out of the shared
         # cache the models that live sessions and figures use.
         model = library_models.parse(row.model)
         return {"m_sim": float(model.m_sim_), "n_primitives": len(model.primitives_),
-                "kinds": [p.kind for p in model.primitives_]}
+                "kinds": [p.kind for p in model.primitives_],
+                "representation": model.representation}
 
-    facts = _SUMMARIES.get(row.id, make)
+    facts = dict(_SUMMARIES.get(row.id, make))
     return {"id": row.id, "job_id": row.job_id, "created_at": row.created_at,
-            "params": row.params, "n_extractions": len(row.extraction_ids), **facts}
+            "params": _params(row, facts.pop("representation")),
+            "n_extractions": len(row.extraction_ids), **facts}
 
 
 def _features(model: MDSSB, tooth_frame, arrays) -> np.ndarray:
@@ -116,7 +124,8 @@ def get_library(library_id: str, session: DbSession, caller: Reader):
                           if ids[i.extraction] in seen],
         })
     return {
-        "id": row.id, "job_id": row.job_id, "created_at": row.created_at, "params": row.params,
+        "id": row.id, "job_id": row.job_id, "created_at": row.created_at,
+        "params": _params(row, model.representation),
         "extraction_ids": [i if i in seen else None for i in ids], "groups": row.groups,
         "m_sim": float(model.m_sim_),
         # The stability report holds NaN when no bootstrap was run.

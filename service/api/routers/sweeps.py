@@ -36,7 +36,8 @@ def list_sweeps(session: DbSession, _: Reader, paging: Pagination):
 
 @router.get("/{sweep_id}", response_model=SweepOut)
 def get_sweep(sweep_id: str, session: DbSession, _: Reader):
-    """Every grid point with its scores, in grid order (l_seg, then m_sim, then q)."""
+    """Every grid point with its scores, in grid order (l_seg, then m_sim, then q, then
+    representation)."""
     row = found(queries.get_sweep(session, sweep_id), "sweep", sweep_id)
     return {"id": row.id, "job_id": row.job_id, "params": row.params, "grid": row.grid,
             "created_at": row.created_at, "n_extractions": len(row.extraction_ids),
@@ -50,8 +51,9 @@ def get_sweep_figure(sweep_id: str,
                                                pattern=r"^[a-z]+(\.(png|svg))?$")],
                      session: DbSession, _: Reader,
                      format: Literal["png", "svg"] | None = None):
-    """``scores``: one heatmap per score over l_seg x m_sim, a row of them per q
-    (``.png``/``.svg`` suffix or ``?format=``, default PNG)."""
+    """``scores``: one heatmap per score over l_seg x m_sim, a row of them per q (per
+    representation and q when the grid has several representations, each row labelled
+    with its representation) (``.png``/``.svg`` suffix or ``?format=``, default PNG)."""
     stem, fmt = figure_format(name, format)
     if stem not in SWEEP_FIGURES:
         raise unknown_figure(f"no figure {stem!r}; valid names: {', '.join(SWEEP_FIGURES)}")

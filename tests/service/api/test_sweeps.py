@@ -41,12 +41,13 @@ def submit(client, **body):
 
 def test_a_sweep_job_scores_every_point_as_the_library_would(pool, wait):
     job = submit(pool, kind="sweep", params={"n_bootstrap": 2}, grid=GRID)
-    assert job["kind"] == "sweep" and job["grid"] == GRID
+    # The grid as validated: the representation axis not given is the paper's.
+    assert job["kind"] == "sweep" and job["grid"] == {**GRID, "representation": ["shape"]}
     done = wait(pool, job["id"])
     assert done["status"] == "succeeded", done["error"]
     assert done["library_id"] is None and done["executor"] == "process"
     table = pool.get(f"/v1/sweeps/{done['sweep_id']}").json()
-    assert table["job_id"] == job["id"] and table["grid"] == GRID
+    assert table["job_id"] == job["id"] and table["grid"] == job["grid"]
     assert table["n_extractions"] == 10
     with pool.app.state.sessions() as session:
         ids = queries.matching_extraction_ids(session, {"operator": "sweep-test"})
@@ -63,16 +64,42 @@ def test_a_sweep_job_scores_every_point_as_the_library_would(pool, wait):
     assert done["sweep_id"] in [s["id"] for s in listing["items"]]
 
 
-def test_the_sweep_figure_comes_as_png_or_svg(pool, wait):
-    done = wait(pool, submit(pool, kind="sweep", params={"n_bootstrap": 0},
-                             grid={"l_seg": [50, 100]})["id"])
+def test_the_sweep_figure_comes_as_png_or_svg_with_rows_per_representation(pool, wait):
+    grid = {"representation": ["shape", "spectrum"]}
+    done = wait(pool, submit(pool, kind="sweep", params={"n_bootstrap": 0}, grid=grid)["id"])
     assert done["status"] == "succeeded", done["error"]
+    table = pool.get(f"/v1/sweeps/{done['sweep_id']}").json()
+    assert table["grid"] == {"l_seg": [100], "m_sim": ["auto"], "q": [0.5], **grid}
+    assert [r["representation"] for r in table["rows"]] == ["shape", "spectrum"]
+    with pool.app.state.sessions() as session:
+        ids = queries.matching_extraction_ids(session, {"operator": "sweep-test"})
+        features = chunk_features(queries.recordings(session, ids), JobParams())
+    assert table["rows"] == json.loads(json.dumps(sweep(features, n_bootstrap=0, **grid)))
     png = pool.get(f"/v1/sweeps/{done['sweep_id']}/figures/scores")
     assert png.status_code == 200 and png.content.startswith(b"\x89PNG")
     svg = pool.get(f"/v1/sweeps/{done['sweep_id']}/figures/scores?format=svg")
     assert svg.headers["content-type"] == "image/svg+xml" and b"<svg" in svg.content
     unknown = pool.get(f"/v1/sweeps/{done['sweep_id']}/figures/heatmap")
     assert unknown.status_code == 404 and "scores" in unknown.json()["detail"]
+
+
+def test_a_sweep_stored_before_the_representation_axis_is_served_as_shape(pool):
+    rows = [{"l_seg": 100, "m_sim": "auto", "q": 0.5, "m_sim_used": 0.01, "n_clusters": 3,
+             "n_primitives": 1, "kinds": ["twist"], "explained": 0.5, "compactness": 0.3,
+             "stability": None}]
+    with pool.app.state.sessions.begin() as session:
+        job = Job(kind="sweep", status="succeeded", params={}, filter={},
+                  grid={"l_seg": [100], "m_sim": ["auto"], "q": [0.5]})
+        session.add(job)
+        session.flush()
+        row = Sweep(job_id=job.id, params={}, grid=job.grid, extraction_ids=["x"], rows=rows)
+        session.add(row)
+        session.flush()
+        sweep_id = row.id
+    table = pool.get(f"/v1/sweeps/{sweep_id}")
+    assert table.status_code == 200, table.text
+    assert table.json()["rows"] == [{**rows[0], "representation": "shape"}]
+    assert pool.get(f"/v1/sweeps/{sweep_id}/figures/scores").status_code == 200
 
 
 @pytest.mark.parametrize("body, field", [
@@ -88,6 +115,14 @@ def test_the_sweep_figure_comes_as_png_or_svg(pool, wait):
                                 "q": [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 0.0]}},
      "200"),
     ({"kind": "sweep", "grid": {"alpha": [1]}}, "alpha"),
+    ({"kind": "sweep", "grid": {"representation": ["phase"]}}, "grid.representation[0]"),
+    ({"kind": "sweep", "grid": {"representation": []}}, "grid.representation"),
+    ({"kind": "sweep", "grid": {"representation": "shape"}}, "grid.representation"),
+    ({"kind": "sweep", "grid": {"representation": ["shape", "shape"]}}, "representation"),
+    ({"kind": "sweep", "grid": {"l_seg": list(range(10, 30)), "q": [0.1, 0.2, 0.3],
+                                "representation": ["shape", "spectrum", "shape+level",
+                                                   "spectrum+level"]}}, "240 points"),
+    ({"kind": "sweep", "params": {"representation": "phase"}}, "params.representation"),
     ({"kind": "histogram"}, "kind"),
     ({"params": {"n_shards": 0}}, "n_shards"),
 ])
@@ -100,6 +135,18 @@ def test_a_bad_sweep_is_refused_naming_the_field_and_stores_nothing(pool, body, 
     assert field in json.dumps(answer.json())
     with pool.app.state.sessions() as session:
         assert session.scalar(select(func.count()).select_from(Job)) == before
+
+
+@pytest.mark.parametrize("body, field", [
+    ({"params": {"representation": "phase"}}, "params.representation"),
+    ({"kind": "sweep", "grid": {"representation": ["shape", "phase"]}},
+     "grid.representation[1]"),
+])
+def test_an_unknown_representation_is_named_with_the_choices(pool, body, field):
+    answer = pool.post("/v1/jobs", json={"filter": {"operator": "sweep-test"}, **body})
+    assert answer.status_code == 422, answer.text
+    assert answer.json()["errors"] == [{"field": field, "detail": (
+        "Input should be 'shape', 'spectrum', 'shape+level' or 'spectrum+level'")}]
 
 
 def test_unknown_sweeps_are_404(pool):

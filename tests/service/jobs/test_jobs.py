@@ -89,6 +89,7 @@ def test_a_job_with_no_data_fails_with_the_reason(wait, pool):
     ({"params": {"q": 2}}, "params.q"),
     ({"params": {"channels": ["qq"]}}, "params"),
     ({"params": {"wobble": 1}}, "params.wobble"),
+    ({"params": {"representation": "phase"}}, "params.representation"),
     ({"filter": {"successful": "maybe"}}, "filter.successful"),
 ])
 def test_bad_job_parameters_are_named(wait, pool, body, field):
@@ -118,6 +119,41 @@ def test_the_channel_names_of_the_api_are_the_librarys():
     from service.jobs.params import Channel
 
     assert list(get_args(Channel)) == list(CHANNELS)
+
+
+def test_the_representations_of_the_api_are_the_librarys():
+    from typing import get_args
+
+    from mdssb import REPRESENTATIONS
+    from service.jobs.params import JobParams, Representation
+
+    assert get_args(Representation) == REPRESENTATIONS
+    assert JobParams().representation == "shape"
+    # A job stored before the choice existed runs as the paper's.
+    assert JobParams.model_validate({"l_seg": 100}).representation == "shape"
+
+
+def test_a_job_of_another_representation_runs_to_a_library_that_loads(wait, pool):
+    # One job process: each representation's fit, storage and serving, through the job's
+    # own compute path, is in tests/service/api/test_representations.py.
+    import json
+
+    from mdssb import MDSSB
+    from mdssb._represent import representation_rows
+
+    job = submit(pool, representation="spectrum+level")
+    assert job["params"]["representation"] == "spectrum+level"
+    done = wait(pool, job["id"])
+    assert done["status"] == "succeeded", done
+    with pool.app.state.sessions() as session:
+        library = session.get(Library, done["library_id"])
+        assert library.params["representation"] == "spectrum+level"
+        model = MDSSB.from_dict(json.loads(library.model))
+    assert model.representation == "spectrum+level" and model.level_scale_ is not None
+    assert model.clusters_.shape[1] == representation_rows(model.l_seg, "spectrum+level")
+    assert model.primitives_ and model.primitives_[0].mean_curve.shape[1] == 3
+    served = pool.get(f"/v1/libraries/{done['library_id']}").json()
+    assert served["params"]["representation"] == "spectrum+level"
 
 
 def test_progress_keeps_the_end_of_every_stage_and_stops_a_superseded_job(client):

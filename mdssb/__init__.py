@@ -5,6 +5,9 @@ preprocessed recordings into fixed-length segments, cluster them by mean-centred
 and mine the recurring label sequences as movement primitives. docs/algorithm.md
 describes every step and its parameters.
 
+What the clustering compares of each segment is ``MDSSB(representation=...)``, one of
+`REPRESENTATIONS` (the paper's mean-centred "shape" by default).
+
 The preprocessing steps `preprocess` chains are public one by one
 (`validate_recording`, `to_tooth_frame`, `continuous_quaternions`, `resample_uniform`,
 `feature_matrix`, `rotation_features`, `lowpass`, `smooth`), so a researcher can
@@ -41,6 +44,7 @@ from ._preprocess import (
     validate_recording,
 )
 from ._primitive import Instance, Primitive
+from ._represent import REPRESENTATIONS
 from ._sweep import sweep
 
 __all__ = [
@@ -50,6 +54,7 @@ __all__ = [
     "Instance",
     "InputError",
     "Primitive",
+    "REPRESENTATIONS",
     "Recording",
     "SAMPLE_ARRAYS",
     "adjusted_rand_index",

@@ -305,11 +305,14 @@ class MDSSB:
                 f"(l_seg={self.l_seg} samples; the longest has {longest})"
             )
         self.m_sim_search_ = self.stability_ = None
-        self.level_scale_ = (
-            level_scale((segment(x, self.l_seg) for x in features), self.representation)
-            if self.representation.endswith("+level") else None)
+        self.level_scale_ = centre = None
+        if self.representation.endswith("+level"):
+            self.level_scale_, centre = level_scale(
+                (segment(x, self.l_seg) for x in features), self.representation,
+                with_centre=True)
         if isinstance(self.m_sim, str):
-            centre = representation_centre(self._segments(features), self.representation)
+            if centre is None or not self.representation.startswith("spectrum"):
+                centre = representation_centre(self._segments(features), self.representation)
             self.m_sim_, self.m_sim_search_ = choose_m_sim(
                 np.concatenate([segment_energy(s, centre) for s in self._segments(features)])
             )

@@ -164,7 +164,7 @@ def represent(segments, representation: str = "shape", level: LevelScale | None 
     return np.concatenate([out, row[:, None, :]], axis=1)
 
 
-def level_scale(per_extraction, representation: str) -> LevelScale:
+def level_scale(per_extraction, representation: str, *, with_centre: bool = False):
     """Centre and weight of the level row, from a library's windows.
 
     The weight ``w`` makes the expected squared distance between two random segments of
@@ -179,6 +179,13 @@ def level_scale(per_extraction, representation: str) -> LevelScale:
         The library's windows, one array per extraction (read once).
     representation : str
         A ``+level`` representation.
+    with_centre : bool
+        Also return the mean of the represented segments (the centre ``m_sim="auto"``
+        measures the spectrum's energy from), which this pass has at hand.
+
+    Returns
+    -------
+    LevelScale, or (LevelScale, ndarray of shape (rows, D)) with ``with_centre``
 
     Examples
     --------
@@ -196,12 +203,17 @@ def level_scale(per_extraction, representation: str) -> LevelScale:
     base = check_representation(representation).partition("+")[0]
     n = 0
     part_sum = part_sq = level_sum = level_sq = 0.0
+    shift = None
     for windows in per_extraction:
         s = np.asarray(windows, dtype=np.float64)
         if not len(s):
             continue
         part = mean_centre(s) if base == "shape" else magnitude_spectrum(s)
         means = s.mean(axis=1)
+        # Sums about the first window's level, so a posture far from 0 (a position in
+        # metres) does not cancel the variance away in round-off.
+        shift = means[0] if shift is None else shift
+        means = means - shift
         n += len(s)
         part_sum = part_sum + part.sum(axis=0)
         part_sq += float(np.sum(part * part))
@@ -212,7 +224,12 @@ def level_scale(per_extraction, representation: str) -> LevelScale:
     centre = level_sum / n
     part_var = part_sq / n - float(np.sum((part_sum / n) ** 2))
     level_var = level_sq / n - float(np.sum(centre * centre))
+    centre = centre + shift
     # Round-off leaves tiny negative or positive variances where there is none.
     tiny = 1e-12 * max(part_sq / n, level_sq / n, 1e-300)
     weight = np.sqrt(part_var / level_var) if part_var > tiny and level_var > tiny else 1.0
-    return LevelScale(centre, weight)
+    scale = LevelScale(centre, weight)
+    if not with_centre:
+        return scale
+    # The level rows average to 0: they are centred on the library's mean posture.
+    return scale, np.concatenate([part_sum / n, np.zeros((1, len(centre)))])

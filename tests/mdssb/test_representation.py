@@ -96,6 +96,15 @@ def test_the_level_weighs_as_much_as_the_shape_over_the_library(expert_features)
         assert level_var == pytest.approx(part_var, rel=1e-9)
 
 
+def test_the_level_weight_does_not_depend_on_where_the_postures_lie():
+    rng = np.random.default_rng(1)
+    windows = rng.normal(size=(200, 20, 2)) + rng.normal(scale=0.01, size=(200, 1, 2))
+    near = level_scale([windows], "shape+level")
+    far = level_scale([windows + 1e6], "shape+level")  # a position a kilometre away, in mm
+    assert far.weight == pytest.approx(near.weight, rel=1e-6)
+    np.testing.assert_allclose(far.centre - 1e6, near.centre, atol=1e-6)
+
+
 def test_a_library_at_one_posture_gets_a_unit_level_weight():
     rng = np.random.default_rng(0)
     windows = rng.normal(size=(50, 20, 2))

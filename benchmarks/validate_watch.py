@@ -83,7 +83,7 @@ from pathlib import Path
 import numpy as np
 
 from mdssb import MDSSB, adjusted_rand_index, lowpass
-from mdssb._auto import representation_centre, segment_energy
+from mdssb._auto import segment_energy
 from mdssb._represent import REPRESENTATIONS
 
 FS = 50.0
@@ -202,7 +202,8 @@ def fit_mdssb(features, truth, l_seg, m_sim, n_bootstrap=10, representation="sha
     kept = labels[labels >= 0]
     # What the clustering compared, and where m_sim="auto" measures energy from.
     represented = model.represent(windows(features, l_seg))
-    centre = representation_centre([represented], representation)
+    # Where m_sim="auto" measured the energies from (docs/algorithm.md).
+    centre = represented.mean(axis=0) if representation.startswith("spectrum") else None
     energy = segment_energy(represented, centre)
     biggest = int(np.bincount(kept).argmax()) if kept.size else None
     return {

@@ -1,8 +1,9 @@
 """Choosing the similarity threshold from the data (``m_sim="auto"``) and its stability.
 
 The study tuned ``m_sim`` by hand and names that as a limitation. The rule here has no
-free constant: ``m_sim`` is the median energy (mean square) of the mean-centred
-segments. The MSE of a segment to a still, flat shape is its own energy, so this says:
+free constant: ``m_sim`` is the median energy (mean square) of the represented
+segments (the paper's mean-centred ones by default; a spectrum's about the library's
+mean spectrum). The MSE of a segment to a still, flat shape is its own energy, so this says:
 two segments are the same movement when what differs between them is smaller than a
 typical segment's whole movement. It scales with the data (ten times the amplitude
 gives a hundred times the threshold, the same clusters), and unlike a threshold picked
@@ -30,7 +31,7 @@ from ._errors import InputError
 
 __all__ = [
     "adjusted_rand_index", "cluster_segments", "leader_cluster_shards", "shard_bounds",
-    "segment_energy", "representation_centre", "choose_m_sim", "stability",
+    "segment_energy", "choose_m_sim", "stability",
 ]
 
 #: Threshold factors at which the stability report re-clusters.
@@ -76,8 +77,8 @@ def cluster_segments(segments, m_sim: float, min_cluster_size: int, shards=None,
 
     Parameters
     ----------
-    segments : ndarray, shape (N, l_seg, D), or callable
-        Mean-centred segments, or a callable returning a fresh iterable of such arrays
+    segments : ndarray, shape (N, rows, D), or callable
+        Represented segments, or a callable returning a fresh iterable of such arrays
         (one per extraction, in fit order): it is read twice, so a large library never
         has to sit in memory whole.
     m_sim, min_cluster_size : as for `MDSSB`.
@@ -92,7 +93,7 @@ def cluster_segments(segments, m_sim: float, min_cluster_size: int, shards=None,
 
     Returns
     -------
-    means : ndarray, shape (K, l_seg, D)
+    means : ndarray, shape (K, rows, D)
     sizes : ndarray of int, shape (K,)
         Members of each cluster before re-assignment.
     labels, distances : ndarray, shape (N,)
@@ -142,7 +143,7 @@ def segment_energy(segments, centre=None) -> np.ndarray:
     Without a centre, the MSE to a flat, still segment: the centre of the shape
     representations. A spectrum's magnitudes are never negative, so the still segment
     is a corner of the library's cloud, not its centre; there the centre is the
-    library's mean spectrum (`representation_centre`).
+    library's mean spectrum (`mdssb._represent.learn_representation`).
     """
     s = np.asarray(segments, dtype=np.float64)
     if centre is not None:
@@ -150,36 +151,22 @@ def segment_energy(segments, centre=None) -> np.ndarray:
     return np.mean(s * s, axis=(-2, -1))
 
 
-def representation_centre(per_extraction, representation: str):
-    """Where `segment_energy` measures from: None (the still segment) for ``"shape"``
-    and ``"shape+level"``, the mean of every segment for the spectrum representations.
-
-    The mean-centred shapes of a library average out to (nearly) the still segment, and
-    the level row is centred on the library's mean posture, so the shape
-    representations keep the paper-style rule exactly.
-    """
-    if not representation.startswith("spectrum"):
-        return None
-    total, n = 0.0, 0
-    for s in per_extraction:
-        total = total + np.asarray(s, dtype=np.float64).sum(axis=0)
-        n += len(s)
-    return total / max(n, 1)
-
-
-def choose_m_sim(energies) -> tuple[float, dict]:
+def choose_m_sim(energies, about: str = "the still segment") -> tuple[float, dict]:
     """The median segment energy, with the quantiles reported alongside.
 
     Parameters
     ----------
     energies : array_like
         `segment_energy` of every segment of the library.
+    about : str
+        What the energies were measured from, for the report.
 
     Returns
     -------
     m_sim : float
     report : dict
-        ``rule``, ``median_energy`` and ``energy_quantiles`` (5, 25, 50, 75, 95%).
+        ``rule``, ``energy_about``, ``median_energy`` and ``energy_quantiles`` (5, 25, 50,
+        75, 95%).
 
     Examples
     --------
@@ -200,6 +187,7 @@ def choose_m_sim(energies) -> tuple[float, dict]:
     quantiles = np.percentile(e, [5, 25, 50, 75, 95])
     return m_sim, {
         "rule": "median segment energy",
+        "energy_about": about,
         "median_energy": m_sim,
         "energy_quantiles": {f"q{q}": float(v) for q, v in zip((5, 25, 50, 75, 95), quantiles,
                                                               strict=True)},
@@ -214,8 +202,8 @@ def stability(
 
     Parameters
     ----------
-    segments_per_extraction : list of ndarray, shape (n_k, l_seg, D)
-        Mean-centred segments of each extraction, in fit order.
+    segments_per_extraction : list of ndarray, shape (n_k, rows, D)
+        Represented segments of each extraction, in fit order.
     m_sim, min_cluster_size : as in the fit.
     labels : ndarray, shape (N,)
         The fit's labels of all segments, concatenated.

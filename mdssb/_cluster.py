@@ -13,15 +13,16 @@ __all__ = ["leader_cluster", "consolidate", "assign"]
 
 
 def leader_cluster(segments, m_sim: float):
-    """Cluster mean-centred segments in the order given, the paper's way.
+    """Cluster represented segments (mean-centred, by default) in the order given, the
+    paper's way.
 
     Each segment joins the nearest cluster whose running mean is closer than ``m_sim``
     (and updates that mean), or else starts a new cluster.
 
     Parameters
     ----------
-    segments : array_like, shape (N, l_seg, D), or an iterable of such arrays
-        Mean-centred segments in the fixed order (extractions in id order, segments in
+    segments : array_like, shape (N, rows, D), or an iterable of such arrays
+        Represented segments in the fixed order (extractions in id order, segments in
         time order). An iterable (one array per extraction, say) is consumed chunk by
         chunk, so a large library never has to sit in memory twice.
     m_sim : float
@@ -29,7 +30,7 @@ def leader_cluster(segments, m_sim: float):
 
     Returns
     -------
-    means : ndarray, shape (K, l_seg, D)
+    means : ndarray, shape (K, rows, D)
     counts : ndarray of int, shape (K,)
     labels : ndarray of int, shape (N,)
         Cluster of each segment at the time it was placed.

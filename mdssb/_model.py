@@ -11,7 +11,6 @@ from . import mining
 from ._auto import (
     choose_m_sim,
     cluster_segments,
-    representation_centre,
     segment_energy,
     shard_bounds,
     stability,
@@ -22,7 +21,8 @@ from ._primitive import Instance, Primitive, describe_primitive
 from ._represent import (
     LevelScale,
     check_representation,
-    level_scale,
+    has_level,
+    learn_representation,
     represent,
     representation_rows,
 )
@@ -305,16 +305,12 @@ class MDSSB:
                 f"(l_seg={self.l_seg} samples; the longest has {longest})"
             )
         self.m_sim_search_ = self.stability_ = None
-        self.level_scale_ = centre = None
-        if self.representation.endswith("+level"):
-            self.level_scale_, centre = level_scale(
-                (segment(x, self.l_seg) for x in features), self.representation,
-                with_centre=True)
+        self.level_scale_, centre = learn_representation(
+            (segment(x, self.l_seg) for x in features), self.representation)
         if isinstance(self.m_sim, str):
-            if centre is None or not self.representation.startswith("spectrum"):
-                centre = representation_centre(self._segments(features), self.representation)
             self.m_sim_, self.m_sim_search_ = choose_m_sim(
-                np.concatenate([segment_energy(s, centre) for s in self._segments(features)])
+                np.concatenate([segment_energy(s, centre) for s in self._segments(features)]),
+                about="the still segment" if centre is None else "the library's mean spectrum",
             )
         else:
             self.m_sim_ = float(self.m_sim)
@@ -532,9 +528,22 @@ class MDSSB:
         clusters = np.asarray(data["clusters"], dtype=np.float64)
         model._check_params()
         rows = representation_rows(model.l_seg, model.representation)
+        width = rows * model.n_features_in_
+        if clusters.size % width or (clusters.size and clusters.shape[-1] != model.n_features_in_):
+            raise InputError("library", f"clusters of shape {clusters.shape} do not fit the "
+                             f"{model.representation!r} representation ({rows} rows of "
+                             f"{model.n_features_in_} channels)")
         model.clusters_ = clusters.reshape(-1, rows, model.n_features_in_)
         scale = data.get("level_scale")
         model.level_scale_ = LevelScale.from_dict(scale) if scale else None
+        if has_level(model.representation):
+            if model.level_scale_ is None:
+                raise InputError("library", f"the {model.representation!r} representation "
+                                 "needs its level_scale, and the library has none")
+            if model.level_scale_.centre.shape != (model.n_features_in_,):
+                raise InputError("library", f"level_scale.centre has shape "
+                                 f"{model.level_scale_.centre.shape}, expected "
+                                 f"({model.n_features_in_},) for the channels")
         model.cluster_sizes_ = np.asarray(data["cluster_sizes"], dtype=np.int64)
         model.primitives_ = [Primitive.from_dict(p) for p in data["primitives"]]
         model.m_sim_search_ = data.get("m_sim_search")

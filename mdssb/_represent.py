@@ -12,8 +12,10 @@ options a researcher chooses with evidence:
 Every representation of a batch of windows ``(N, l_seg, D)`` is an array
 ``(N, rows, D)``, compared by the same MSE, so leader clustering, consolidation and
 assignment do not change. The spectrum is scaled so that its mean square equals the
-tapered window's (Parseval), so one ``m_sim`` means the same in every representation and
-``m_sim="auto"`` keeps its meaning: the distance of a segment to a still one is its energy.
+tapered window's (Parseval), so its values keep the units of the shape and the distance
+of a segment to a still one is its energy. Distances *between* segments are smaller
+between spectra than between shapes, so a fixed ``m_sim`` does not carry over from one
+representation to another; ``m_sim="auto"`` adapts (docs/algorithm.md).
 """
 
 from __future__ import annotations
@@ -21,13 +23,14 @@ from __future__ import annotations
 import functools
 
 import numpy as np
+import scipy.fft
 from scipy.signal import get_window
 
 from ._errors import InputError
 from ._segment import mean_centre
 
 __all__ = ["REPRESENTATIONS", "LevelScale", "represent", "representation_rows",
-           "level_scale", "magnitude_spectrum"]
+           "learn_representation", "magnitude_spectrum"]
 
 #: The representations `MDSSB` accepts, the paper's first.
 REPRESENTATIONS = ("shape", "spectrum", "shape+level", "spectrum+level")
@@ -41,11 +44,21 @@ def check_representation(representation) -> str:
     return representation
 
 
+def _parts(representation) -> tuple[bool, bool]:
+    """Whether a representation is a spectrum, and whether it has the level row."""
+    base, _, level = check_representation(representation).partition("+")
+    return base == "spectrum", bool(level)
+
+
+def has_level(representation) -> bool:
+    """Whether a representation appends the level row (and so learns a `LevelScale`)."""
+    return _parts(representation)[1]
+
+
 def representation_rows(l_seg: int, representation: str) -> int:
     """Rows of one represented segment: ``l_seg`` samples or ``l_seg // 2 + 1`` bins, +1 level."""
-    base, _, level = check_representation(representation).partition("+")
-    rows = l_seg if base == "shape" else l_seg // 2 + 1
-    return rows + bool(level)
+    spectrum, with_level = _parts(representation)
+    return (l_seg // 2 + 1 if spectrum else l_seg) + with_level
 
 
 @functools.lru_cache(maxsize=16)
@@ -103,16 +116,23 @@ def magnitude_spectrum(segments) -> np.ndarray:
     if s.ndim != 3:
         raise ValueError(f"segments: expected shape (N, l_seg, D), got {s.shape}")
     l_seg = s.shape[1]
-    spectrum = np.abs(np.fft.rfft(s * _taper(l_seg), axis=1, norm="ortho"))
-    return spectrum * _bin_weights(l_seg)
+    s *= _taper(l_seg)  # s is mean_centre's own new array
+    bins = scipy.fft.rfft(s, axis=1, norm="ortho")
+    # |z| as sqrt(re^2 + im^2) in place: np.abs's overflow-safe hypot is slower, and
+    # motion data is nowhere near overflow.
+    spectrum = np.square(bins.real)
+    spectrum += np.square(bins.imag)
+    np.sqrt(spectrum, out=spectrum)
+    spectrum *= _bin_weights(l_seg)
+    return spectrum
 
 
 class LevelScale:
     """How the level row of a ``+level`` representation is made: centre and weight.
 
     ``row = weight * (window mean - centre)``: the centre is the library's mean posture,
-    so a segment's energy is its distance to a still window there; the weight equalises
-    the level's and the rest's variance over the library (`level_scale`).
+    so a segment's energy is its distance to a still window there; the weight is
+    `learn_representation`'s.
     """
 
     def __init__(self, centre, weight: float):
@@ -137,7 +157,7 @@ def represent(segments, representation: str = "shape", level: LevelScale | None 
     representation : str
         One of `REPRESENTATIONS`.
     level : LevelScale
-        Required for the ``+level`` representations (`level_scale` of the library).
+        Required for the ``+level`` representations (`learn_representation`).
 
     Returns
     -------
@@ -153,9 +173,9 @@ def represent(segments, representation: str = "shape", level: LevelScale | None 
     >>> represent(windows, "shape+level", LevelScale([2.0], 0.5))[:, -1, 0].tolist()
     [-0.5, 0.5]
     """
-    base, _, with_level = check_representation(representation).partition("+")
+    spectrum, with_level = _parts(representation)
     s = np.asarray(segments, dtype=np.float64)
-    out = mean_centre(s) if base == "shape" else magnitude_spectrum(s)
+    out = magnitude_spectrum(s) if spectrum else mean_centre(s)
     if not with_level:
         return out
     if level is None:
@@ -164,43 +184,60 @@ def represent(segments, representation: str = "shape", level: LevelScale | None 
     return np.concatenate([out, row[:, None, :]], axis=1)
 
 
-def level_scale(per_extraction, representation: str, *, with_centre: bool = False):
-    """Centre and weight of the level row, from a library's windows.
+def learn_representation(per_extraction, representation: str):
+    """What a representation learns from a library: its level scale and its centre.
 
-    The weight ``w`` makes the expected squared distance between two random segments of
-    the library split evenly: ``w**2 * E|level - centre|**2 = E|part - mean part|**2``
-    (sums over the level's ``D`` values and the ``rows * D`` values of the shape or
-    spectrum). Where either side does not vary, the weight is 1 (any weight gives the
-    same clusters then).
+    One pass over the library's windows gives both:
+
+    - for the ``+level`` representations, the `LevelScale`: the centre is the library's
+      mean posture, and the weight ``w`` is the smaller of two: the weight at which the
+      level and the rest contribute equally to the expected squared distance between two
+      random segments (``w**2 * sum of the level's variances = sum of the variances of
+      the shape or spectrum values``), and the weight at which a level difference counts
+      as much as the same offset of every sample of the window does in the raw window
+      (``sqrt(l_seg)`` for the shape, ``sqrt(l_seg // 2 + 1)`` for the Parseval-scaled
+      spectrum: ``|x - y|**2 = |shape difference|**2 + l_seg * |level difference|**2``).
+      So the level never weighs more than the rest, nor more than it does in the window
+      itself, and a posture that hardly varies is not scaled up into noise. Where the
+      level does not vary, the weight is the raw window's (any weight gives the same
+      clusters then);
+    - for the spectrum representations, the centre of the represented segments (the
+      library's mean spectrum, the level row's mean being 0), where ``m_sim="auto"``
+      measures energies from; None for the shape ones (the still segment).
 
     Parameters
     ----------
     per_extraction : iterable of ndarray, shape (n_k, l_seg, D)
-        The library's windows, one array per extraction (read once).
+        The library's windows, one array per extraction (read once, or not at all for
+        ``"shape"``).
     representation : str
-        A ``+level`` representation.
-    with_centre : bool
-        Also return the mean of the represented segments (the centre ``m_sim="auto"``
-        measures the spectrum's energy from), which this pass has at hand.
 
     Returns
     -------
-    LevelScale, or (LevelScale, ndarray of shape (rows, D)) with ``with_centre``
+    level : LevelScale or None
+    centre : ndarray of shape (rows, D), or None
 
     Examples
     --------
     >>> import numpy as np
-    >>> from mdssb._represent import level_scale
+    >>> from mdssb._represent import learn_representation
     >>> rng = np.random.default_rng(0)
     >>> windows = rng.normal(size=(400, 10, 2)) + rng.normal(scale=3.0, size=(400, 1, 2))
-    >>> scale = level_scale([windows], "shape+level")
+    >>> scale, centre = learn_representation([windows], "shape+level")
     >>> part = windows - windows.mean(axis=1, keepdims=True)
     >>> part -= part.mean(axis=0)  # the variance about the library's mean shape
     >>> level = scale.weight * (windows.mean(axis=1) - scale.centre)
     >>> bool(np.isclose((level ** 2).sum(axis=1).mean(), (part ** 2).sum(axis=(1, 2)).mean()))
     True
+    >>> centre is None  # the shape's centre is the still segment
+    True
+    >>> still = rng.normal(size=(400, 10, 2)) + rng.normal(scale=0.01, size=(400, 1, 2))
+    >>> bool(learn_representation([still], "shape+level")[0].weight == np.sqrt(10))  # the cap
+    True
     """
-    base = check_representation(representation).partition("+")[0]
+    spectrum, with_level = _parts(representation)
+    if not (spectrum or with_level):
+        return None, None
     n = 0
     part_sum = part_sq = level_sum = level_sq = 0.0
     shift = None
@@ -208,7 +245,7 @@ def level_scale(per_extraction, representation: str, *, with_centre: bool = Fals
         s = np.asarray(windows, dtype=np.float64)
         if not len(s):
             continue
-        part = mean_centre(s) if base == "shape" else magnitude_spectrum(s)
+        part = magnitude_spectrum(s) if spectrum else mean_centre(s)
         means = s.mean(axis=1)
         # Sums about the first window's level, so a posture far from 0 (a position in
         # metres) does not cancel the variance away in round-off.
@@ -220,16 +257,21 @@ def level_scale(per_extraction, representation: str, *, with_centre: bool = Fals
         level_sum = level_sum + means.sum(axis=0)
         level_sq += float(np.sum(means * means))
     if n == 0:
-        raise ValueError("segments: nothing to scale")
+        raise ValueError("segments: nothing to learn the representation from")
+    part_mean = part_sum / n
     centre = level_sum / n
-    part_var = part_sq / n - float(np.sum((part_sum / n) ** 2))
-    level_var = level_sq / n - float(np.sum(centre * centre))
-    centre = centre + shift
-    # Round-off leaves tiny negative or positive variances where there is none.
-    tiny = 1e-12 * max(part_sq / n, level_sq / n, 1e-300)
-    weight = np.sqrt(part_var / level_var) if part_var > tiny and level_var > tiny else 1.0
-    scale = LevelScale(centre, weight)
-    if not with_centre:
-        return scale
-    # The level rows average to 0: they are centred on the library's mean posture.
-    return scale, np.concatenate([part_sum / n, np.zeros((1, len(centre)))])
+    level = None
+    if with_level:
+        part_var = part_sq / n - float(np.sum(part_mean ** 2))
+        level_var = level_sq / n - float(np.sum(centre * centre))
+        raw = np.sqrt(part_mean.shape[0])  # the level's weight in the raw window
+        # Round-off leaves tiny negative or positive variances where there is none.
+        tiny = 1e-12 * max(part_sq / n, level_sq / n, 1e-300)
+        weight = (min(np.sqrt(part_var / level_var), raw)
+                  if part_var > tiny and level_var > tiny else raw)
+        level = LevelScale(centre + shift, float(weight))
+    if not spectrum:
+        return level, None
+    if with_level:  # the level rows average to 0: centred on the library's posture
+        part_mean = np.concatenate([part_mean, np.zeros((1, part_mean.shape[1]))])
+    return level, part_mean

@@ -6,9 +6,9 @@ from datetime import datetime
 from enum import StrEnum
 from typing import Annotated, Generic, Literal, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
 
-from service.jobs.params import Representation
+from service.jobs.params import Representation, stored_grid
 from service.store.states import JobKind, JobState, SessionState
 
 T = TypeVar("T")
@@ -234,7 +234,7 @@ class SweepSummary(BaseModel):
     id: str
     job_id: str
     params: dict
-    grid: dict
+    grid: Annotated[dict, BeforeValidator(stored_grid)]
     created_at: datetime
 
 

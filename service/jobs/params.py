@@ -75,6 +75,9 @@ class JobParams(BaseModel):
                 "savgol_window": self.savgol_window, "savgol_order": self.savgol_order}
 
 
+#: The axes of a sweep's grid, each a parameter of `JobParams`.
+GRID_AXES = ("l_seg", "m_sim", "q", "representation")
+
 #: Most values per axis of a sweep's grid, and most points in all.
 MAX_AXIS, MAX_POINTS = 20, 200
 _UNIQUE = {"uniqueItems": True}
@@ -100,7 +103,7 @@ class SweepGrid(BaseModel):
 
     @model_validator(mode="after")
     def _check(self):
-        for name in ("l_seg", "m_sim", "q", "representation"):
+        for name in GRID_AXES:
             values = getattr(self, name)
             if len(set(values)) != len(values):
                 raise ValueError(f"{name}: {values} names a value twice")
@@ -108,6 +111,12 @@ class SweepGrid(BaseModel):
         if points > MAX_POINTS:
             raise ValueError(f"the grid has {points} points; at most {MAX_POINTS}")
         return self
+
+
+def stored_grid(grid: dict | None) -> dict | None:
+    """A stored grid with every axis: one stored before an axis existed gets its default
+    (the value such a sweep ran with)."""
+    return None if grid is None else SweepGrid.model_validate(grid).model_dump()
 
 
 class JobFilter(BaseModel):

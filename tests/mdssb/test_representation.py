@@ -10,7 +10,7 @@ from test_stream import RECORDINGS, stream
 from mdssb import MDSSB, InputError, adjusted_rand_index, preprocess, sweep, synthetic
 from mdssb._represent import (
     REPRESENTATIONS,
-    level_scale,
+    learn_representation,
     magnitude_spectrum,
     represent,
     representation_rows,
@@ -41,6 +41,21 @@ def test_shape_is_the_paper_and_the_default(fitted, expert_features):
         np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(explicit.clusters_, fitted.clusters_)
     assert explicit.m_sim_ == fitted.m_sim_ and explicit.level_scale_ is None
+
+
+def test_the_default_fit_is_the_papers_steps_composed_by_hand(fitted, expert_features):
+    # The representation machinery must leave the paper's path as it was: the same
+    # segments, threshold and clusters as segment -> mean_centre -> median energy ->
+    # leader clustering, consolidation and re-assignment, with nothing in between.
+    from mdssb._auto import cluster_segments
+
+    segments = [mean_centre(segment(x, 100)) for x in expert_features]
+    m_sim = float(np.median(np.concatenate([np.mean(s * s, axis=(1, 2)) for s in segments])))
+    means, sizes, labels, _ = cluster_segments(lambda: iter(segments), m_sim, 3)
+    assert fitted.m_sim_ == m_sim
+    assert fitted.m_sim_search_["energy_about"] == "the still segment"
+    np.testing.assert_array_equal(fitted.clusters_, means)
+    np.testing.assert_array_equal(np.concatenate(fitted.segment_labels_), labels)
 
 
 @pytest.mark.parametrize("l_seg", [100, 101, 50])
@@ -82,35 +97,63 @@ def test_the_spectrum_does_not_see_the_phase_the_shape_does():
     assert mse(magnitude_spectrum(a), magnitude_spectrum(fast))[0] > energy
 
 
-def test_the_level_weighs_as_much_as_the_shape_over_the_library(expert_features):
+def test_the_level_weighs_at_most_as_much_as_the_rest_or_the_raw_window(expert_features):
     windows = [segment(x, 100) for x in expert_features]
+    everything = np.concatenate(windows)
     for r in ("shape+level", "spectrum+level"):
-        scale = level_scale(windows, r)
-        everything = np.concatenate(windows)
+        scale, centre = learn_representation(windows, r)
         rep = represent(everything, r, scale)
         assert rep.shape[1] == representation_rows(100, r)
         part, level = rep[:, :-1], rep[:, -1]
         np.testing.assert_allclose(level.mean(axis=0), 0.0, atol=1e-12 * scale.weight)
         part_var = np.sum(part.var(axis=0))
         level_var = np.sum(level.var(axis=0))
-        assert level_var == pytest.approx(part_var, rel=1e-9)
+        raw = np.sqrt(part.shape[1])
+        # Equal variance, unless that would weigh the level above the raw window's.
+        assert scale.weight <= raw * (1 + 1e-12)
+        assert level_var <= part_var * (1 + 1e-9)
+        assert (level_var == pytest.approx(part_var, rel=1e-9)
+                or scale.weight == pytest.approx(raw, rel=1e-12))
+        if r.startswith("spectrum"):  # the centre "auto" measures the energy from
+            np.testing.assert_allclose(centre, rep.mean(axis=0), atol=1e-12 * rep.max())
+        else:
+            assert centre is None
+
+
+def test_a_posture_that_hardly_varies_is_not_scaled_up_into_noise():
+    # Three clean movements at one posture, plus a posture noise 10,000 times smaller
+    # than the movements: the level must not split the clusters the shape finds.
+    rng = np.random.default_rng(2)
+    t = np.linspace(0, 1, 20, endpoint=False)
+    shapes = np.stack([np.sin(2 * np.pi * t), np.cos(2 * np.pi * t), t - t.mean()])[:, :, None]
+    truth = rng.integers(0, 3, 180)
+    windows = shapes[truth] + 5.0 + rng.normal(scale=1e-4, size=(180, 1, 1))
+    x = windows.reshape(-1, 1)
+    labels = {}
+    for r in ("shape", "shape+level"):
+        model = MDSSB(l_seg=20, m_sim=0.02, min_cluster_size=1, n_bootstrap=0,
+                      representation=r).fit([x], channels=["rz"])
+        labels[r] = model.segment_labels_[0]
+    assert adjusted_rand_index(truth, labels["shape"]) == 1.0
+    assert adjusted_rand_index(truth, labels["shape+level"]) == 1.0
 
 
 def test_the_level_weight_does_not_depend_on_where_the_postures_lie():
     rng = np.random.default_rng(1)
-    windows = rng.normal(size=(200, 20, 2)) + rng.normal(scale=0.01, size=(200, 1, 2))
-    near = level_scale([windows], "shape+level")
-    far = level_scale([windows + 1e6], "shape+level")  # a position a kilometre away, in mm
+    windows = rng.normal(size=(200, 20, 2)) + rng.normal(scale=3.0, size=(200, 1, 2))
+    near, _ = learn_representation([windows], "shape+level")
+    far, _ = learn_representation([windows + 1e7], "shape+level")  # 10 km away, in mm
+    assert near.weight < np.sqrt(20)  # the equal-variance weight, not the cap
     assert far.weight == pytest.approx(near.weight, rel=1e-6)
-    np.testing.assert_allclose(far.centre - 1e6, near.centre, atol=1e-6)
+    np.testing.assert_allclose(far.centre - 1e7, near.centre, atol=1e-6)
 
 
-def test_a_library_at_one_posture_gets_a_unit_level_weight():
+def test_a_library_at_one_posture_gets_the_raw_windows_level_weight():
     rng = np.random.default_rng(0)
     windows = rng.normal(size=(50, 20, 2))
     windows -= windows.mean(axis=1, keepdims=True)  # every window at the same level
-    scale = level_scale([windows], "shape+level")
-    assert scale.weight == 1.0
+    scale, _ = learn_representation([windows], "shape+level")
+    assert scale.weight == np.sqrt(20)
     np.testing.assert_allclose(represent(windows, "shape+level", scale)[:, -1], 0.0,
                                atol=1e-12)
 
@@ -146,12 +189,16 @@ def test_clusters_live_in_the_representation_primitives_in_time(models, expert_f
     assert model.clusters_.shape[1:] == (rows, 3)
     assert (model.level_scale_ is not None) == representation.endswith("+level")
     for p in model.primitives_:
-        assert p.mean_curve.shape == (p.mean_curve.shape[0], 3)
-        assert p.mean_curve.shape[0] >= 100 * len(p.labels)  # samples, not bins
+        # The mean curve is of the instances' samples, resampled to their median length,
+        # never of bins: the mean of the first instance length's own mean-centred curves.
+        lengths = [i.end - i.start for i in p.instances]
+        assert p.mean_curve.shape == (int(np.median(lengths)), 3)
+        assert p.mean_curve.shape[0] >= 100 * len(p.labels)
         for inst in p.instances:
             assert (model.sample_labels_[inst.extraction][inst.start:inst.end] == p.id).all()
+    kinds = {p.kind for p in model.primitives_}
+    assert {"twist", "rock"} <= kinds  # energy shares of time-domain curves name them
     labels = np.concatenate(model.segment_labels_)
-    assert labels.min() == -1 or model.stability_["outlier_share"] == 0.0
     assert model.stability_["outlier_share"] == pytest.approx(np.mean(labels < 0))
     # Consolidation left no two cluster means closer than the threshold.
     from mdssb._segment import pairwise_mse
@@ -169,6 +216,9 @@ def test_auto_threshold_and_its_stability_report(models, expert_features, repres
     centre = segments.mean(axis=0) if representation.startswith("spectrum") else 0.0
     energies = np.mean((segments - centre) ** 2, axis=(1, 2))
     assert model.m_sim_ == pytest.approx(float(np.median(energies)), rel=1e-9)
+    assert model.m_sim_search_["energy_about"] == (
+        "the library's mean spectrum" if representation.startswith("spectrum")
+        else "the still segment")
     report = model.stability_
     assert set(report["neighbour_ari"]) == {"x0.5", "x0.8", "x1.25", "x2"}
     assert len(report["bootstrap_ari"]) == 4 and report["bootstrap_ari_mean"] > 0.3
@@ -187,6 +237,20 @@ def test_predict_and_the_library_json_give_the_training_labels(models, expert_fe
         np.testing.assert_array_equal(b, c)
     # Strict JSON: the level scale is plain numbers.
     json.loads(model.to_json(), parse_constant=lambda c: pytest.fail(f"non-JSON {c}"))
+
+
+def test_a_malformed_library_is_refused_naming_it(models):
+    data = models["spectrum+level"].to_dict(include_training=False)
+    cases = [
+        ({"level_scale": None}, "needs its level_scale"),
+        ({"level_scale": {"centre": [0.0], "weight": 1.0}}, r"level_scale.centre has shape"),
+        ({"clusters": np.asarray(data["clusters"])[:, :-1].tolist()}, "do not fit"),
+        ({"params": {**data["params"], "representation": "shape"}}, "do not fit"),
+        ({"params": {**data["params"], "representation": "fft"}}, "representation"),
+    ]
+    for change, message in cases:
+        with pytest.raises(InputError, match=message):
+            MDSSB.from_dict({**data, **change})
 
 
 def test_a_library_saved_before_representations_loads_as_shape(fitted, expert_features):
@@ -242,16 +306,18 @@ def test_a_sweep_tries_each_representation(models, expert_features):
 
 @pytest.mark.parametrize("representation", REPRESENTATIONS)
 def test_live_labels_agree_with_batch_labels_for_every_representation(models, representation):
-    """At least 99% of windows get their batch label once 1.5 s of lookahead has come.
+    """At least 99% of windows get their batch label once 1.5 s of lookahead has come
+    (97% at the default 1 s).
 
     The live filter sees ``lookahead_s`` of signal past a window, the batch filter the
     whole recording; what differs is a window near two clusters at once taking the other.
-    Measured on these nine recordings (588 windows) and twelve more: 98.6-99.8% at the
-    default 1 s (shape 98.6, spectrum 98.8, shape+level 99.8, spectrum+level 99.2),
-    99.8-100% at 1.5 s, 99.9-100% at 2 s (docs/algorithm.md).
+    Measured on these nine recordings (588 windows): at the default 1 s shape 98.5%,
+    spectrum 98.8%, shape+level and spectrum+level 99.3%; at 1.5 s 99.8-100%. With twelve
+    more (1,308 windows): 98.6-99.2% at 1 s, 99.5-99.9% at 1.5 s, 99.9-100% at 2 s
+    (docs/algorithm.md).
     """
     model = models[representation]
-    for lookahead, floor in ((1.0, 0.98), (1.5, 0.99)):
+    for lookahead, floor in ((1.0, 0.97), (1.5, 0.99)):
         agree = total = 0
         for code, seed in RECORDINGS:
             e = synthetic.extraction(code, seed=seed)

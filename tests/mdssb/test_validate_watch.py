@@ -24,7 +24,7 @@ measured on subjects 1-3 (``n_bootstrap=0``, 2026-12-17), rounded down:
 representation  subjects 1-3 five three-subject subsets     all ten      floor
 =============== ============ ============================== ============ =====
 spectrum        0.133        0.075-0.276                    0.147        0.06
-shape+level     0.128        0.094-0.319                    0.118        0.06
+shape+level     0.128        0.094-0.135                    0.118        0.06
 spectrum+level  0.270        0.092-0.356                    0.081        0.13
 =============== ============ ============================== ============ =====
 

@@ -7,13 +7,21 @@ from datetime import datetime
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, BackgroundTasks, Header, Request
-from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Discriminator,
+    Field,
+    Tag,
+    model_validator,
+)
 
 from service.api import idempotency
 from service.api.deps import STUDENT, DbSession, Pagination, Reader, Writer
 from service.api.errors import ERROR_RESPONSES, Problem, found, not_found
 from service.api.schemas import JobKindName, JobStatus
-from service.jobs.params import JobFilter, JobParams, SweepGrid
+from service.jobs.params import GRID_AXES, JobFilter, JobParams, SweepGrid, stored_grid
 from service.store import queries
 from service.store.states import JobKind, JobState
 
@@ -42,7 +50,16 @@ class SweepJobIn(BaseModel):
                               description="what holds at every point of the grid")
     filter: JobFilter = Field(default_factory=JobFilter)
     grid: SweepGrid = Field(description="the values of l_seg, m_sim, q and representation "
-                                        "to try")
+                                        "to try; an axis left out tries the value of params")
+
+    @model_validator(mode="after")
+    def _axes_from_params(self):
+        # An axis the grid leaves out holds what params says, so a sweep asked for
+        # {"l_seg": [50, 100]} with params {"representation": "spectrum"} sweeps spectra.
+        for axis in GRID_AXES:
+            if axis not in self.grid.model_fields_set:
+                setattr(self.grid, axis, [getattr(self.params, axis)])
+        return self
 
 
 def _kind(body) -> str | None:
@@ -72,7 +89,7 @@ class JobOut(BaseModel):
     progress: float
     params: dict
     filter: dict
-    grid: dict | None
+    grid: Annotated[dict | None, BeforeValidator(stored_grid)]
     library_id: str | None
     sweep_id: str | None
     error: str | None

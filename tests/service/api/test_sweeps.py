@@ -64,6 +64,15 @@ def test_a_sweep_job_scores_every_point_as_the_library_would(pool, wait):
     assert done["sweep_id"] in [s["id"] for s in listing["items"]]
 
 
+def test_an_axis_the_grid_leaves_out_tries_the_value_of_params(pool):
+    job = submit(pool, kind="sweep", params={"representation": "spectrum", "q": 0.3,
+                                             "m_sim": 0.002, "n_bootstrap": 0},
+                 grid={"l_seg": [50, 100]})
+    assert job["grid"] == {"l_seg": [50, 100], "m_sim": [0.002], "q": [0.3],
+                           "representation": ["spectrum"]}
+    assert pool.post(f"/v1/jobs/{job['id']}/cancel").status_code in (200, 202, 409)
+
+
 def test_the_sweep_figure_comes_as_png_or_svg_with_rows_per_representation(pool, wait):
     grid = {"representation": ["shape", "spectrum"]}
     done = wait(pool, submit(pool, kind="sweep", params={"n_bootstrap": 0}, grid=grid)["id"])
@@ -99,6 +108,9 @@ def test_a_sweep_stored_before_the_representation_axis_is_served_as_shape(pool):
     table = pool.get(f"/v1/sweeps/{sweep_id}")
     assert table.status_code == 200, table.text
     assert table.json()["rows"] == [{**rows[0], "representation": "shape"}]
+    # The grid is served whole, with the axis that sweep ran with.
+    assert table.json()["grid"]["representation"] == ["shape"]
+    assert pool.get(f"/v1/jobs/{job.id}").json()["grid"]["representation"] == ["shape"]
     assert pool.get(f"/v1/sweeps/{sweep_id}/figures/scores").status_code == 200
 
 

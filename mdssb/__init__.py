@@ -28,6 +28,7 @@ from ._auto import adjusted_rand_index
 from ._errors import InputError
 from ._model import MDSSB
 from ._preprocess import (
+    CHANNEL_LABELS,
     CHANNELS,
     DEFAULT_CHANNELS,
     SAMPLE_ARRAYS,
@@ -50,6 +51,7 @@ from ._sweep import sweep
 __all__ = [
     "MDSSB",
     "CHANNELS",
+    "CHANNEL_LABELS",
     "DEFAULT_CHANNELS",
     "Instance",
     "InputError",

@@ -214,7 +214,9 @@ def stability(
     -------
     dict
         ``neighbour_ari`` and ``neighbour_clusters`` (keyed ``"x0.5"`` .. ``"x2"``),
-        ``bootstrap_ari`` (list), ``bootstrap_ari_mean``, ``bootstrap_ari_std``.
+        ``bootstrap_ari`` (list), ``bootstrap_ari_mean``, ``bootstrap_ari_std`` (None
+        without resamples, and with fewer than two extractions: a resample of one
+        extraction is itself).
     """
     everything = np.concatenate(segments_per_extraction)
     out = {"neighbour_ari": {}, "neighbour_clusters": {}}
@@ -225,7 +227,9 @@ def stability(
     rng = np.random.default_rng(random_state)
     n = len(segments_per_extraction)
     scores = []
-    for _ in range(n_bootstrap):
+    # A resample of one extraction is that extraction: its agreement of 1 would say
+    # "stable" of a library that has nothing to be stable against.
+    for _ in range(n_bootstrap if n > 1 else 0):
         # Sorted indices keep the fit's order rule: extractions in id order.
         pick = np.sort(rng.integers(0, n, n))
         resample = np.concatenate([segments_per_extraction[i] for i in pick])

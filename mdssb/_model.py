@@ -17,7 +17,7 @@ from ._auto import (
 )
 from ._cluster import assign
 from ._errors import InputError
-from ._primitive import Instance, Primitive, describe_primitive
+from ._primitive import Instance, Primitive, describe_primitive, primitive_names
 from ._represent import (
     LevelScale,
     check_representation,
@@ -99,6 +99,12 @@ class _Segments:
         for x in self.features:
             yield represent(segment(np.asarray(x, dtype=np.float64), self.l_seg),
                             self.representation, self.level)
+
+
+def _name(primitives) -> None:
+    """Give every primitive without a name its `primitive_names` name."""
+    for p, name in zip(primitives, primitive_names([p.kind for p in primitives]), strict=True):
+        p.name = p.name or name
 
 
 def _jsonable(params):
@@ -336,6 +342,7 @@ class MDSSB:
                                channels, self.fs)
             for p, labels in enumerate(library)
         ]
+        _name(self.primitives_)
         self.sample_labels_ = _label_samples(spans, self.n_samples_)
         if self.m_sim_search_ is not None:
             self.stability_ = self._stability(features, counts)
@@ -546,6 +553,7 @@ class MDSSB:
                                  f"({model.n_features_in_},) for the channels")
         model.cluster_sizes_ = np.asarray(data["cluster_sizes"], dtype=np.int64)
         model.primitives_ = [Primitive.from_dict(p) for p in data["primitives"]]
+        _name(model.primitives_)  # a library saved before primitives had names
         model.m_sim_search_ = data.get("m_sim_search")
         model.stability_ = data.get("stability")
         if "segment_labels" in data:

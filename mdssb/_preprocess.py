@@ -34,12 +34,30 @@ __all__ = [
     "preprocess",
     "features_of",
     "preprocess_many",
+    "CHANNEL_LABELS",
 ]
 
 #: Every channel `preprocess` can produce: rotation vector, position, force, torque.
 CHANNELS = ("rx", "ry", "rz", "px", "py", "pz", "fx", "fy", "fz", "tx", "ty", "tz")
 #: The study's channels: rotation since the first sample, in the tooth frame's axes.
 DEFAULT_CHANNELS = ("rx", "ry", "rz")
+#: What each channel means anatomically, for people (code keeps the channel names). The
+#: tooth frame: z the long axis, out of the socket; x mesio-distal, a positive rotation
+#: about it tipping the crown buccally; y bucco-lingual, completing the frame.
+CHANNEL_LABELS = {
+    "rx": "rocking bucco-lingually (about the mesio-distal axis)",
+    "ry": "rocking mesio-distally (about the bucco-lingual axis)",
+    "rz": "twisting (about the long axis)",
+    "px": "moving mesio-distally",
+    "py": "moving bucco-lingually",
+    "pz": "moving along the long axis",
+    "fx": "force, mesio-distal",
+    "fy": "force, bucco-lingual",
+    "fz": "force along the long axis",
+    "tx": "torque about the mesio-distal axis",
+    "ty": "torque about the bucco-lingual axis",
+    "tz": "torque about the long axis",
+}
 #: The arrays of a raw recording and the values in each of their rows: seconds, metres,
 #: a unit quaternion (w, x, y, z), newtons and newton metres.
 SAMPLE_ARRAYS = {"t": 1, "position": 3, "quaternion": 4, "force": 3, "torque": 3}
@@ -205,9 +223,8 @@ def validate_recording(t, position, quaternion, force=None, torque=None) -> Reco
     steps = np.diff(t)
     if (steps <= 0).any():
         i = int(np.argmax(steps <= 0)) + 1
-        raise InputError(
-            "t", f"must be strictly increasing; t[{i}]={t[i]!r} follows t[{i - 1}]={t[i - 1]!r}"
-        )
+        raise InputError("t", f"must be strictly increasing; t[{i}]={float(t[i])!r} follows "
+                              f"t[{i - 1}]={float(t[i - 1])!r}")
     # A median needs enough steps to mean anything; a short batch from a live rig may
     # legitimately straddle a pause.
     if n >= _UNIT_CHECK_SAMPLES and np.median(steps) > _MAX_MEDIAN_STEP_S:

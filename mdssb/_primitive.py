@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Instance", "Primitive", "describe_primitive", "motion_kind"]
+__all__ = ["Instance", "Primitive", "describe_primitive", "motion_kind", "primitive_names"]
 
 # A primitive is called a twist (or a rock) when at least this share of its rotation
 # energy lies about the long axis (or about the two axes across it); anything more
@@ -60,6 +60,9 @@ class Primitive:
     kind : str
         Plain words: ``"twist"``, ``"rock"``, ``"compound"`` (or the dominant channel
         family when rotation channels are not among the features).
+    name : str
+        What people call it: its kind and its order among the library's primitives of
+        that kind, ``"twist 1"``, ``"rock 2"``, ``"rock+twist 1"`` (`primitive_names`).
 
     Examples
     --------
@@ -70,8 +73,8 @@ class Primitive:
     >>> ramp = np.linspace(-1, 1, 10)[:, None]
     >>> x = 0.1 * np.concatenate([ramp, -ramp] * 5)
     >>> p = MDSSB(l_seg=10, m_sim=1e-4, min_cluster_size=1).fit([x], channels=["rz"]).primitives_[0]
-    >>> p.labels, p.kind, len(p.instances), p.mean_curve.shape
-    ((0, 1), 'twist', 5, (20, 1))
+    >>> p.labels, p.kind, p.name, len(p.instances), p.mean_curve.shape
+    ((0, 1), 'twist', 'twist 1', 5, (20, 1))
     >>> Primitive.from_dict(p.to_dict()).labels
     (0, 1)
     """
@@ -85,6 +88,7 @@ class Primitive:
     duration_s: dict = field(default_factory=dict)
     energy_share: dict = field(default_factory=dict)
     kind: str = "compound"
+    name: str = ""
 
     @property
     def length(self) -> int:
@@ -96,6 +100,7 @@ class Primitive:
             "id": self.id,
             "labels": list(self.labels),
             "kind": self.kind,
+            "name": self.name,
             "length": self.length,
             "n_instances": len(self.instances),
             "instances": [i.to_dict() for i in self.instances],
@@ -120,6 +125,7 @@ class Primitive:
             duration_s={k: float(v) for k, v in data.get("duration_s", {}).items()},
             energy_share={k: float(v) for k, v in data.get("energy_share", {}).items()},
             kind=str(data.get("kind", "compound")),
+            name=str(data.get("name", "")),
         )
 
 
@@ -158,6 +164,30 @@ def motion_kind(energy_share: dict) -> str:
         if share / total >= _DOMINANT_SHARE:
             return name
     return "compound"
+
+
+# Table I's word for a compound movement.
+_KIND_WORDS = {"compound": "rock+twist"}
+
+
+def primitive_names(kinds) -> list[str]:
+    """Each primitive's name: its kind and its order among those of that kind.
+
+    Mining orders a library's primitives by how much they explain, so "twist 1" is the
+    twisting primitive that explains most.
+
+    Examples
+    --------
+    >>> from mdssb._primitive import primitive_names
+    >>> primitive_names(["rock", "twist", "rock", "compound"])
+    ['rock 1', 'twist 1', 'rock 2', 'rock+twist 1']
+    """
+    seen: dict[str, int] = {}
+    names = []
+    for kind in kinds:
+        seen[kind] = seen.get(kind, 0) + 1
+        names.append(f"{_KIND_WORDS.get(kind, kind)} {seen[kind]}")
+    return names
 
 
 def _resample(curves: np.ndarray, length: int) -> np.ndarray:

@@ -12,7 +12,11 @@ from scipy.stats import gaussian_kde
 from ._errors import InputError
 from .teeth import GROUPS
 
-__all__ = ["explained_samples", "occurrence", "prevalence", "fourier_baseline", "feedback"]
+__all__ = [
+    "MIN_EVIDENCE_S", "MOVEMENT_ORDER", "explained_samples", "occurrence", "prevalence",
+    "prevalence_by_movement", "movements", "fourier_baseline", "feedback",
+    "evidence_warnings",
+]
 
 
 def _groups_present(groups) -> list[str]:
@@ -55,7 +59,7 @@ def explained_samples(sample_labels, n_primitives: int) -> np.ndarray:
     return out
 
 
-def occurrence(primitives, groups) -> dict:
+def occurrence(primitives, groups, sample_labels=None) -> dict:
     """For each primitive, the share of its instances found in each tooth group.
 
     Parameters
@@ -63,12 +67,17 @@ def occurrence(primitives, groups) -> dict:
     primitives : list of Primitive
     groups : sequence of str
         Tooth group of each extraction (indexed by ``Instance.extraction``).
+    sample_labels : list of ndarray of int, optional
+        Per-sample primitive ids (-1 unexplained) of each extraction: adds, per group,
+        the share of its samples no primitive explains, so the table says how much of
+        each group its instances leave out.
 
     Returns
     -------
     dict
         ``groups``, ``primitives`` (ids), ``counts[p][g]`` and ``values[p][g]``
-        (shares; a row sums to 1 unless the primitive has no instances).
+        (shares; a row sums to 1 unless the primitive has no instances), and
+        ``unexplained[g]`` with ``sample_labels``.
 
     Examples
     --------
@@ -80,6 +89,9 @@ def occurrence(primitives, groups) -> dict:
     >>> table = occurrence([twist], ["incisor", "molar"])
     >>> table["groups"], table["counts"], np.round(table["values"], 3).tolist()
     (['incisor', 'molar'], [[2, 1]], [[0.667, 0.333]])
+    >>> labels = [[0] * 500 + [-1] * 500, [0] * 200 + [-1] * 800]
+    >>> occurrence([twist], ["incisor", "molar"], labels)["unexplained"]
+    [0.5, 0.8]
     """
     groups = [str(g) for g in groups]
     needed = 1 + max((i.extraction for p in primitives for i in p.instances), default=-1)
@@ -94,12 +106,21 @@ def occurrence(primitives, groups) -> dict:
             counts[p, names.index(groups[inst.extraction])] += 1
     totals = counts.sum(axis=1, keepdims=True)
     values = np.divide(counts, totals, out=np.zeros(counts.shape), where=totals > 0)
-    return {
+    out = {
         "groups": names,
         "primitives": [p.id for p in primitives],
         "counts": counts.tolist(),
         "values": values.tolist(),
     }
+    if sample_labels is not None:
+        labels = [np.asarray(s) for s in sample_labels]
+        groups = _check_groups(groups, len(labels))
+        out["unexplained"] = [
+            float(sum(int((s < 0).sum()) for s, gk in zip(labels, groups, strict=True)
+                      if gk == g)
+                  / max(sum(len(s) for s, gk in zip(labels, groups, strict=True) if gk == g), 1))
+            for g in names]
+    return out
 
 
 def prevalence(
@@ -108,9 +129,11 @@ def prevalence(
 ) -> dict:
     """For each tooth group, the share of its samples each primitive explains.
 
-    Rows need not sum to 1: the rest is unlabelled. Confidence intervals come from a
-    percentile bootstrap over the group's extractions (resampled with replacement),
-    because the recordings, not the samples, are the independent units.
+    Rows need not sum to 1: the rest is unexplained (``unexplained``: the share of the
+    group's samples no primitive explains, so a row and its unexplained share sum to 1).
+    Confidence intervals come from a percentile bootstrap over the group's extractions
+    (resampled with replacement), because the recordings, not the samples, are the
+    independent units.
 
     Parameters
     ----------
@@ -129,6 +152,7 @@ def prevalence(
     -------
     dict
         ``groups``, ``primitives``, ``values[g][p]``, ``ci_low[g][p]``, ``ci_high[g][p]``,
+        ``unexplained[g]`` with ``unexplained_ci_low[g]`` and ``unexplained_ci_high[g]``,
         ``n_extractions[g]``, ``n_samples[g]``, ``confidence``, ``n_bootstrap``.
 
     Examples
@@ -141,8 +165,8 @@ def prevalence(
     >>> table = prevalence(labels, ["incisor", "incisor", "molar"], 2, n_bootstrap=200)
     >>> table["groups"], np.round(table["values"], 2).tolist()
     (['incisor', 'molar'], [[0.4, 0.4], [0.0, 1.0]])
-    >>> table["n_extractions"], table["n_samples"]
-    ([2, 1], [200, 100])
+    >>> table["unexplained"], table["n_extractions"], table["n_samples"]
+    ([0.2, 0.0], [2, 1], [200, 100])
     >>> low, high = np.array(table["ci_low"]), np.array(table["ci_high"])
     >>> bool((low <= np.array(table["values"])).all() and (np.array(table["values"]) <= high).all())
     True
@@ -155,6 +179,9 @@ def prevalence(
     names = _groups_present(groups)
     explained = explained_samples(sample_labels, n_primitives).astype(np.float64)
     totals = np.array([len(s) for s in sample_labels], dtype=np.float64)
+    # The unexplained samples as one more column, so their share gets its interval from
+    # the same resamples.
+    explained = np.column_stack([explained, totals - explained.sum(axis=1)])
     rng = np.random.default_rng(random_state)
     alpha = (1 - confidence) / 2
     values, low, high, n_ext, n_samp = [], [], [], [], []
@@ -176,14 +203,95 @@ def prevalence(
     return {
         "groups": names,
         "primitives": list(range(n_primitives)),
-        "values": values,
-        "ci_low": low,
-        "ci_high": high,
+        "values": [row[:-1] for row in values],
+        "ci_low": [row[:-1] for row in low],
+        "ci_high": [row[:-1] for row in high],
+        "unexplained": [row[-1] for row in values],
+        "unexplained_ci_low": [row[-1] for row in low],
+        "unexplained_ci_high": [row[-1] for row in high],
         "n_extractions": n_ext,
         "n_samples": n_samp,
         "confidence": confidence,
         "n_bootstrap": n_bootstrap,
     }
+
+
+#: Fewer extractions than this make a library tentative (a handful: one odd recording
+#: moves every share by a fifth or more).
+MIN_EXTRACTIONS = 5
+#: A tooth group with fewer extractions than this has shares of little weight.
+MIN_GROUP_EXTRACTIONS = 3
+#: A primitive with fewer instances than this may be one surgeon's habit.
+MIN_INSTANCES = 5
+
+
+def evidence_warnings(groups, primitives, table: dict | None = None) -> list[dict]:
+    """Where a library's evidence is thin, in words a teacher can act on.
+
+    Parameters
+    ----------
+    groups : sequence of str
+        Tooth group of each extraction of the library.
+    primitives : list of Primitive
+    table : dict, optional
+        The library's `prevalence` table: shares whose interval is wider than the share
+        itself are named.
+
+    Returns
+    -------
+    list of dict
+        ``code`` (``"few_extractions"``, ``"one_group"``, ``"few_in_group"``,
+        ``"few_instances"``, ``"wide_interval"``), ``message`` and what it is about
+        (``group`` and/or ``primitive`` where it applies), in that order.
+
+    Examples
+    --------
+    >>> from mdssb import Instance, Primitive
+    >>> from mdssb.analysis import evidence_warnings
+    >>> twist = Primitive(0, (0, 1), [Instance(0, 0, 200)], kind="twist", name="twist 1")
+    >>> for w in evidence_warnings(["incisor", "incisor"], [twist]):
+    ...     print(w["code"], "|", w["message"])  # doctest: +NORMALIZE_WHITESPACE
+    few_extractions | The library has only 2 recordings; its primitives and shares are
+    tentative below 5.
+    one_group | All recordings are of incisors: the library cannot compare tooth groups.
+    few_in_group | Only 2 recordings of incisors: their shares are tentative.
+    few_instances | twist 1 has only 1 instance: it may be one operator's habit.
+    """
+    groups = [str(g) for g in groups]
+    out = []
+    n = len(groups)
+    if n < MIN_EXTRACTIONS:
+        out.append({"code": "few_extractions",
+                    "message": f"The library has only {n} recording{'s' * (n != 1)}; its "
+                               f"primitives and shares are tentative below {MIN_EXTRACTIONS}."})
+    present = _groups_present(groups)
+    if len(present) == 1:
+        out.append({"code": "one_group", "group": present[0],
+                    "message": f"All recordings are of {present[0]}s: the library cannot "
+                               "compare tooth groups."})
+    for g in present:
+        k = groups.count(g)
+        if k < MIN_GROUP_EXTRACTIONS:
+            out.append({"code": "few_in_group", "group": g,
+                        "message": f"Only {k} recording{'s' * (k != 1)} of {g}s: their "
+                                   "shares are tentative."})
+    for p in primitives:
+        k = len(p.instances)
+        if k < MIN_INSTANCES:
+            out.append({"code": "few_instances", "primitive": p.id,
+                        "message": f"{p.name or p.id} has only {k} instance{'s' * (k != 1)}: "
+                                   "it may be one operator's habit."})
+    if table:
+        for i, g in enumerate(table["groups"]):
+            for j, value in enumerate(table["values"][i]):
+                low, high = table["ci_low"][i][j], table["ci_high"][i][j]
+                if value >= _MENTION and high - low > value:
+                    name = primitives[j].name if j < len(primitives) else str(j)
+                    out.append({"code": "wide_interval", "group": g, "primitive": j,
+                                "message": f"In {g}s, {name} explains {_percent(value)} of "
+                                           f"the motion, but anywhere in {_range(low, high)}: "
+                                           "more recordings would narrow it."})
+    return out
 
 
 def _spectrum(x: np.ndarray, fs: float, threshold: float):
@@ -300,94 +408,301 @@ def fourier_baseline(
     }
 
 
-# A primitive explaining less than this share, for the experts and for the student, is
-# left out of the sentences (its numbers stay in the report).
+# -- movements: the primitives of one kind together --------------------------------------
+
+#: Movement kinds (`Primitive.kind`) in the order the tables list them.
+MOVEMENT_ORDER = ("twist", "rock", "compound", "translation", "force", "torque")
+
+# What a teacher calls each kind: (noun phrase, present, past). The tooth frame's z is
+# the long axis; rocking is rotation about the two axes across it (mesio-distal x tips
+# the crown buccally or lingually, y mesially or distally).
+_WORDS = {
+    "twist": ("twisting about the long axis", "twist", "twisted"),
+    "rock": ("rocking across the long axis", "rock", "rocked"),
+    "compound": ("rocking and twisting at once", "rock and twist at once",
+                 "rocked and twisted at once"),
+    "translation": ("moving the tooth along its axes", "move the tooth along its axes",
+                    "moved the tooth along its axes"),
+    "force": ("pushing or pulling", "push or pull", "pushed or pulled"),
+    "torque": ("turning against the socket", "turn against the socket",
+               "turned against the socket"),
+}
+# Table I's movement words (`mdssb.teeth.MOVEMENTS`) as primitive kinds.
+_RECOMMENDED_KIND = {"twist": "twist", "rock": "rock", "rock+twist": "compound"}
+
+#: Seconds of labelled motion before feedback compares the student with the experts:
+#: ten one-second windows, so one stray window moves a share by at most 10%.
+MIN_EVIDENCE_S = 10.0
+
+# A movement under this share on both sides is left out of the sentences (its numbers
+# stay in the report).
 _MENTION = 0.01
 
-_VERBS = {
-    "twist": ("twist", "twisted"),
-    "rock": ("rock", "rocked"),
-    "compound": ("combine rocking and twisting", "combined rocking and twisting"),
-}
+
+def movements(kinds) -> list[str]:
+    """The movement kinds present among ``kinds``, each once, in `MOVEMENT_ORDER`.
+
+    Examples
+    --------
+    >>> from mdssb.analysis import movements
+    >>> movements(["rock", "twist", "rock"])
+    ['twist', 'rock']
+    """
+    present = set(kinds)
+    return [k for k in MOVEMENT_ORDER if k in present] + sorted(present - set(MOVEMENT_ORDER))
 
 
-def feedback(explained, n_samples: int, primitives, expert_prevalence: dict, group: str,
-             tooth_name: str | None = None) -> dict:
-    """Compare a student's primitive use so far with the experts' for the same tooth group.
+def prevalence_by_movement(sample_labels, groups, kinds, **kwargs) -> dict:
+    """`prevalence` with the primitives of one kind taken together, per tooth group.
+
+    Two twisting primitives make one "twist" column: the share of the group's samples
+    that any twisting primitive explains, with its own bootstrap interval (an interval
+    of a sum is not the sum of the intervals).
+
+    Parameters
+    ----------
+    sample_labels : list of ndarray of int
+        Per-sample primitive ids (-1 unexplained), one array per extraction.
+    groups : sequence of str
+        Tooth group of each extraction.
+    kinds : sequence of str
+        Kind of each primitive (``Primitive.kind``), by id.
+    **kwargs
+        ``n_bootstrap``, ``confidence`` and ``random_state`` of `prevalence`.
+
+    Returns
+    -------
+    dict
+        As `prevalence`, with ``movements`` (the kinds, see `movements`) in place of
+        ``primitives``: ``values[g][m]`` and its interval, and ``unexplained[g]``.
+
+    Examples
+    --------
+    >>> from mdssb.analysis import prevalence_by_movement
+    >>> labels = [[0] * 30 + [1] * 30 + [-1] * 40, [2] * 100]
+    >>> table = prevalence_by_movement(labels, ["incisor", "molar"], ["twist", "twist", "rock"],
+    ...                                n_bootstrap=0)
+    >>> table["movements"], table["values"], table["unexplained"]
+    (['twist', 'rock'], [[0.6, 0.0], [0.0, 1.0]], [0.4, 0.0])
+    """
+    kinds = [str(k) for k in kinds]
+    names = movements(kinds)
+    # Index -1 of the lookup is the unexplained label, which stays -1.
+    lookup = np.array([names.index(k) for k in kinds] + [-1], dtype=np.int64)
+    mapped = []
+    for k, labels in enumerate(sample_labels):
+        labels = np.asarray(labels, dtype=np.int64)
+        if labels.size and labels.max() >= len(kinds):
+            raise InputError(f"sample_labels[{k}]",
+                             f"primitive {int(labels.max())} has no kind ({len(kinds)} given)")
+        mapped.append(lookup[labels])
+    table = prevalence(mapped, groups, len(names), **kwargs)
+    del table["primitives"]
+    return {"movements": names, **table}
+
+
+def _percent(x: float) -> str:
+    return f"{100 * x:.0f}%"
+
+
+def _range(low: float, high: float) -> str:
+    low, high = f"{100 * low:.0f}", f"{100 * high:.0f}"
+    return f"{low}%" if low == high else f"{low}-{high}%"
+
+
+def _assess(student: float, experts: dict | None) -> str | None:
+    if experts is None:
+        return None
+    if student < experts["ci_low"]:
+        return "less"
+    if student > experts["ci_high"]:
+        return "more"
+    return "as much"
+
+
+def _comparison(kind: str, share: float, experts: dict | None, assessment: str | None,
+                before: str | None, final: bool) -> str:
+    """One sentence: the student's share of a movement against the experts'."""
+    noun, verb, past = _WORDS.get(kind, (f"{kind} movements", f"move ({kind})",
+                                         f"moved ({kind})"))
+    you = f"You {past if final else verb} for {_percent(share)} of your motion"
+    if experts is None:
+        return you + " (no expert recordings of this tooth group to compare with)."
+    theirs = f"the experts for {_range(experts['ci_low'], experts['ci_high'])}"
+    if final:
+        word = {"less": "less than", "more": "more than", "as much": "as much as"}[assessment]
+        return f"{you}, {word} the experts ({_range(experts['ci_low'], experts['ci_high'])})."
+    if before == assessment:
+        lead = {"less": f"Still less {noun} than the experts",
+                "more": f"Still more {noun} than the experts",
+                "as much": f"Still as much {noun} as the experts"}[assessment]
+        return f"{lead}: {_percent(share)} of your motion, {theirs}."
+    if before is not None:
+        lead = {"less": f"Now less {noun} than the experts",
+                "more": f"Now more {noun} than the experts",
+                "as much": f"Now as much {noun} as the experts"}[assessment]
+        return f"{lead}: {_percent(share)} of your motion, {theirs}."
+    return f"{you}; {theirs}."
+
+
+def feedback(explained, n_samples: int, primitives, experts: dict, tooth, *, fs: float = 100.0,
+             final: bool = False, previous: dict | None = None) -> dict:
+    """What a student did, movement by movement, against the experts for the same tooth.
+
+    Every number is a share of *motion*: of the samples labelled so far (whole windows),
+    the share that primitive instances of one kind explain, all primitives of that kind
+    together. The experts' share is the same over the library's recordings of the tooth
+    group (`prevalence_by_movement`), with its bootstrap interval; the student's share
+    is "as much as the experts" inside that interval, "less" or "more" outside it. The
+    unexplained share is what no primitive explains, on both sides.
 
     Parameters
     ----------
     explained : sequence of int
         Samples of the student's recording each primitive explains so far.
     n_samples : int
-        Samples recorded so far (the denominator, as in `prevalence`).
+        Samples labelled so far (the denominator).
     primitives : list of Primitive
         The library the student is labelled with.
-    expert_prevalence : dict
-        The library's `prevalence` table.
-    group : str
-        The student's tooth group.
-    tooth_name : str, optional
-        Used in the sentences ("this upper right central incisor").
+    experts : dict
+        The library's `prevalence_by_movement` table.
+    tooth : int or str or Tooth
+        The tooth extracted (its group, name and Table I's recommended movement).
+    fs : float
+        Sample rate, for the seconds of motion.
+    final : bool
+        The session has ended: sentences in the past tense, and a summary of all.
+    previous : dict, optional
+        The last report of the same session: a movement whose comparison did not change
+        is worded "still ...", one that changed "now ...", so no sentence repeats.
 
     Returns
     -------
     dict
-        ``group``, ``primitives`` (ids), ``kinds``, ``student`` and ``experts`` (shares),
-        ``sentences`` (one per primitive the experts or the student use for at least 1%
-        of the time) and ``summary`` (the one where the student differs most).
+        ``tooth``, ``group``, ``recommended`` (a kind), ``seconds``, ``evidence``
+        (enough seconds to compare: `MIN_EVIDENCE_S`), ``final``, ``movements``,
+        ``student`` and ``experts`` (per movement: a share; the experts' as ``value``,
+        ``ci_low``, ``ci_high`` and ``n_extractions``, None without expert recordings),
+        ``assessment`` (per movement: ``"less"``, ``"as much"``, ``"more"`` or None),
+        ``unexplained`` (``student``, ``experts``), ``sentences``, ``summary`` and ``new``
+        (True when what it says changed since ``previous``: the first report, the first
+        with evidence, a movement's comparison turned, or the final one; a display shows
+        the new ones and may skip the rest, whose numbers only moved).
 
     Examples
     --------
     >>> from mdssb import Primitive
     >>> from mdssb.analysis import feedback
-    >>> library = [Primitive(0, (0, 1), kind="twist"), Primitive(1, (2, 3), kind="rock")]
-    >>> experts = {"groups": ["incisor"], "values": [[0.4, 0.05]]}
-    >>> report = feedback([100, 300], 1000, library, experts, "incisor",
-    ...                   "upper right central incisor")
-    >>> [round(s, 3) for s in report["student"]], report["experts"]
-    ([0.1, 0.3], [0.4, 0.05])
-    >>> print(report["summary"])  # doctest: +NORMALIZE_WHITESPACE
-    The experts twist this upper right central incisor about its long axis for 40% of the
-    time; you have so far twisted for 10%.
+    >>> library = [Primitive(0, (0, 1), kind="twist"), Primitive(1, (2, 3), kind="twist")]
+    >>> experts = {"groups": ["incisor"], "movements": ["twist"], "values": [[0.5]],
+    ...            "ci_low": [[0.4]], "ci_high": [[0.6]], "unexplained": [0.5],
+    ...            "n_extractions": [12]}
+    >>> report = feedback([600, 400], 4000, library, experts, 11)
+    >>> report["student"], report["assessment"]
+    ({'twist': 0.25}, {'twist': 'less'})
+    >>> for sentence in report["sentences"]:  # doctest: +NORMALIZE_WHITESPACE
+    ...     print(sentence)
+    For this upper right central incisor the recommended movement is twisting about the
+    long axis.
+    You twist for 25% of your motion; the experts for 40-60%.
+    75% of your motion matches no movement of the library (experts: 50%).
+    >>> print(feedback([600, 400], 4000, library, experts, 11, final=True)["summary"])
+    ... # doctest: +NORMALIZE_WHITESPACE
+    40 s of motion were labelled. You twisted for 25% of your motion, less than the experts
+    (40-60%). 75% of your motion matched no movement of the library (experts: 50%).
     """
+    from .teeth import Tooth
+    from .teeth import tooth as tooth_of
+
     explained = np.asarray(explained, dtype=np.float64)
     if len(explained) != len(primitives):
         raise InputError("explained", f"{len(explained)} values for {len(primitives)} primitives")
-    student = explained / max(int(n_samples), 1)
-    if group in expert_prevalence["groups"]:
-        experts = np.asarray(expert_prevalence["values"][expert_prevalence["groups"].index(group)])
-    else:
-        experts = np.full(len(primitives), np.nan)
-    what = f"this {tooth_name}" if tooth_name else f"this {group}"
+    if not isinstance(tooth, Tooth):
+        tooth = tooth_of(tooth)
+    n_samples = max(int(n_samples), 0)
+    seconds = n_samples / fs
+    recommended = _RECOMMENDED_KIND.get(tooth.movement, tooth.movement)
+    kinds = [p.kind for p in primitives]
+    names = movements([*kinds, recommended])
+    student = {k: float(sum(e for e, kind in zip(explained, kinds, strict=True) if kind == k)
+                        / max(n_samples, 1)) for k in names}
+    unexplained_student = 1.0 - sum(student.values()) if n_samples else None
+    table_names = experts.get("movements", [])
+    row = (experts["groups"].index(tooth.group) if tooth.group in experts.get("groups", [])
+           else None)
+    expert = {}
+    for k in names:
+        if row is None:
+            expert[k] = None
+        elif k in table_names:
+            m = table_names.index(k)
+            expert[k] = {"value": experts["values"][row][m],
+                         "ci_low": experts["ci_low"][row][m],
+                         "ci_high": experts["ci_high"][row][m],
+                         "n_extractions": experts["n_extractions"][row]}
+        else:  # the library has no primitive of this kind: the experts' share is 0
+            expert[k] = {"value": 0.0, "ci_low": 0.0, "ci_high": 0.0,
+                         "n_extractions": experts["n_extractions"][row]}
+    unexplained_experts = experts["unexplained"][row] if row is not None else None
+    evidence = seconds >= MIN_EVIDENCE_S
+    assessment = {k: _assess(student[k], expert[k]) if evidence else None for k in names}
+    before = (previous or {}).get("assessment") or {} if (previous or {}).get("evidence") else {}
+
+    where = f"this {tooth.name}"
+    noun = _WORDS[recommended][0] if recommended in _WORDS else recommended
+    if recommended == "rock":
+        noun = f"rocking ({tooth.direction})"
+    elif recommended == "compound":
+        noun = f"rocking ({tooth.direction}) combined with twisting"
+    advice = f"For {where} the recommended movement is {noun}."
     sentences = []
-    for p, s, e in zip(primitives, student, experts, strict=True):
-        if s < _MENTION and not (e >= _MENTION):
-            continue  # neither the experts nor the student use it: nothing to say
-        verb, past = _VERBS.get(p.kind, (f"use primitive {p.id}", f"used primitive {p.id}"))
-        if p.kind == "twist":
-            verb, past = f"{verb} {what} about its long axis", f"{past}"
+    if not evidence:
+        if final:
+            summary = ("The session ended before any motion was labelled." if not n_samples else
+                       f"The session was too short to compare with the experts: {seconds:.0f} s "
+                       f"of motion, at least {MIN_EVIDENCE_S:.0f} s are needed.")
         else:
-            verb = f"{verb} {what}"
-        if np.isnan(e):
-            sentences.append(f"You have {past} for {s:.0%} of the time so far "
-                             f"(no expert recordings of a {group} to compare with).")
-        else:
-            sentences.append(f"The experts {verb} for {e:.0%} of the time; "
-                             f"you have so far {past} for {s:.0%}.")
-    mentioned = [k for k, (s, e) in enumerate(zip(student, experts, strict=True))
-                 if s >= _MENTION or e >= _MENTION]
-    if mentioned:
-        gaps = np.nan_to_num(np.abs(experts - student), nan=-1.0)
-        summary = sentences[mentioned.index(max(mentioned, key=lambda k: gaps[k]))]
+            summary = (f"Keep going: feedback starts after {MIN_EVIDENCE_S:.0f} s of motion "
+                       f"({seconds:.0f} s so far).")
+        sentences = [advice, summary]
     else:
-        summary = "Neither you nor the experts have used a primitive of the library yet."
+        mentioned = [k for k in names if k == recommended or student[k] >= _MENTION
+                     or (expert[k] is not None and expert[k]["value"] >= _MENTION)]
+        compared = {k: _comparison(k, student[k], expert[k], assessment[k], before.get(k),
+                                   final) for k in mentioned}
+        rest = ("matched" if final else "matches") + " no movement of the library"
+        unexplained = f"{_percent(unexplained_student)} of your motion {rest}"
+        if unexplained_experts is not None:
+            unexplained += f" (experts: {_percent(unexplained_experts)})"
+        sentences = [advice, *compared.values(), unexplained + "."]
+        if final:
+            summary = " ".join([f"{seconds:.0f} s of motion were labelled.",
+                                *compared.values(), unexplained + "."])
+        else:
+            # The movement furthest outside the experts' interval, the recommended one
+            # first among equals; else the recommended one.
+            def gap(k):
+                e = expert[k]
+                if e is None:
+                    return -1.0
+                return max(e["ci_low"] - student[k], student[k] - e["ci_high"], 0.0)
+            worst = max(mentioned, key=lambda k: (gap(k), k == recommended))
+            summary = compared[worst if gap(worst) > 0 else recommended]
+    new = (previous is None or final or evidence != bool(previous.get("evidence"))
+           or assessment != previous.get("assessment"))
     return {
-        "group": group,
-        "primitives": [p.id for p in primitives],
-        "kinds": [p.kind for p in primitives],
-        "student": student.tolist(),
-        "experts": [None if np.isnan(e) else float(e) for e in experts],
+        "tooth": tooth.fdi,
+        "group": tooth.group,
+        "recommended": recommended,
+        "seconds": seconds,
+        "evidence": evidence,
+        "final": bool(final),
+        "movements": names,
+        "student": student,
+        "experts": expert,
+        "assessment": assessment,
+        "unexplained": {"student": unexplained_student, "experts": unexplained_experts},
         "sentences": sentences,
         "summary": summary,
+        "new": bool(new),
     }

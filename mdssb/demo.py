@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import argparse
 import os
+import textwrap
 import time
 
 import numpy as np
 
-from . import MDSSB, analysis, preprocess_many, synthetic
+from . import CHANNEL_LABELS, MDSSB, analysis, preprocess_many, synthetic
 from .stream import StreamingLabeller
 from .teeth import tooth
 
@@ -81,26 +82,36 @@ def main(argv=None) -> int:
     stab = model.stability_
     print(f"Fitted in {time.perf_counter() - started:.1f} s: m_sim chosen {model.m_sim_:.5f}, "
           f"{len(model.clusters_)} clusters, {len(model.primitives_)} primitives; "
-          f"label agreement over bootstrap resamples ARI {stab['bootstrap_ari_mean']:.2f}"
-          f" +- {stab['bootstrap_ari_std']:.2f}")
+          + (f"label agreement over bootstrap resamples ARI {stab['bootstrap_ari_mean']:.2f}"
+             f" +- {stab['bootstrap_ari_std']:.2f}" if stab["bootstrap_ari_mean"] is not None
+             else "no bootstrap: one recording cannot be resampled"))
     print()
     print(format_table(
-        [(p.id, p.kind, "-".join(map(str, p.labels)), len(p.instances),
-          f"{p.duration_s['median']:.1f} s",
-          ", ".join(f"{c} {s:.0%}" for c, s in p.energy_share.items()))
+        [(p.name, len(p.instances), f"{p.duration_s['median']:.1f} s",
+          ", ".join(f"{CHANNEL_LABELS.get(c, c).split(' (')[0]} {s:.0%}"
+                    for c, s in p.energy_share.items()),
+          "-".join(map(str, p.labels)))
          for p in model.primitives_],
-        ("primitive", "kind", "clusters", "instances", "median length", "energy"),
+        ("primitive", "instances", "median length", "motion energy", "clusters"),
     ))
     print()
-    prevalence = analysis.prevalence(model.sample_labels_, groups, len(model.primitives_))
-    header = ("group", *(f"P{p.id} {p.kind}" for p in model.primitives_))
-    rows = []
-    for g, name in enumerate(prevalence["groups"]):
-        rows.append((name, *(
-            f"{prevalence['values'][g][p]:.0%} [{prevalence['ci_low'][g][p]:.0%}-"
-            f"{prevalence['ci_high'][g][p]:.0%}]" for p in range(len(model.primitives_)))))
-    print("Prevalence (share of each group's motion, 95% bootstrap CI over extractions):")
-    print(format_table(rows, header))
+    kinds = [p.kind for p in model.primitives_]
+    prevalence = analysis.prevalence(model.sample_labels_, groups, len(kinds))
+    for title, table, names in (
+            ("Prevalence: share of each group's motion each primitive explains",
+             prevalence, [p.name for p in model.primitives_]),
+            ("By movement: the primitives of one kind together",
+             experts := analysis.prevalence_by_movement(model.sample_labels_, groups, kinds),
+             analysis.movements(kinds))):
+        rows = [(name, *(f"{table['values'][g][k]:.0%} [{table['ci_low'][g][k]:.0%}-"
+                         f"{table['ci_high'][g][k]:.0%}]" for k in range(len(names))),
+                 f"{table['unexplained'][g]:.0%}")
+                for g, name in enumerate(table["groups"])]
+        print(f"{title} (95% bootstrap interval over extractions):")
+        print(format_table(rows, ("group", *names, "unexplained")))
+        print()
+    for warning in analysis.evidence_warnings(groups, model.primitives_, prevalence):
+        print(f"! {warning['message']}")
 
     try:
         from . import plots
@@ -124,20 +135,20 @@ def main(argv=None) -> int:
                                 student.force[i:j], student.torque[i:j])
     events += labeller.end()
     segments = [e["cluster"] for e in events if e["type"] == "segment"]
-    print("  windows:", " ".join("." if c < 0 else str(c) for c in segments))
-    for e in events:
-        if e["type"] == "primitive":
-            print(f"  {e['t_start'] - student.t[0]:5.1f}-{e['t_end'] - student.t[0]:5.1f} s  "
-                  f"primitive {e['primitive']} ({e['kind']})")
+    print("  windows (cluster, . none; for researchers):",
+          " ".join("." if c < 0 else str(c) for c in segments))
+    found = sorted((e for e in events if e["type"] == "primitive"), key=lambda e: e["start"])
+    for e in found:
+        print(f"  {e['t_start'] - student.t[0]:5.1f}-{e['t_end'] - student.t[0]:5.1f} s  "
+              f"{e['name']}")
     explained = np.zeros(len(model.primitives_))
-    for e in events:
-        if e["type"] == "primitive":
-            explained[e["primitive"]] += e["end"] - e["start"]
+    for e in found:
+        explained[e["primitive"]] += e["end"] - e["start"]
     report = analysis.feedback(explained, len(segments) * model.l_seg, model.primitives_,
-                               prevalence, "incisor", tooth(11).name)
+                               experts, 11, final=True)
     print("\nFeedback:")
-    for sentence in report["sentences"]:
-        print("  " + sentence)
+    for sentence in (report["sentences"][0], report["summary"]):  # the advice, the summary
+        print(textwrap.fill(sentence, width=88, initial_indent="  ", subsequent_indent="  "))
     return 0
 
 

@@ -394,7 +394,8 @@ class StreamingLabeller:
             primitive = self.model.primitives_[span["primitive"]]
             event = {
                 "type": "primitive", "primitive": span["primitive"], "kind": primitive.kind,
-                "labels": list(primitive.labels), "start": start, "end": end,
+                "name": primitive.name, "labels": list(primitive.labels), "start": start,
+                "end": end,
                 "t_start": self._t0 + start / self.fs, "t_end": self._t0 + end / self.fs,
             }
             events.append(event)

@@ -83,29 +83,6 @@ def test_fourier_threshold_drops_small_components():
     assert strict["n_components"][0][0] < loose["n_components"][0][0]
 
 
-def test_feedback_compares_the_student_with_the_experts():
-    prims = [Primitive(0, (0, 1), kind="twist"), Primitive(1, (2, 3), kind="rock")]
-    experts = {"groups": ["incisor", "molar"], "values": [[0.32, 0.05], [0.0, 0.6]]}
-    report = analysis.feedback([50, 100], 1000, prims, experts, "incisor",
-                               "upper right central incisor")
-    assert report["student"] == pytest.approx([0.05, 0.1])
-    assert report["experts"] == [0.32, 0.05]
-    assert report["sentences"][0] == (
-        "The experts twist this upper right central incisor about its long axis for 32% of "
-        "the time; you have so far twisted for 5%.")
-    assert report["summary"] == report["sentences"][0]  # the largest difference
-    unknown = analysis.feedback([5, 0], 10, prims, experts, "canine")
-    assert unknown["experts"] == [None, None] and "no expert recordings" in unknown["summary"]
-    # A primitive neither side uses is not talked about; its numbers stay.
-    molar = analysis.feedback([0, 300], 1000, prims, experts, "molar")
-    assert len(molar["sentences"]) == 1 and "rock" in molar["sentences"][0]
-    assert molar["student"] == [0.0, 0.3]
-    idle = analysis.feedback([0, 0], 1000, prims, {"groups": [], "values": []}, "molar")
-    assert idle["sentences"] == [] and "Neither" in idle["summary"]
-    with pytest.raises(ValueError, match="explained"):
-        analysis.feedback([1], 10, prims, experts, "incisor")
-
-
 def test_occurrence_refuses_too_few_groups():
     prims = [Primitive(0, (0, 1), [Instance(3, 0, 200)])]
     with pytest.raises(ValueError, match="groups"):

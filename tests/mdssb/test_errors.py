@@ -177,7 +177,8 @@ def test_analysis_names_its_argument():
         == "n_bootstrap"
     assert _raises(lambda: analysis.fourier_baseline([np.zeros((10, 2))], ["molar"],
                                                      ["rx"])).field == "features"
-    assert _raises(lambda: analysis.feedback([1], 10, [], {}, "molar")).field == "explained"
+    assert _raises(lambda: analysis.feedback([1], 10, [], {}, 46)).field == "explained"
+    assert _raises(lambda: analysis.feedback([], 10, [], {}, 19)).field == "tooth"
 
 
 def test_mining_and_synthetic_name_their_argument():

@@ -128,7 +128,8 @@ def test_recording_object_or_mapping_can_be_passed_alone():
         (lambda r: r.update(t=[]), "no samples"),
         (lambda r: r["position"].__setitem__((3, 1), np.nan), r"position: sample 3 is not finite"),
         (lambda r: r["force"].__setitem__((4, 0), np.inf), r"force: sample 4"),
-        (lambda r: r["t"].__setitem__(10, r["t"][9]), r"strictly increasing; t\[10\]"),
+        (lambda r: r["t"].__setitem__(10, r["t"][9]),
+         r"strictly increasing; t\[10\]=0\.09\d* follows t\[9\]=0\.09\d*$"),  # plain numbers
         (lambda r: r.update(t=r["t"][::-1].copy()), "strictly increasing"),
         (lambda r: r.update(t=r["t"] * 1000), "milliseconds"),
         (lambda r: r["quaternion"].__setitem__(5, 0.0), "quaternion: sample 5 has norm 0"),

@@ -9,6 +9,15 @@ Colours are fixed functions of an id, so one primitive (or cluster, or tooth gro
 the same colour in every figure: :func:`primitive_color`, :func:`cluster_color`,
 :func:`group_color`. Unlabelled samples and outlier segments are light grey.
 
+The figures are written for teachers: a channel is named by what the tooth does
+(:data:`mdssb.CHANNEL_LABELS`, with the channel code in brackets for researchers,
+"twisting (about the long axis) [rz]"), a primitive by its name (``Primitive.name``,
+"twist 1"), and what no primitive explains is shown as "unexplained". Cluster ids appear
+in one place only, the researcher strip at the bottom of the ``segmentation-<index>``
+figure. The ``library``, ``primitive-<id>``, ``occurrence`` and ``prevalence`` figures
+end with the :func:`mdssb.analysis.evidence_warnings` that concern them, in amber, under
+the figure: where the library has too few recordings for its shares to be trusted.
+
 Examples
 --------
 >>> from mdssb import MDSSB, plots, preprocess_many, synthetic
@@ -24,6 +33,7 @@ from __future__ import annotations
 import io
 import os
 import re
+import textwrap
 
 import numpy as np
 
@@ -31,10 +41,11 @@ try:
     import matplotlib
     from matplotlib import colors as mcolors
     from matplotlib import patheffects
+    from matplotlib.backends.backend_agg import RendererAgg
     from matplotlib.collections import LineCollection
     from matplotlib.figure import Figure
     from matplotlib.lines import Line2D
-    from matplotlib.patches import Patch
+    from matplotlib.patches import FancyBboxPatch, Patch, Rectangle
     from matplotlib.transforms import blended_transform_factory
 except ImportError as exc:  # pragma: no cover - exercised with matplotlib hidden
     raise ImportError(
@@ -44,11 +55,14 @@ except ImportError as exc:  # pragma: no cover - exercised with matplotlib hidde
 
 from . import analysis
 from ._errors import InputError
+from ._preprocess import CHANNEL_LABELS
+from ._primitive import primitive_names
 from .teeth import GROUPS
 
 __all__ = [
     "FIGURE_NAMES",
     "UNLABELLED_COLOR",
+    "WARNING_COLOR",
     "available_figures",
     "describe_figures",
     "cluster_color",
@@ -68,19 +82,29 @@ __all__ = [
 
 #: Figure names served by :func:`figure`, with what each shows.
 FIGURE_NAMES = {
-    "library": "every primitive (up to max_primitives rows): per-channel and combined "
-               "overlay of its instances, mean +-1 s.d., and its occurrence pie (Fig. 14)",
-    "primitive-<id>": "one primitive: per-channel and combined overlay of its instances",
-    "occurrence": "one pie per primitive: share of its instances in each tooth group",
-    "prevalence": "tooth groups x primitives heatmap of the share of samples explained, "
-                  "with bootstrap confidence intervals (Fig. 13)",
+    "library": "every primitive (up to max_primitives rows), by name: per-channel and "
+               "combined overlay of its instances, mean +-1 s.d., and its occurrence pie "
+               "(Fig. 14); warnings where the evidence is thin",
+    "primitive-<id>": "one primitive, by name: per-channel and combined overlay of its "
+                      "instances; warnings about it",
+    "occurrence": "one pie per primitive: share of its instances in each tooth group; "
+                  "the share of each group's motion no primitive explains; warnings",
+    "prevalence": "tooth groups x primitives heatmap of the share of motion explained, "
+                  "with bootstrap confidence intervals, and the unexplained share "
+                  "(Fig. 13); warnings where the evidence is thin",
     "fourier": "tooth groups x channels grid of the Fourier + KDE baseline (Fig. 15)",
-    "segmentation-<index>": "one training extraction coloured by primitive (top) and by "
-                            "cluster per segment (bottom) (Figs. 10/11)",
+    "segmentation-<index>": "one training extraction coloured by primitive (top, the "
+                            "teachers' view) and a researcher strip coloured by cluster "
+                            "per window (bottom) (Figs. 10/11)",
 }
 
 #: Colour of unlabelled samples, outlier segments and unexplained time.
 UNLABELLED_COLOR = "#d3d3d3"
+#: Colour of the warnings where the evidence is thin (dark amber: reads on white).
+WARNING_COLOR = "#9a4d00"
+_WARNING_FILL = "#fff4e5"
+#: Warnings drawn under a figure at most; the rest are counted in one more line.
+_MAX_WARNINGS = 6
 
 _FORMATS = ("png", "svg")
 _PNG_DPI = 150
@@ -96,11 +120,6 @@ _SMALL = 8.5
 # One line style per channel (the paper's convention); dash-dot before dotted because the
 # third channel, rz, carries the twist and must stay visible.
 _LINESTYLES = ("-", "--", "-.", ":")
-_CHANNEL_TITLES = {
-    "rx": "rx: about x", "ry": "ry: about y", "rz": "rz: about z (long axis)",
-    "px": "px: along x", "py": "py: along y", "pz": "pz: along z",
-    "fx": "fx", "fy": "fy", "fz": "fz", "tx": "tx", "ty": "ty", "tz": "tz",
-}
 _QUANTITY = {"r": "rotation", "p": "position", "f": "force", "t": "torque"}
 _SI_UNIT = {"r": "rad", "p": "m", "f": "N", "t": "N m"}
 
@@ -320,23 +339,63 @@ def _value_label(channels, unit: str) -> str:
     return "value (see panel units)"
 
 
+def _channel_name(channel: str, code: bool = True) -> str:
+    """What a channel means for the tooth, with its code in brackets for researchers:
+    ``"twisting (about the long axis) [rz]"`` (:data:`mdssb.CHANNEL_LABELS`)."""
+    label = CHANNEL_LABELS.get(channel)
+    if label is None:
+        return channel
+    return f"{label} [{channel}]" if code else label
+
+
+def _channel_short(channel: str) -> str:
+    """The channel's words without the axis in brackets: ``"twisting"``."""
+    return CHANNEL_LABELS.get(channel, channel).split(" (")[0]
+
+
 def _channel_title(channel: str, unit: str, mixed: bool) -> str:
-    title = _CHANNEL_TITLES.get(channel, channel)
+    """A panel title: the channel's words on two lines where they have an axis part."""
+    label = CHANNEL_LABELS.get(channel)
+    if label is None:
+        title = channel
+    else:
+        head, bracket, axis = label.partition(" (")
+        title = f"{head}\n({axis} [{channel}]" if bracket else f"{label} [{channel}]"
     return f"{title} ({_scale(channel, unit)[1]})" if mixed else title
 
 
-def _sequence(labels) -> str:
-    return "→".join(str(int(x)) for x in labels) or "-"
+def _names(primitives) -> dict:
+    """Each primitive's name by id: ``Primitive.name``, else made from the kinds."""
+    made = primitive_names([p.kind for p in primitives])
+    return {p.id: (getattr(p, "name", "") or made[k]) for k, p in enumerate(primitives)}
 
 
-def _primitive_heading(p, n_shown: int | None = None) -> str:
+def _name(p, names: dict | None = None) -> str:
+    if names is not None and p.id in names:
+        return names[p.id]
+    return getattr(p, "name", "") or primitive_names([p.kind])[0]
+
+
+def _energy_words(p) -> str:
+    """Where a primitive's motion lies, in the channels' words: "twisting (97% of its
+    energy)", "rocking bucco-lingually 55%, twisting 40% of its energy"."""
+    shares = sorted((p.energy_share or {}).items(), key=lambda kv: -kv[1])
+    main = [(c, v) for c, v in shares if v >= 0.2][:2]
+    if not main:
+        return ""
+    if len(main) == 1 or main[0][1] >= 0.8:
+        c, v = main[0]
+        return f"{_channel_short(c)} ({100 * v:.0f}% of its energy)"
+    return ", ".join(f"{_channel_short(c)} {100 * v:.0f}%" for c, v in main) + " of its energy"
+
+
+def _primitive_heading(p, n_shown: int | None = None, names: dict | None = None) -> str:
     n = len(p.instances)
     median = p.duration_s.get("median")
-    parts = [f"Primitive {p.id}: {p.kind}", f"clusters {_sequence(p.labels)}",
-             f"{n} instance{'s' if n != 1 else ''}"]
+    parts = [_name(p, names), _energy_words(p), f"{n} instance{'s' if n != 1 else ''}"]
     if median is not None:
         parts.append(f"median {median:.1f} s")
-    heading = "  ·  ".join(parts)
+    heading = "  ·  ".join(part for part in parts if part)
     if n_shown is not None and n_shown < n:
         heading += f"  (showing {n_shown})"
     return heading
@@ -416,10 +475,168 @@ def _outlined(width: float = 4.0):
     return [patheffects.withStroke(linewidth=width, foreground="white")]
 
 
+# -- the band under a figure: legends, notes, warnings ---------------------------------
+
+#: Words for a count of warnings of one code, for the line that stands for the rest.
+_WARNING_WORDS = {
+    "few_extractions": ("library with few recordings", "libraries with few recordings"),
+    "one_group": ("library of one tooth group", "libraries of one tooth group"),
+    "few_in_group": ("tooth group with few recordings", "tooth groups with few recordings"),
+    "few_instances": ("primitive with few instances", "primitives with few instances"),
+    "wide_interval": ("share with a wide interval", "shares with a wide interval"),
+}
+
+
+def _table_groups(table) -> list[str]:
+    """One tooth group per extraction, as far as a prevalence table tells them."""
+    if not table:
+        return []
+    counts = table.get("n_extractions") or [0] * len(table.get("groups", []))
+    return [str(g) for g, n in zip(table.get("groups", []), counts, strict=False)
+            for _ in range(int(n))]
+
+
+def _evidence(primitives, groups=None, table=None) -> list[dict]:
+    """`analysis.evidence_warnings` of a library; the groups from ``table`` when not given."""
+    groups = [str(g) for g in groups] if groups is not None else _table_groups(table)
+    try:
+        return analysis.evidence_warnings(groups, primitives, table or None)
+    except (KeyError, IndexError, TypeError, ValueError):  # a table of another shape
+        return analysis.evidence_warnings(groups, primitives)
+
+
+def _warning_messages(warnings) -> list[str]:
+    """The messages drawn: at most `_MAX_WARNINGS` lines, the rest counted in the last."""
+    warnings = [w if isinstance(w, dict) else {"message": str(w)} for w in warnings or []]
+    messages = [str(w.get("message", "")) for w in warnings if w.get("message")]
+    if len(messages) <= _MAX_WARNINGS:
+        return messages
+    rest = warnings[_MAX_WARNINGS - 1 :]
+    counts: dict[str, int] = {}
+    for w in rest:
+        counts[w.get("code", "")] = counts.get(w.get("code", ""), 0) + 1
+    what = [f"{n} {_WARNING_WORDS[c][n != 1]}" if c in _WARNING_WORDS
+            else f"{n} other{'s' * (n != 1)}" for c, n in counts.items()]
+    return messages[: _MAX_WARNINGS - 1] + [f"... and {len(rest)} more: {', '.join(what)}."]
+
+
+def _inches(fig, artist, renderer) -> tuple[float, float]:
+    bbox = artist.get_window_extent(renderer)
+    return bbox.width / fig.dpi, bbox.height / fig.dpi
+
+
+def _fitted_text(fig, renderer, x, text, room, **kw):
+    """A figure text wrapped until it is at most ``room`` inches wide."""
+    artist = fig.text(x, 0.0, text, transform=fig.dpi_scale_trans, va="top", **kw)
+    lines = text.split("\n")
+    chars = max(len(line) for line in lines)
+    for _ in range(6):
+        width, _height = _inches(fig, artist, renderer)
+        if width <= room or chars <= 24:
+            break
+        chars = max(24, int(chars * room / width * 0.96))
+        artist.set_text("\n".join(textwrap.fill(line, chars, break_on_hyphens=False,
+                                                subsequent_indent="   " if
+                                                line.startswith("•") else "")
+                                  for line in lines))
+    return artist
+
+
+def _fit_suptitle(fig, renderer) -> None:
+    """Wrap the figure's title onto balanced lines where it is wider than the figure."""
+    title = getattr(fig, "_suptitle", None)
+    if title is None or not title.get_text():
+        return
+    room = fig.get_figwidth() - 0.3
+    text = " ".join(title.get_text().split())
+    for n_lines in range(2, 5):
+        if title.get_window_extent(renderer).width / fig.dpi <= room:
+            return
+        title.set_text(textwrap.fill(text, -(-len(text) // n_lines) + 2))
+
+
+def _footer(fig, legends=(), notes=(), warnings=()) -> None:
+    """Grow ``fig`` by a band under its panels and draw in it, top to bottom: the legends
+    (each a list of handles, or ``(handles, title)``; as many columns as fit the width),
+    grey ``notes`` and the evidence ``warnings`` (messages or dicts with ``message``) in
+    `WARNING_COLOR` on a light amber ground.
+
+    The panels keep their size: the figure's layout is confined above the band. Every
+    size is measured, so nothing in the band overlaps nor runs off the figure.
+    """
+    messages = _warning_messages(warnings)
+    legends = [entry if isinstance(entry, tuple) else (entry, None) for entry in legends]
+    legends = [(list(h), t) for h, t in legends if h]
+    notes = [str(n) for n in notes if n]
+    width, height = fig.get_figwidth(), fig.get_figheight()
+    renderer = RendererAgg(8, 8, fig.dpi)  # measures text only: sizes, not positions
+    _fit_suptitle(fig, renderer)
+    if not legends and not notes and not messages:
+        return
+    margin, gap, pad = 0.15, 0.07, 0.08
+    room = width - 2 * margin
+    placed = []  # (artist, height, place(y_top))
+    for handles, title in legends:
+        for ncols in range(len(handles), 0, -1):
+            legend = fig.legend(handles=handles, loc="upper center", ncols=ncols,
+                                bbox_to_anchor=(width / 2, 0.0),
+                                bbox_transform=fig.dpi_scale_trans, fontsize=_LABEL - 0.5,
+                                frameon=False, title=title, title_fontsize=_LABEL - 0.5,
+                                handlelength=2.2, columnspacing=1.5, borderaxespad=0.0,
+                                borderpad=0.1)
+            if _inches(fig, legend, renderer)[0] <= room or ncols == 1:
+                break
+            legend.remove()
+        placed.append((legend, _inches(fig, legend, renderer)[1],
+                       lambda y, a=legend: a.set_bbox_to_anchor(
+                           (width / 2, y), transform=fig.dpi_scale_trans)))
+    for note in notes:
+        text = _fitted_text(fig, renderer, width / 2, note, room, ha="center",
+                            multialignment="center", fontsize=_SMALL, color="0.35")
+        placed.append((text, _inches(fig, text, renderer)[1],
+                       lambda y, a=text: a.set_y(y)))
+    box = None
+    if messages:
+        inner = room - 0.3
+        lines = [_fitted_text(fig, renderer, margin + 0.15, "Where the evidence is thin",
+                              inner, ha="left", fontsize=_SMALL + 0.5, fontweight="bold",
+                              color=WARNING_COLOR)]
+        lines += [_fitted_text(fig, renderer, margin + 0.15, f"• {m}", inner, ha="left",
+                               fontsize=_SMALL + 0.5, color=WARNING_COLOR, linespacing=1.2)
+                  for m in messages]
+        for line in lines:
+            line.set_gid("evidence-warning")
+        box = FancyBboxPatch((margin, 0.0), room, 0.0, boxstyle="round,pad=0,rounding_size=0.06",
+                             transform=fig.dpi_scale_trans, facecolor=_WARNING_FILL,
+                             edgecolor=mcolors.to_rgba(WARNING_COLOR, 0.45), linewidth=0.8,
+                             zorder=-1)
+        fig.add_artist(box)
+        for k, line in enumerate(lines):
+            # The block's inner padding is part of its first and last line's height.
+            extra = 0.06 * (k == 0) + 0.06 * (k == len(lines) - 1)
+            placed.append((line, _inches(fig, line, renderer)[1] + extra,
+                           lambda y, a=line, top=k == 0: a.set_y(y - 0.06 * top)))
+    total = pad + sum(h for _, h, _ in placed) + gap * (len(placed) - 1) + pad
+    y = total - pad
+    block = []
+    for artist, h, place in placed:
+        place(y)
+        if box is not None and artist.get_gid() == "evidence-warning":
+            block.append((y, y - h))
+        y -= h + gap
+    if block:
+        top, bottom = block[0][0], block[-1][1]
+        box.set_bounds(margin, bottom, room, top - bottom)
+    fig.set_figheight(height + total)
+    fig.get_layout_engine().set(rect=(0, total / (height + total), 1,
+                                      height / (height + total)))
+
+
 def _draw_overlay(axes, model, p, features, unit: str, max_instances: int | None,
-                  panel_titles: bool = True, xlabel: bool = True, ylabel: str | None = None,
-                  legend: bool = True):
-    """Per-channel panels plus a combined one for primitive ``p``; returns curves shown."""
+                  panel_titles: bool = True, xlabel: bool = True, ylabel: str | None = None):
+    """Per-channel panels plus a combined one for primitive ``p``; returns curves shown.
+
+    The key to the combined panel's line styles is the caller's (`_overlay_handles`)."""
     channels = tuple(p.channels) or _channels(model)
     fs = _fs(model)
     color = primitive_color(p.id)
@@ -454,7 +671,8 @@ def _draw_overlay(axes, model, p, features, unit: str, max_instances: int | None
             ax.plot(t, m, color=color, linewidth=2.6, path_effects=_outlined())
             style = _LINESTYLES[d % len(_LINESTYLES)]
             # An outline would show in the gaps of a dashed line as white specks.
-            combined.plot(t, m, color=color, linewidth=2.4, linestyle=style, label=channel,
+            combined.plot(t, m, color=color, linewidth=2.4, linestyle=style,
+                          label=_channel_name(channel),
                           path_effects=_outlined() if style == "-" else None)
         if channel in shares:
             ax.text(0.03, 0.95, f"energy {100 * shares[channel]:.0f}%", transform=ax.transAxes,
@@ -469,10 +687,6 @@ def _draw_overlay(axes, model, p, features, unit: str, max_instances: int | None
         _message(combined, "no instances")
     else:
         combined.autoscale_view()
-        if legend:
-            combined.legend(handles=_overlay_handles(channels, color), fontsize=_SMALL,
-                            loc="upper left", bbox_to_anchor=(1.02, 1.0), frameon=False,
-                            handlelength=2.2, borderaxespad=0.0)
     # A few unusually long instances would squash the typical one: the time axis covers
     # 90% of the instances (and the mean curve); the rest run off the edges.
     lengths = [len(c) for c in curves] + ([len(mean)] if has_mean else [])
@@ -490,13 +704,18 @@ def _draw_overlay(axes, model, p, features, unit: str, max_instances: int | None
     return curves
 
 
-def _overlay_handles(channels, color) -> list:
-    handles = [Line2D([], [], color="0.2", linewidth=1.8,
-                      linestyle=_LINESTYLES[d % len(_LINESTYLES)], label=c)
-               for d, c in enumerate(channels)]
-    handles.append(Line2D([], [], color=color, linewidth=0.8, alpha=0.6, label="instances"))
-    handles.append(Patch(facecolor=color, alpha=0.35, label="mean ±1 s.d."))
-    return handles
+def _channel_handles(channels, color="0.2", linewidth: float = 1.8) -> list:
+    """The key to the line styles: one per channel, in its anatomical words."""
+    return [Line2D([], [], color=color, linewidth=linewidth,
+                   linestyle=_LINESTYLES[d % len(_LINESTYLES)], label=_channel_name(c))
+            for d, c in enumerate(channels)]
+
+
+def _overlay_handles(channels, color) -> tuple[list, list]:
+    """The keys of an overlay: the channels' line styles, and instances and mean."""
+    return _channel_handles(channels), [
+        Line2D([], [], color=color, linewidth=0.8, alpha=0.6, label="instances"),
+        Patch(facecolor=color, alpha=0.35, label="mean ±1 s.d.")]
 
 
 def _share_y(axes) -> None:
@@ -515,8 +734,19 @@ def _share_y(axes) -> None:
 # -- 1. one primitive ------------------------------------------------------------------
 
 
+def _model_evidence(model, groups=None, table=None) -> list[dict]:
+    """The evidence warnings of a model's library: all of them with its groups (or its
+    prevalence table), those about single primitives only without."""
+    primitives = _primitives(model)
+    if groups is None and not table:
+        return [w for w in analysis.evidence_warnings([], primitives) if "group" not in w
+                and "primitive" in w]
+    return _evidence(primitives, groups, table)
+
+
 def primitive_overlay(model, primitive, features=None, *, unit: str = "rad",
-                      max_instances: int | None = 200) -> Figure:
+                      max_instances: int | None = 200, prevalence_table: dict | None = None,
+                      warnings=None) -> Figure:
     """Every instance of one primitive overlaid, per channel and combined.
 
     Parameters
@@ -531,6 +761,12 @@ def primitive_overlay(model, primitive, features=None, *, unit: str = "rad",
         Unit of rotation channels.
     max_instances : int or None
         Draw at most this many instances (evenly picked), to keep files small.
+    prevalence_table : dict, optional
+        The library's :func:`mdssb.analysis.prevalence` table: its intervals too wide
+        for this primitive's shares are warned about.
+    warnings : list, optional
+        Evidence warnings to draw under the figure (dicts with ``message``, or strings);
+        default: those of :func:`mdssb.analysis.evidence_warnings` about this primitive.
 
     Returns
     -------
@@ -546,18 +782,27 @@ def primitive_overlay(model, primitive, features=None, *, unit: str = "rad",
     >>> fig = plots.primitive_overlay(model, 0, features)
     >>> len(fig.axes) == len(model.channels_) + 1  # one panel per channel and a combined one
     True
+    >>> fig.get_suptitle().startswith(model.primitives_[0].name)  # e.g. "rock 1  ·  ..."
+    True
     """
     unit = _check_unit(unit)
     p = _primitive(model, primitive)
     features = _check_features(features, model, needed=False)
     channels = tuple(p.channels) or _channels(model)
+    names = _names(_primitives(model))
+    if warnings is None:
+        warnings = [w for w in _model_evidence(model, None, prevalence_table)
+                    if w.get("primitive") == p.id]
     fig = _new_figure(3.3 * (len(channels) + 1), 3.6)
     axes = list(fig.subplots(1, len(channels) + 1, squeeze=False)[0])
     curves = _draw_overlay(axes, model, p, features, unit, max_instances,
                            ylabel=_value_label(channels, unit))
     _share_y(axes)
     shown = len(curves) if features is not None else None
-    fig.suptitle(_primitive_heading(p, shown), fontsize=_TITLE, fontweight="bold")
+    fig.suptitle(_primitive_heading(p, shown, names), fontsize=_TITLE, fontweight="bold",
+                 color=_text_color(primitive_color(p.id)))
+    _footer(fig, legends=list(_overlay_handles(channels, primitive_color(p.id))),
+            warnings=warnings)
     return fig
 
 
@@ -572,6 +817,9 @@ def _occurrence(model, groups):
         raise InputError(
             "groups", f"{len(groups)} given, but the primitives index {needed} extractions"
         )
+    labels = getattr(model, "sample_labels_", None)
+    if labels is not None and len(labels) == len(groups):
+        return analysis.occurrence(primitives, groups, labels)
     return analysis.occurrence(primitives, groups)
 
 
@@ -597,20 +845,36 @@ def _draw_pie(ax, counts, names, title: str, color: str = "black") -> None:
     ax.set_xlabel(f"n = {int(total)} instances", fontsize=_SMALL, color="0.3", labelpad=2)
 
 
-def _group_legend(fig, names) -> None:
-    handles = [Patch(facecolor=group_color(g), edgecolor="white", label=g) for g in names]
-    if handles:
-        fig.legend(handles=handles, loc="outside lower center", ncols=min(len(handles), 6),
-                   fontsize=_LABEL, frameon=False, title="tooth group",
-                   title_fontsize=_LABEL)
+def _draw_unexplained(ax, names, shares) -> None:
+    """Per tooth group, the share of its motion no primitive explains, as bars."""
+    _style(ax)
+    ax.grid(False, axis="y")
+    values = [100 * float(v) for v in shares]
+    rows = np.arange(len(names))
+    ax.barh(rows, values, color=[group_color(g) for g in names], edgecolor="white",
+            height=0.62)
+    for r, v in zip(rows, values, strict=True):
+        inside = v >= 70
+        ax.text(v - 2 if inside else v + 2, r, f"{_percent(v)}%", va="center",
+                ha="right" if inside else "left", fontsize=_SMALL, color="0.1")
+    ax.set_yticks(rows, names, fontsize=_TICK)
+    ax.set_ylim(max(len(names), 4) - 0.5, -0.5)  # top down; a bar no thicker than a fourth
+    ax.set_xlim(0, 100)
+    ax.set_xticks([0, 50, 100])
+    ax.set_xlabel("% of the group's motion", fontsize=_SMALL, color="0.3", labelpad=2)
+    ax.set_title("unexplained\n(motion no primitive matches)", fontsize=_LABEL,
+                 color="0.3", fontweight="bold")
 
 
 def primitive_library(model, features=None, groups=None, *, unit: str = "rad",
-                      max_primitives: int = 8, max_instances: int | None = 150) -> Figure:
+                      max_primitives: int = 8, max_instances: int | None = 150,
+                      prevalence_table: dict | None = None, warnings=None) -> Figure:
     """The primitive library, one row per primitive, as the paper's Figure 14.
 
-    Each row: one overlay panel per channel, a combined panel, and (when ``groups`` is
-    given) a pie of the primitive's occurrence per tooth group.
+    Each row: the primitive's name ("twist 1") and what it moves, one overlay panel per
+    channel (titled in anatomical words), a combined panel, and (when ``groups`` is
+    given) a pie of the primitive's occurrence per tooth group. Under the figure, the
+    key to the line styles and the warnings where the evidence is thin.
 
     Parameters
     ----------
@@ -618,12 +882,19 @@ def primitive_library(model, features=None, groups=None, *, unit: str = "rad",
     features : list of ndarray, optional
         Training features (for the instance overlays).
     groups : sequence of str, optional
-        Tooth group of each training extraction (for the pies).
+        Tooth group of each training extraction (for the pies and the warnings).
     unit : {"rad", "deg"}
     max_primitives : int
         Rows drawn at most (the first primitives, which explain the most data).
     max_instances : int or None
         Instances drawn per primitive at most.
+    prevalence_table : dict, optional
+        The library's :func:`mdssb.analysis.prevalence` table, for the warnings about
+        intervals wider than their shares.
+    warnings : list, optional
+        Evidence warnings to draw (dicts with ``message``, or strings); default
+        :func:`mdssb.analysis.evidence_warnings` of the model's primitives, ``groups``
+        and ``prevalence_table`` (without groups or table: those about primitives).
 
     Returns
     -------
@@ -648,11 +919,16 @@ def primitive_library(model, features=None, groups=None, *, unit: str = "rad",
     channels = _channels(model)
     features = _check_features(features, model, needed=False)
     title = "Movement primitive library"
+    if warnings is None:
+        warnings = _model_evidence(model, groups, prevalence_table)
     if not primitives:
-        return _empty_figure(title, "The model found no movement primitives: no label "
-                             "sequence recurs often enough.\nTry a larger m_sim or more "
-                             "extractions.")
+        fig = _empty_figure(title, "The model found no movement primitives: no label "
+                            "sequence recurs often enough.\nTry a larger m_sim or more "
+                            "extractions.")
+        _footer(fig, warnings=warnings)
+        return fig
     table = _occurrence(model, groups) if groups is not None else None
+    names = _names(primitives)
     shown = primitives[: int(max_primitives)]
     n_cols = len(channels) + 1 + (table is not None)
     fig = _new_figure(2.9 * (len(channels) + 1) + (2.6 if table else 0), 2.75 * len(shown) + 1.2)
@@ -663,29 +939,35 @@ def primitive_library(model, features=None, groups=None, *, unit: str = "rad",
         axes = list(row.subplots(1, n_cols, squeeze=False, width_ratios=ratios)[0])
         overlay = axes[: len(channels) + 1]
         _draw_overlay(overlay, model, p, features, unit, max_instances, panel_titles=r == 0,
-                      xlabel=r == len(shown) - 1, ylabel=ylabel, legend=False)
+                      xlabel=r == len(shown) - 1, ylabel=ylabel)
         _share_y(overlay)
         if table is not None:
             index = table["primitives"].index(p.id)
             _draw_pie(axes[-1], table["counts"][index], table["groups"],
                       "occurrence" if r == 0 else "")
-        row.suptitle(_primitive_heading(p), fontsize=_SUBTITLE, fontweight="bold",
-                     color=_text_color(primitive_color(p.id)), x=0.01, ha="left")
+        row.suptitle(_primitive_heading(p, names=names), fontsize=_SUBTITLE,
+                     fontweight="bold", color=_text_color(primitive_color(p.id)), x=0.01,
+                     ha="left")
     if len(primitives) > len(shown):
         title += f" (first {len(shown)} of {len(primitives)} primitives)"
     fig.suptitle(title, fontsize=_TITLE + 1, fontweight="bold")
-    handles = _overlay_handles(channels, "0.45")
+    lines, spread = _overlay_handles(channels, "0.45")
     if table is not None:
-        handles += [Patch(facecolor=group_color(g), edgecolor="white", label=g)
-                    for g in table["groups"]]
-    fig.legend(handles=handles, loc="outside lower center", ncols=len(handles),
-               fontsize=_LABEL, frameon=False, handlelength=2.2, columnspacing=1.6)
+        spread += [Patch(facecolor=group_color(g), edgecolor="white", label=g)
+                   for g in table["groups"]]
+    _footer(fig, legends=[lines, spread], warnings=warnings)
     return fig
 
 
 def occurrence_pies(model, groups, *, ncols: int | None = None,
-                    max_primitives: int = 24) -> Figure:
+                    max_primitives: int = 24, prevalence_table: dict | None = None,
+                    warnings=None) -> Figure:
     """One pie per primitive: the share of its instances in each tooth group.
+
+    Each pie is titled by the primitive's name ("twist 1"). When the model has its
+    training labels (``sample_labels_``), a last panel shows the share of each tooth
+    group's motion that no primitive explains; under the figure, the warnings where the
+    evidence is thin.
 
     Parameters
     ----------
@@ -696,11 +978,19 @@ def occurrence_pies(model, groups, *, ncols: int | None = None,
         Pies per row; default up to 6.
     max_primitives : int
         Pies drawn at most (the first primitives, which explain the most data).
+    prevalence_table : dict, optional
+        The library's :func:`mdssb.analysis.prevalence` table, for the warnings about
+        intervals wider than their shares.
+    warnings : list, optional
+        Evidence warnings to draw (dicts with ``message``, or strings); default
+        :func:`mdssb.analysis.evidence_warnings` of the model's primitives, ``groups``
+        and ``prevalence_table``.
 
     Returns
     -------
     Figure
-        One axes per primitive drawn; a single note when the model found no primitives.
+        One axes per primitive drawn, and one for the unexplained shares when the model
+        has its sample labels; a single note when the model found no primitives.
 
     Examples
     --------
@@ -709,7 +999,7 @@ def occurrence_pies(model, groups, *, ncols: int | None = None,
     >>> features, groups = preprocess_many(library), [e.group for e in library]
     >>> model = MDSSB(m_sim="auto", n_bootstrap=0).fit(features)
     >>> fig = plots.occurrence_pies(model, groups)
-    >>> len(fig.axes) == len(model.primitives_)
+    >>> len(fig.axes) == len(model.primitives_) + 1  # the pies and the unexplained shares
     True
     """
     primitives = _primitives(model)
@@ -718,25 +1008,43 @@ def occurrence_pies(model, groups, *, ncols: int | None = None,
         raise InputError("groups", "the tooth group of each extraction is needed for the pies")
     if int(max_primitives) < 1:
         raise InputError("max_primitives", f"must be >= 1, got {max_primitives!r}")
+    if warnings is None:
+        warnings = _model_evidence(model, groups, prevalence_table)
     if not primitives:
-        return _empty_figure(title, "The model found no movement primitives.")
+        fig = _empty_figure(title, "The model found no movement primitives: all of the "
+                            "motion is unexplained.")
+        _footer(fig, warnings=warnings)
+        return fig
     table = _occurrence(model, groups)
+    names = _names(primitives)
+    unexplained = table.get("unexplained")
     shown = primitives[: int(max_primitives)]
     if ncols is None:
         ncols = min(6, max(3, int(np.ceil(np.sqrt(len(shown) * 1.5)))))
     ncols = max(1, min(int(ncols), len(shown)))
     nrows = -(-len(shown) // ncols)
-    fig = _new_figure(max(2.6 * ncols, 7.0), 3.15 * nrows + 1.3)
-    grid = fig.subplots(nrows, ncols, squeeze=False).ravel()
+    side = 3.4 if unexplained is not None else 0.0
+    pies_width = max(2.6 * ncols, 8.6 - side)
+    fig = _new_figure(pies_width + side, 3.15 * nrows + 0.6)
+    pies = fig
+    if unexplained is not None:
+        # The unexplained shares in a column of their own, level with the first pies.
+        pies, right = fig.subfigures(1, 2, width_ratios=[pies_width, side], wspace=0.0)
+        slots = right.subplots(nrows, 1, squeeze=False)[:, 0]
+        _draw_unexplained(slots[0], table["groups"], unexplained)
+        for ax in slots[1:]:
+            ax.remove()
+    grid = pies.subplots(nrows, ncols, squeeze=False).ravel()
     for ax, p, counts in zip(grid, shown, table["counts"], strict=False):
-        _draw_pie(ax, counts, table["groups"], f"P{p.id}: {p.kind}",
-                  _text_color(primitive_color(p.id)))
+        _draw_pie(ax, counts, table["groups"], names[p.id], _text_color(primitive_color(p.id)))
     for ax in grid[len(shown):]:
         ax.remove()
     if len(primitives) > len(shown):
         title += f"\n(first {len(shown)} of {len(primitives)} primitives)"
     fig.suptitle(title, fontsize=_TITLE, fontweight="bold")
-    _group_legend(fig, table["groups"])
+    handles = [Patch(facecolor=group_color(g), edgecolor="white", label=g)
+               for g in table["groups"]]
+    _footer(fig, legends=[(handles, "tooth group")], warnings=warnings)
     return fig
 
 
@@ -748,23 +1056,52 @@ def _percent(value: float) -> str:
     return f"{value:.0f}" if abs(value) >= 9.95 or value == 0 else f"{value:.1f}"
 
 
-def prevalence_heatmap(prevalence_table: dict, *, kinds=None, title: str | None = None,
-                       max_primitives: int = 16) -> Figure:
-    """Tooth groups x primitives heatmap of the share of samples explained (Fig. 13).
+class _Named:
+    """A stand-in for a primitive of which only the name is known (a table's column)."""
 
-    Each cell shows the percentage and its bootstrap confidence interval, e.g.
-    ``32%`` over ``[25–40]``.
+    def __init__(self, pid, name):
+        self.id, self.name, self.instances, self.kind = pid, name, [], ""
+
+
+def _table_evidence(table, names) -> list[dict]:
+    """The evidence warnings a prevalence table supports on its own: its recordings per
+    group and its intervals (not the primitives' instances, which it does not hold)."""
+    stand_ins = [_Named(i, n) for i, n in enumerate(names)]
+    return [w for w in _evidence(stand_ins, None, table) if w["code"] != "few_instances"]
+
+
+def prevalence_heatmap(prevalence_table: dict, *, kinds=None, names=None,
+                       title: str | None = None, max_primitives: int = 16,
+                       warnings=None) -> Figure:
+    """Tooth groups x primitives heatmap of the share of motion explained (Fig. 13).
+
+    Each cell shows the percentage of the group's samples the primitive explains and
+    its bootstrap confidence interval, e.g. ``32%`` over ``[25–40]``. The last column,
+    in grey, is the share no primitive explains ("unexplained"), so a row sums to 100%:
+    with its interval from the table's ``unexplained``, ``unexplained_ci_low`` and
+    ``unexplained_ci_high``; a table stored without them gets 100% minus the row's sum,
+    without an interval, and a note says so. Cells whose interval is wider than their
+    share have an amber dashed border; under the figure, the warnings where the
+    evidence is thin.
 
     Parameters
     ----------
     prevalence_table : dict
         As returned by :func:`mdssb.analysis.prevalence`.
     kinds : sequence of str, optional
-        Kind of each primitive (``Primitive.kind``), shown under the ids.
+        Kind of each primitive (``Primitive.kind``): names the columns ("twist 1") when
+        ``names`` is not given.
+    names : sequence of str, optional
+        Name of each primitive (``Primitive.name``), the column labels; default made
+        from ``kinds``, else "primitive <id>".
     title : str, optional
     max_primitives : int
-        Columns drawn at most; the primitives after these are summed into one last
-        column (without an interval: intervals do not add up).
+        Primitive columns drawn at most; the primitives after these are summed into one
+        more column (without an interval: intervals do not add up).
+    warnings : list, optional
+        Evidence warnings to draw (dicts with ``message``, or strings); default those of
+        :func:`mdssb.analysis.evidence_warnings` the table supports on its own (its
+        recordings per group and its intervals; `figure` adds those about primitives).
 
     Returns
     -------
@@ -779,51 +1116,94 @@ def prevalence_heatmap(prevalence_table: dict, *, kinds=None, title: str | None 
     >>> fig = plots.prevalence_heatmap(table, kinds=["twist", "rock"])
     >>> len(fig.axes)  # the heatmap and its colour bar
     2
+    >>> [t.get_text() for t in fig.axes[0].get_xticklabels()]
+    ['twist 1', 'rock 1', 'unexplained']
     """
-    names = list(prevalence_table.get("groups", []))
+    groups = list(prevalence_table.get("groups", []))
     pids = list(prevalence_table.get("primitives", []))
     values = np.asarray(prevalence_table.get("values", []), dtype=np.float64) * 100
-    title = title or "Prevalence: share of each tooth group's samples explained"
+    title = title or "Prevalence: share of each tooth group's motion per primitive"
     if int(max_primitives) < 1:
         raise InputError("max_primitives", f"must be >= 1, got {max_primitives!r}")
-    if not names or not pids or values.size == 0:
-        return _empty_figure(title, "Nothing to show: the model found no movement primitives."
-                             if names else "Nothing to show: no tooth groups.")
-    values = values.reshape(len(names), len(pids))
-    low = np.asarray(prevalence_table.get("ci_low", values / 100), dtype=np.float64)
-    high = np.asarray(prevalence_table.get("ci_high", values / 100), dtype=np.float64)
-    low, high = low.reshape(values.shape) * 100, high.reshape(values.shape) * 100
     if kinds is not None:
         kinds = [str(k) for k in kinds]
         if len(kinds) != len(pids):
             raise InputError("kinds", f"{len(kinds)} given for {len(pids)} primitives")
-    labels = [f"P{i}" + (f"\n{kinds[j]}" if kinds is not None else "")
-              for j, i in enumerate(pids)]
+    if names is not None:
+        names = [str(n) for n in names]
+        if len(names) != len(pids):
+            raise InputError("names", f"{len(names)} given for {len(pids)} primitives")
+    else:
+        names = primitive_names(kinds) if kinds is not None else [f"primitive {i}"
+                                                                  for i in pids]
+    if warnings is None:
+        warnings = _table_evidence(prevalence_table, names) if groups else []
+    if not groups or not pids or values.size == 0:
+        fig = _empty_figure(title, "Nothing to show: the model found no movement primitives."
+                            if groups else "Nothing to show: no tooth groups.")
+        _footer(fig, warnings=warnings)
+        return fig
+    values = values.reshape(len(groups), len(pids))
+    low = np.asarray(prevalence_table.get("ci_low", values / 100), dtype=np.float64)
+    high = np.asarray(prevalence_table.get("ci_high", values / 100), dtype=np.float64)
+    low, high = low.reshape(values.shape) * 100, high.reshape(values.shape) * 100
+    # The unexplained share: the table's, with its interval; else what the row leaves.
+    stored = prevalence_table.get("unexplained")
+    if (stored is not None and len(stored) == len(groups)
+            and np.isfinite(np.asarray(stored, dtype=np.float64)).all()):
+        rest_of = np.asarray(stored, dtype=np.float64) * 100
+        rest_low = np.asarray(prevalence_table.get("unexplained_ci_low", stored),
+                              dtype=np.float64) * 100
+        rest_high = np.asarray(prevalence_table.get("unexplained_ci_high", stored),
+                               dtype=np.float64) * 100
+        derived = False
+    else:
+        rest_of = np.clip(100.0 - values.sum(axis=1), 0.0, 100.0)
+        rest_low = rest_high = np.full(len(groups), np.nan)
+        derived = True
+    labels = list(names)
     colours = [_text_color(primitive_color(i)) for i in pids]
     keep = int(max_primitives)
     if len(pids) > keep:
-        rest = len(pids) - keep
+        more = len(pids) - keep
         values = np.column_stack([values[:, :keep], values[:, keep:].sum(axis=1)])
-        low = np.column_stack([low[:, :keep], np.full(len(names), np.nan)])
-        high = np.column_stack([high[:, :keep], np.full(len(names), np.nan)])
-        labels = labels[:keep] + [f"P{pids[keep]}–P{pids[-1]}\n({rest} more)"]
+        low = np.column_stack([low[:, :keep], np.full(len(groups), np.nan)])
+        high = np.column_stack([high[:, :keep], np.full(len(groups), np.nan)])
+        labels = labels[:keep] + [f"{more} more\nprimitives"]
         colours = colours[:keep] + ["0.35"]
+    own = min(len(pids), keep)  # the columns of one primitive each
+    values = np.column_stack([values, rest_of])
+    low = np.column_stack([low, rest_low])
+    high = np.column_stack([high, rest_high])
+    labels.append("unexplained")
+    colours.append("0.3")
     n_cols = values.shape[1]
-    fig = _new_figure(max(6.5, 1.05 * n_cols + 3.4), max(3.6, 0.9 * len(names) + 2.2))
+    last = n_cols - 1
+    fig = _new_figure(max(7.5, 1.1 * n_cols + 3.6), max(3.6, 0.9 * len(groups) + 2.2))
     ax = fig.add_subplot()
-    # The summed column is drawn neutral and kept out of the colour scale, which would
-    # otherwise be set by a sum rather than by any one primitive.
+    # Only the primitives' own cells set the blue scale: the summed column and the
+    # unexplained one are drawn on their own (neutral, grey) scales.
     shown = np.ma.masked_invalid(values.copy())
-    if n_cols > keep:
-        shown[:, keep] = np.ma.masked
+    shown[:, own:] = np.ma.masked
     top = max(float(shown.max()) if shown.count() else 0.0, 1.0)
     cmap = matplotlib.colormaps["Blues"].with_extremes(bad="#eeeeee")
     image = ax.imshow(shown, cmap=cmap, vmin=0.0, vmax=top, aspect="auto")
-    size = _LABEL if n_cols <= 8 else _SMALL
-    for g in range(len(names)):
+    greys = mcolors.LinearSegmentedColormap.from_list(
+        "unexplained", [matplotlib.colormaps["Greys"](0.04), matplotlib.colormaps["Greys"](0.42)]
+    ).with_extremes(bad=(0, 0, 0, 0))
+    rest = np.ma.masked_all(values.shape)
+    rest[:, last] = values[:, last]
+    ax.imshow(rest, cmap=greys, vmin=0.0, vmax=100.0, aspect="auto")
+    size = _LABEL if n_cols <= 9 else _SMALL
+    for g in range(len(groups)):
         for p in range(n_cols):
             v = values[g, p]
-            shade = cmap(v / top) if p < keep else (0.93, 0.93, 0.93)
+            if p == last:
+                shade = greys(v / 100.0)
+            elif p < own:
+                shade = cmap(v / top)
+            else:
+                shade = (0.93, 0.93, 0.93)
             dark = 0.299 * shade[0] + 0.587 * shade[1] + 0.114 * shade[2] < 0.5
             text = f"{_percent(v)}%"
             lo, hi = low[g, p], high[g, p]
@@ -831,33 +1211,56 @@ def prevalence_heatmap(prevalence_table: dict, *, kinds=None, title: str | None 
                                                              and np.isclose(hi, v)):
                 text += f"\n[{_percent(lo)}–{_percent(hi)}]"
             ax.text(p, g, text, ha="center", va="center", fontsize=size,
-                    color="white" if dark else "0.1", linespacing=1.25)
+                    color="white" if dark else "0.1", linespacing=1.25,
+                    fontstyle="italic" if p == last else "normal")
+    # The cells the warnings name for their wide interval.
+    wide = {(w.get("group"), w.get("primitive")) for w in warnings or []
+            if isinstance(w, dict) and w.get("code") == "wide_interval"}
+    marked = 0
+    for g, group in enumerate(groups):
+        for p in range(own):
+            if (group, pids[p]) in wide:
+                ax.add_patch(Rectangle(
+                    (p - 0.45, g - 0.45), 0.9, 0.9, fill=False, edgecolor=WARNING_COLOR,
+                    linewidth=1.4, linestyle=(0, (3, 2)), zorder=3))
+                marked += 1
     ax.set_xticks(range(n_cols), labels, fontsize=_TICK)
     for tick, colour in zip(ax.get_xticklabels(), colours, strict=True):
         tick.set_color(colour)
         tick.set_fontweight("bold")
     counts = prevalence_table.get("n_extractions")
-    ylabels = [f"{g}\n(n = {counts[i]})" if counts else g for i, g in enumerate(names)]
-    ax.set_yticks(range(len(names)), ylabels, fontsize=_TICK)
+    ylabels = [f"{g}\n({counts[i]} recording{'s' * (counts[i] != 1)})" if counts else g
+               for i, g in enumerate(groups)]
+    ax.set_yticks(range(len(groups)), ylabels, fontsize=_TICK)
     ax.tick_params(length=0)
     for spine in ax.spines.values():
         spine.set_visible(False)
     ax.set_xticks(np.arange(n_cols + 1) - 0.5, minor=True)
-    ax.set_yticks(np.arange(len(names) + 1) - 0.5, minor=True)
+    ax.set_yticks(np.arange(len(groups) + 1) - 0.5, minor=True)
     ax.grid(which="minor", color="white", linewidth=2)
     ax.tick_params(which="minor", length=0)
+    ax.axvline(last - 0.5, color="white", linewidth=7)  # the unexplained column apart
     ax.set_xlabel("movement primitive", fontsize=_LABEL)
     ax.set_ylabel("tooth group", fontsize=_LABEL)
     bar = fig.colorbar(image, ax=ax, shrink=0.9, pad=0.02)
-    bar.set_label("samples explained (%)", fontsize=_LABEL)
+    bar.set_label("share of the group's motion (%)", fontsize=_LABEL)
     bar.ax.tick_params(labelsize=_TICK)
     confidence = prevalence_table.get("confidence")
     n_boot = prevalence_table.get("n_bootstrap")
-    subtitle = "cell: % of the group's samples the primitive explains"
+    subtitle = "cell: % of the group's motion the primitive explains"
     if confidence is not None and n_boot:
-        subtitle += f"  [{100 * confidence:.0f}% bootstrap CI over extractions]"
+        subtitle += f"  [{100 * confidence:.0f}% bootstrap interval over recordings]"
     ax.set_title(subtitle, fontsize=_SMALL + 0.5, color="0.3")
     fig.suptitle(title, fontsize=_TITLE, fontweight="bold")
+    notes = ["unexplained: the share of the group's motion no primitive matches; "
+             "with it, a row sums to 100%."]
+    if derived:
+        notes.append("This library's table was stored without its unexplained shares: "
+                     "they are 100% minus the row's sum, without an interval.")
+    if marked:
+        notes.append("Amber dashed border: the share's interval is wider than the share "
+                     "itself.")
+    _footer(fig, notes=[" ".join(notes)], warnings=warnings)
     return fig
 
 
@@ -928,7 +1331,7 @@ def fourier_grid(fourier_table: dict, *, unit: str = "rad/s",
                 ax.text(0.5, 0.5, "no components", transform=ax.transAxes, ha="center",
                         va="center", fontsize=_SMALL, color="0.4")
             if g == 0:
-                ax.set_title(_CHANNEL_TITLES.get(channel, channel), fontsize=_LABEL)
+                ax.set_title(_channel_title(channel, "", False), fontsize=_LABEL)
             if c == 0:
                 ax.set_ylabel(f"{name}\nmagnitude", fontsize=_LABEL)
             if g == len(names) - 1:
@@ -936,10 +1339,9 @@ def fourier_grid(fourier_table: dict, *, unit: str = "rad/s",
     grid[0, 0].set_xlim(freq[0] if freq.size else 0.0, freq[-1] if freq.size else 1.0)
     grid[0, 0].set_ylim(0.0, top * 1.12 if top > 0 else 1.0)
     fig.suptitle(title, fontsize=_TITLE, fontweight="bold")
-    fig.text(0.5, 0.005, "per extraction and channel: amplitude spectrum, components under "
-             "5% of the maximum dropped; per group: amplitude-weighted KDE over frequency",
-             ha="center", va="bottom", fontsize=_SMALL, color="0.35")
-    fig.get_layout_engine().set(rect=(0, 0.03, 1, 0.97))
+    _footer(fig, notes=["per recording and channel: amplitude spectrum, components under "
+                        "5% of the maximum dropped; per group: amplitude-weighted KDE over "
+                        "frequency"])
     return fig
 
 
@@ -994,8 +1396,17 @@ def _capped(handles, limit: int) -> list:
                                                label=f"... {extra} more")]
 
 
-def _legend_right(ax, handles, title: str) -> None:
-    ncols = 1 if len(handles) <= 9 else 2
+def _initials(name: str) -> str:
+    """A primitive's name in short, for an instance too narrow for it: "twist 1" is
+    "T1", "rock+twist 2" "RT2"."""
+    kind, _, number = name.rpartition(" ")
+    if not kind:
+        return name
+    return "".join(part[:1].upper() for part in kind.split("+")) + number
+
+
+def _legend_right(ax, handles, title: str, rows: int = 9) -> None:
+    ncols = 1 if len(handles) <= rows else 2
     ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=_SMALL,
               title=title, title_fontsize=_SMALL + 0.5, frameon=False, ncols=ncols,
               handlelength=1.8, borderaxespad=0.0)
@@ -1003,7 +1414,14 @@ def _legend_right(ax, handles, title: str) -> None:
 
 def segmentation(model, features, extraction: int, *, truth=None, truth_names=None,
                  unit: str = "rad", title: str | None = None) -> Figure:
-    """One extraction by primitive (top) and by cluster per segment (bottom), Figs. 10/11.
+    """One extraction by primitive (top) and by cluster per window (bottom), Figs. 10/11.
+
+    The top panel is the teachers' view: the recording coloured by primitive, each
+    instance shaded and named ("twist 1") where the name fits, what no primitive
+    explains in grey ("unexplained"), the key to the line styles in anatomical words
+    under the figure. The bottom strip is the researchers' view, and the only place a
+    figure shows cluster ids: the same recording coloured by the cluster of each window
+    (``l_seg`` samples), the ids written over the windows where they fit.
 
     Parameters
     ----------
@@ -1025,7 +1443,7 @@ def segmentation(model, features, extraction: int, *, truth=None, truth_names=No
     Returns
     -------
     Figure
-        Two axes (primitives, clusters), three with ``truth``.
+        Two axes (primitives; the researchers' clusters), three with ``truth``.
 
     Examples
     --------
@@ -1052,45 +1470,61 @@ def segmentation(model, features, extraction: int, *, truth=None, truth_names=No
     fs, l_seg = _fs(model), int(model.l_seg)
     segments, samples, spans = _extraction_labels(model, x, extraction)
     t = np.arange(len(x)) / fs
-    kinds = {p.id: p.kind for p in _primitives(model)}
+    names = _names(_primitives(model))
 
-    heights = [3.0, 3.0] + ([0.32] if truth is not None else [])
-    fig = _new_figure(13.0, 6.6 + (0.7 if truth is not None else 0.0))
+    heights = [3.2, 2.0] + ([0.32] if truth is not None else [])
+    fig = _new_figure(13.0, 5.8 + (0.7 if truth is not None else 0.0))
     axes = list(fig.subplots(len(heights), 1, sharex=True, height_ratios=heights))
     top, bottom = axes[0], axes[1]
     ylabel = _value_label(channels, unit)
-    channel_handles = [Line2D([], [], color="0.25", linewidth=1.6,
-                              linestyle=_LINESTYLES[d % len(_LINESTYLES)], label=c)
-                       for d, c in enumerate(channels)]
 
     # Top: primitives.
     _style(top)
     _coloured_lines(top, t, x, samples, primitive_color, channels, unit)
     width = max(t[-1] if len(t) else 1.0, 1e-9)
     on_top = blended_transform_factory(top.transData, top.transAxes)
+    stacked, abbreviated = False, set()
     for s in spans:
         color = primitive_color(s["primitive"])
         top.axvspan(s["start"] / fs, s["end"] / fs, facecolor=mcolors.to_rgba(color, 0.13),
                     edgecolor=mcolors.to_rgba(color, 0.55), linewidth=0.8)
-        # Name the instance where the label fits (about 0.3 in at this size).
-        if (s["end"] - s["start"]) / fs / width >= 0.026 + 0.004 * (s["primitive"] >= 10):
-            top.text((s["start"] + s["end"]) / 2 / fs, 0.985, f"P{s['primitive']}",
-                     transform=on_top, ha="center", va="top", fontsize=_SMALL - 1,
-                     color=_text_color(color), fontweight="bold")
+        # Name the instance where the name fits: the axes span about 9.5 in, a character
+        # of the label about 0.065 in; else kind over number ("twist" over "1"); else its
+        # initials ("T1", spelled out in the legend); else the colour tells it.
+        name = names.get(s["primitive"], str(s["primitive"]))
+        span_in = 9.5 * (s["end"] - s["start"]) / fs / width
+        kind, _, number = name.rpartition(" ")
+        if span_in >= 0.065 * len(name) + 0.08:
+            label = name
+        elif kind and span_in >= 0.065 * max(len(kind), len(number)) + 0.08:
+            label, stacked = f"{kind}\n{number}", True
+        elif span_in >= 0.065 * len(_initials(name)) + 0.05:
+            label = _initials(name)
+            abbreviated.add(s["primitive"])
+        else:
+            continue
+        top.text((s["start"] + s["end"]) / 2 / fs, 0.985, label, transform=on_top,
+                 ha="center", va="top", fontsize=_SMALL - 1, color=_text_color(color),
+                 fontweight="bold", linespacing=1.0)
     present = sorted({s["primitive"] for s in spans})
-    handles = [Patch(facecolor=primitive_color(p), label=f"P{p}: {kinds.get(p, '?')}")
-               for p in present]
-    handles = _capped(handles, 17) + [Patch(facecolor=UNLABELLED_COLOR, label="unexplained")]
-    _legend_right(top, handles + channel_handles, "primitive / channel")
+    handles = []
+    for p in present:
+        name = names.get(p, str(p))
+        label = f"{name} ({_initials(name)})" if p in abbreviated else name
+        handles.append(Patch(facecolor=primitive_color(p), label=label))
+    handles = _capped(handles, 17) + [Patch(facecolor=UNLABELLED_COLOR,
+                                            label="unexplained")]
+    _legend_right(top, handles, "movement primitive")
     explained = float(np.mean(samples >= 0)) if len(samples) else 0.0
-    note = f"{100 * explained:.0f}% of the samples explained"
-    if not kinds:
-        note = "the model found no primitives: every sample is unexplained"
+    note = (f"{100 * explained:.0f}% of the motion explained, "
+            f"{100 - round(100 * explained):.0f}% unexplained")
+    if not names:
+        note = "the model found no primitives: all of the motion is unexplained"
     top.set_title(f"movement primitives  ({note})", fontsize=_LABEL, loc="left")
     top.set_ylabel(ylabel, fontsize=_LABEL)
-    top.margins(x=0.0, y=0.12)
+    top.margins(x=0.0, y=0.2 if stacked else 0.12)
 
-    # Bottom: clusters per segment.
+    # Bottom: the researchers' strip, clusters per window.
     _style(bottom, grid=False)
     bottom.grid(True, axis="y", color="0.9", linewidth=0.7)
     per_sample = np.full(len(x), -1, dtype=np.int64)
@@ -1117,21 +1551,22 @@ def segmentation(model, features, extraction: int, *, truth=None, truth_names=No
                for c in used]
     if len(segments) * l_seg < len(x):
         if -1 not in used:
-            handles.append(Patch(facecolor=UNLABELLED_COLOR, label="tail (< 1 segment)"))
-    _legend_right(bottom, _capped(handles, 20), "cluster")
-    bottom.set_title(f"clusters per segment  ({l_seg} samples = {l_seg / fs:g} s each)",
-                     fontsize=_LABEL, loc="left")
+            handles.append(Patch(facecolor=UNLABELLED_COLOR, label="tail (< 1 window)"))
+    _legend_right(bottom, _capped(handles, 12), "cluster", rows=6)
+    bottom.set_title(f"researcher view: clusters per window  ({l_seg} samples = "
+                     f"{l_seg / fs:g} s each)", fontsize=_LABEL, loc="left", color="0.3")
     bottom.set_ylabel(ylabel, fontsize=_LABEL)
     bottom.margins(x=0.0, y=0.2 if len(segments) and 2 * segment_in >= need_in else 0.12)
 
     if truth is not None:
         strip = axes[2]
         truth = np.asarray(truth).astype(np.int64).ravel()
-        names = list(truth_names) if truth_names is not None else None
+        motions = list(truth_names) if truth_names is not None else None
         chromatic = iter(_TRUTH_COLORS * 4)
         palette = {}
         for code in sorted({int(v) for v in truth}):
-            name = names[code] if names is not None and 0 <= code < len(names) else str(code)
+            name = (motions[code] if motions is not None and 0 <= code < len(motions)
+                    else str(code))
             palette[code] = (name, UNLABELLED_COLOR if name in ("rest", "none", "-1")
                              else next(chromatic))
         for start, end, code in _runs(truth):
@@ -1150,6 +1585,7 @@ def segmentation(model, features, extraction: int, *, truth=None, truth_names=No
     axes[-1].set_xlim(0, width)
     fig.suptitle(title or f"Extraction {extraction}: segmentation", fontsize=_TITLE,
                  fontweight="bold")
+    _footer(fig, legends=[_channel_handles(channels, "0.25", 1.6)])
     return fig
 
 
@@ -1328,12 +1764,16 @@ def figure(name: str, model, features=None, groups=None, **kw) -> Figure:
         ``primitive-*`` draw the instances with them).
     groups : sequence of str, optional
         Tooth group of each training extraction (needed by ``occurrence``,
-        ``prevalence`` and ``fourier``; ``library`` draws pies with them).
+        ``prevalence`` and ``fourier``; ``library`` draws pies with them). With them
+        the ``library``, ``occurrence`` and ``prevalence`` figures draw the
+        :func:`mdssb.analysis.evidence_warnings` of the library.
     **kw
         Passed to the figure function. ``prevalence`` and ``fourier`` also take
         ``table=`` (a precomputed analysis table) and the analysis options
         (``n_bootstrap``, ``confidence``, ``random_state``; ``threshold``, ``n_grid``,
-        ``max_hz``).
+        ``max_hz``). ``library``, ``occurrence`` and ``primitive-<id>`` take the
+        library's prevalence table as ``table=`` too: their warnings then name the
+        shares whose interval is wider than the share.
 
     Raises
     ------
@@ -1364,8 +1804,10 @@ def figure(name: str, model, features=None, groups=None, **kw) -> Figure:
         getattr(model, "n_samples_", []) or [])
     key = name.strip().lower()
     if key == "library":
+        kw.setdefault("prevalence_table", kw.pop("table", None))
         return primitive_library(model, features, groups, **kw)
     if key == "occurrence":
+        kw.setdefault("prevalence_table", kw.pop("table", None))
         return occurrence_pies(model, _need(groups, "groups", name), **kw)
     if key == "prevalence":
         table = kw.pop("table", None)
@@ -1374,7 +1816,11 @@ def figure(name: str, model, features=None, groups=None, **kw) -> Figure:
         if table is None:
             table = analysis.prevalence(model.sample_labels_, _need(groups, "groups", name),
                                         len(primitives), **options)
-        kw.setdefault("kinds", [p.kind for p in primitives])
+        if len(table.get("primitives", [])) == len(primitives):
+            names = _names(primitives)
+            kw.setdefault("names", [names[p.id] for p in primitives])
+            kw.setdefault("kinds", [p.kind for p in primitives])
+            kw.setdefault("warnings", _evidence(primitives, groups, table))
         return prevalence_heatmap(table, **kw)
     if key == "fourier":
         table = kw.pop("table", None)
@@ -1386,10 +1832,12 @@ def figure(name: str, model, features=None, groups=None, **kw) -> Figure:
         return fourier_grid(table, **kw)
     match = re.fullmatch(r"primitive-(\d+)", key)
     if match:
+        kw.setdefault("prevalence_table", kw.pop("table", None))
         return primitive_overlay(model, int(match.group(1)), features, **kw)
     match = re.fullmatch(r"segmentation-(\d+)", key)
     if match:
         index = int(match.group(1))
+        kw.pop("table", None)  # a segmentation draws no analysis table
         features = _need(features, "features", name)
         if index >= len(features):
             raise InputError("figure", f"{name!r} names extraction {index}, which is out of "

@@ -15,19 +15,14 @@ from matplotlib import colors as mcolors  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
-from mdssb import MDSSB, analysis, plots, preprocess, synthetic  # noqa: E402
+from mdssb import MDSSB, analysis, plots, synthetic  # noqa: E402
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
 @pytest.fixture(scope="module")
-def data():
-    lib = synthetic.library(12, seed=3)
-    features = [preprocess(e) for e in lib]
-    groups = [e.group for e in lib]
-    model = MDSSB(m_sim=5e-4).fit(features)
-    assert model.primitives_, "the fixture needs a model with primitives"
-    return lib, features, groups, model
+def data(figure_library):
+    return figure_library
 
 
 @pytest.fixture(scope="module")
@@ -94,7 +89,7 @@ def test_primitive_overlay(data):
     assert isinstance(fig, Figure)
     assert len(fig.axes) == len(model.channels_) + 1
     text = _texts(fig)
-    assert f"Primitive {p.id}" in text and p.kind in text
+    assert fig.get_suptitle().startswith(p.name) and "cluster" not in text
     assert f"{len(p.instances)} instances" in text and "(showing 20)" in text
     assert "combined" in text and "time from instance centre (s)" in text
     assert "rotation (rad)" in text
@@ -136,7 +131,7 @@ def test_primitive_library_layout_and_cap(data):
     for g in set(groups):
         assert g in text
     for p in model.primitives_[:8]:
-        assert f"Primitive {p.id}: {p.kind}" in text
+        assert f"{p.name}  ·  " in text
 
     capped = plots.primitive_library(model, features, groups, max_primitives=1,
                                      max_instances=10)
@@ -152,10 +147,10 @@ def test_primitive_library_layout_and_cap(data):
 def test_occurrence_pies(data):
     _, _, groups, model = data
     fig = plots.occurrence_pies(model, groups)
-    assert len(fig.axes) == len(model.primitives_)
+    assert len(fig.axes) == len(model.primitives_) + 1  # and the unexplained shares
     text = _texts(fig)
     for p in model.primitives_:
-        assert f"P{p.id}: {p.kind}" in text
+        assert p.name in text
     table = analysis.occurrence(model.primitives_, groups)
     for g in table["groups"]:
         assert g in text
@@ -177,13 +172,13 @@ def test_prevalence_heatmap(data):
     v, lo, hi = (100 * table[k][g][p] for k in ("values", "ci_low", "ci_high"))
     assert v >= 10 and lo < v < hi  # a clear cell, printed like "32%" over "[25–40]"
     assert f"{v:.0f}%\n[{plots._percent(lo)}–{plots._percent(hi)}]" in text
-    assert kinds[0] in text and "samples explained (%)" in text
+    assert kinds[0] in text and "share of the group's motion (%)" in text
     for name in table["groups"]:
         assert name in text
     _check_renders(fig)
     # More primitives than columns: the rest is summed into one neutral column.
     capped = plots.prevalence_heatmap(table, kinds=kinds, max_primitives=2)
-    assert f"({len(kinds) - 2} more)" in _texts(capped)
+    assert f"{len(kinds) - 2} more\nprimitives" in _texts(capped)
     with pytest.raises(ValueError, match="kinds"):
         plots.prevalence_heatmap(table, kinds=kinds + ["extra"])
 

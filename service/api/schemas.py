@@ -121,9 +121,17 @@ class LibraryInstance(BaseModel):
     end: int
 
 
+class EvidenceWarning(BaseModel):
+    code: str
+    message: str
+    group: str | None = None
+    primitive: int | None = None
+
+
 class LibraryPrimitive(BaseModel):
     id: int
-    labels: list[int]
+    name: str = Field(description='what people call it: kind and order, "twist 1"')
+    labels: list[int] = Field(description="its cluster sequence (for researchers)")
     kind: str
     length: int
     n_instances: int
@@ -149,22 +157,46 @@ class LibraryOut(BaseModel):
     n_clusters: int
     cluster_sizes: list[int]
     channels: list[str]
+    channel_labels: dict[str, str] = Field(
+        description="what each channel means anatomically, in the tooth frame")
     preprocessing: dict | None
     primitives: list[LibraryPrimitive]
+    warnings: list[EvidenceWarning] = Field(
+        description="where the library's evidence is thin (mdssb.analysis."
+                    "evidence_warnings): too few recordings, one tooth group, a primitive "
+                    "with few instances, an interval wider than its share")
 
 
-class PrevalenceTable(BaseModel):
-    """Share of each tooth group's samples each primitive explains: ``values[g][p]``."""
-
+class _Shares(BaseModel):
     groups: list[str]
-    primitives: list[int]
     values: list[list[float]]
     ci_low: list[list[float]]
     ci_high: list[list[float]]
+    unexplained: list[float] | None = Field(
+        default=None, description="per group, the share of its samples no primitive "
+                                  "explains (null: a library stored before it was reported)")
+    unexplained_ci_low: list[float] | None = None
+    unexplained_ci_high: list[float] | None = None
     n_extractions: list[int]
     n_samples: list[int]
     confidence: float
     n_bootstrap: int
+
+
+class MovementTable(_Shares):
+    """Share of each tooth group's samples the primitives of each movement kind explain
+    together: ``values[g][m]`` for ``movements[m]``."""
+
+    movements: list[str]
+
+
+class PrevalenceTable(_Shares):
+    """Share of each tooth group's samples each primitive explains: ``values[g][p]``."""
+
+    primitives: list[int]
+    by_movement: MovementTable | None = Field(
+        default=None, description="the same with the primitives of one kind together "
+                                  "(null: a library stored before it was reported)")
 
 
 class OccurrenceTable(BaseModel):
@@ -174,6 +206,9 @@ class OccurrenceTable(BaseModel):
     primitives: list[int]
     counts: list[list[int]]
     values: list[list[float]]
+    unexplained: list[float] | None = Field(
+        default=None, description="per group, the share of its samples no primitive "
+                                  "explains (null: a library stored before it was reported)")
 
 
 class FourierTable(BaseModel):

@@ -78,18 +78,26 @@ def fit_library(ids: list[str], groups: list[str], features: list, params: JobPa
     model.fit(features, channels=params.channels, preprocessing=params.preprocessing(),
               map_=map_)
     progress(FITTED)
-    n = len(model.primitives_)
     result = {
         "params": params.model_dump(),
         "extraction_ids": list(ids),
         "groups": list(groups),
         "model": json.dumps(model.to_dict()),
-        "prevalence": analysis.prevalence(model.sample_labels_, groups, n),
-        "occurrence": analysis.occurrence(model.primitives_, groups),
+        "prevalence": prevalence_tables(model, groups),
+        "occurrence": analysis.occurrence(model.primitives_, groups, model.sample_labels_),
         "fourier": analysis.fourier_baseline(features, groups, params.channels),
     }
     progress(ANALYSED)
     return result
+
+
+def prevalence_tables(model: MDSSB, groups: list[str]) -> dict:
+    """The prevalence table of a fitted library, with the same by movement kind
+    (``by_movement``: what live feedback compares a student with)."""
+    table = analysis.prevalence(model.sample_labels_, groups, len(model.primitives_))
+    table["by_movement"] = analysis.prevalence_by_movement(
+        model.sample_labels_, groups, [p.kind for p in model.primitives_])
+    return table
 
 
 def score_grid(ids: list[str], features: list, params: JobParams, grid: SweepGrid,

@@ -43,7 +43,7 @@ from functools import partial
 
 from sqlalchemy.orm import Session
 
-from mdssb import teeth
+from mdssb import analysis, teeth
 from service.live import ownership
 from service.live.core import MAX_SAMPLES, SessionCore, SessionSetup
 from service.live.idle import IdleSessions
@@ -279,13 +279,18 @@ def new_core(db: Session, row: LiveSession, sealed: bool = False,
     if prevalence is None:
         raise LookupError(f"no library with id {row.library_id!r}")
     model = library_models.model(row.library_id, lambda: _model_text(db, row.library_id))
+    experts = prevalence.get("by_movement")
+    if experts is None:  # a library stored before the table by movement: made from it
+        experts = analysis.prevalence_by_movement(
+            model.sample_labels_, queries.library_groups(db, row.library_id),
+            [p.kind for p in model.primitives_])
     tooth = teeth.tooth(row.tooth)
     setup = SessionSetup(id=row.id, tooth=tooth.fdi, group=tooth.group,
                          tooth_name=tooth.name, lookahead_s=row.lookahead_s,
                          tooth_frame=row.tooth_frame,
                          token_digest=bytes.fromhex(row.token_hash) if sealed else None,
                          max_samples=max_samples)
-    return SessionCore(setup, model, prevalence, now=time.monotonic())
+    return SessionCore(setup, model, experts, now=time.monotonic())
 
 
 def _model_text(db: Session, library_id: str) -> str:

@@ -78,17 +78,18 @@ class SessionCore:
     setup : SessionSetup
     model : MDSSB
         The fitted library the session is labelled with.
-    expert_prevalence : dict
-        The library's prevalence table (`mdssb.analysis.prevalence`).
+    expert_movements : dict
+        The library's prevalence table by movement kind
+        (`mdssb.analysis.prevalence_by_movement`): what the feedback compares with.
     now : float
         When the session starts, on the caller's monotonic clock (see `idle_since`).
     """
 
-    def __init__(self, setup: SessionSetup, model, expert_prevalence: dict,
+    def __init__(self, setup: SessionSetup, model, expert_movements: dict,
                  now: float = 0.0):
         self.setup = setup
         self.model = model
-        self.expert_prevalence = expert_prevalence
+        self.expert_movements = expert_movements
         #: The `Seal` of each of the session's keys; None when payloads are plain.
         self.seals: dict[str, Seal] | None
         self.reseal(setup.token_digest)
@@ -352,7 +353,12 @@ class SessionCore:
         self._unstored.insert(0, rows)
 
     def compute_feedback(self, *, force: bool = False) -> dict | None:
-        """The feedback event, or None when nothing new was labelled (unless ``force``)."""
+        """The feedback event, or None when nothing new was labelled (unless ``force``).
+
+        Worded against the last one (`mdssb.analysis.feedback`'s ``previous``), so a
+        comparison that holds reads "still ...", and ``new`` says when what it says
+        changed; in the past tense once the session has ended.
+        """
         if not (force or self._labelled_since_feedback):
             return None
         self._labelled_since_feedback = False
@@ -362,9 +368,11 @@ class SessionCore:
             explained[event["primitive"]] += event["end"] - event["start"]
         n = self.labeller.n_segments * self.labeller.l_seg
         self.feedback = {
-            "type": "feedback", "n_samples": int(n), "seconds": n / self.labeller.fs,
-            **analysis.feedback(explained, n, primitives, self.expert_prevalence,
-                                self.setup.group, self.setup.tooth_name),
+            "type": "feedback", "n_samples": int(n),
+            **analysis.feedback(explained, n, primitives, self.expert_movements,
+                                self.setup.tooth, fs=self.labeller.fs,
+                                final=self.state == SessionState.ENDED,
+                                previous=self.feedback),
         }
         return self.feedback
 

@@ -403,6 +403,11 @@ def library_prevalence(session: Session, library_id: str) -> dict | None:
     return session.scalar(select(Library.prevalence).where(Library.id == library_id))
 
 
+def library_groups(session: Session, library_id: str) -> list[str]:
+    """The tooth group of each training extraction of a library, in fit order."""
+    return session.scalar(select(Library.groups).where(Library.id == library_id)) or []
+
+
 def live_session_states(session: Session) -> list[tuple[str, SessionState, str | None]]:
     """(id, state, owning instance) of every live session."""
     return [tuple(r) for r in session.execute(

@@ -259,4 +259,5 @@ def test_a_resent_post_with_the_same_key_creates_nothing_new(client, recording):
     b = upload(client, recording, operator=operator, idempotency_key=key["Idempotency-Key"]
                + "-sdk")
     assert a.id == b.id and len(list(client.extractions(operator=operator))) == 3
+    assert not a.replayed and b.replayed  # the second answer says it stored nothing new
     assert isinstance(request, Request)

@@ -22,6 +22,7 @@ from .errors import (
 from .live import StudentSession
 from .models import (
     Counts,
+    EvidenceWarning,
     Extraction,
     Features,
     Fourier,
@@ -32,6 +33,7 @@ from .models import (
     Library,
     LibrarySummary,
     LiveStatus,
+    MovementPrevalence,
     Occurrence,
     Page,
     Prevalence,
@@ -50,10 +52,10 @@ from .models import (
 
 __all__ = [
     "AsyncClient", "AuthError", "Client", "Conflict", "ConnectionFailed", "Counts",
-    "Extraction", "Features", "Fourier", "Health", "Instance", "Job", "JobFailed", "Labels",
-    "Library", "LibrarySummary", "LiveStatus", "MDSSBError", "NotFound", "Occurrence", "Page",
-    "Prevalence", "Primitive", "PrimitiveSpan", "RateLimited", "Samples", "ServerError",
-    "SessionCreated", "SessionState", "SessionSummary", "StudentSession", "Sweep",
-    "SweepScores", "SweepSummary", "Tooth",
-    "ToothFrame", "ValidationFailed", "WaitTimeout", "__version__",
+    "EvidenceWarning", "Extraction", "Features", "Fourier", "Health", "Instance", "Job",
+    "JobFailed", "Labels", "Library", "LibrarySummary", "LiveStatus", "MDSSBError",
+    "MovementPrevalence", "NotFound", "Occurrence", "Page", "Prevalence", "Primitive",
+    "PrimitiveSpan", "RateLimited", "Samples", "ServerError", "SessionCreated",
+    "SessionState", "SessionSummary", "StudentSession", "Sweep", "SweepScores",
+    "SweepSummary", "Tooth", "ToothFrame", "ValidationFailed", "WaitTimeout", "__version__",
 ]

@@ -64,6 +64,13 @@ def _model(cls: type[M]) -> Callable[[httpx.Response], M]:
     return lambda response: cls.model_validate(response.json())
 
 
+def _uploaded(response: httpx.Response) -> Extraction:
+    # A repeated Idempotency-Key is answered with the first answer and this header: the
+    # recording was stored before, not now.
+    replayed = response.headers.get("idempotent-replayed") == "true"
+    return Extraction.model_validate({**response.json(), "replayed": replayed})
+
+
 def _page(cls: type[M]) -> Callable[[httpx.Response], Page[M]]:
     return lambda response: Page[cls].model_validate(response.json())
 
@@ -232,7 +239,7 @@ class API:
         return self._send(Request("POST", "/v1/extractions", content=content,
                                   headers={"content-type": content_type,
                                            **_key(idempotency_key)}),
-                          _model(Extraction))
+                          _uploaded)
 
     def upload_csv(self, path: str | os.PathLike, *, tooth: int, operator: str,
                    operator_level: str, successful: bool, specimen: str, tooth_frame=None,
@@ -249,7 +256,7 @@ class API:
                                   content=content,
                                   headers={"content-type": "text/csv",
                                            **_key(idempotency_key)}),
-                          _model(Extraction))
+                          _uploaded)
 
     def extractions(self, *, page_size: int = 100, **filters):
         """Every stored extraction matching the filters, across pages.

@@ -73,6 +73,8 @@ class Extraction(Model):
     n_samples: int
     duration_s: float
     created_at: datetime | None = None
+    replayed: bool = Field(default=False, description="an upload's answer only: True when "
+                           "its Idempotency-Key had stored the recording before, not now")
 
 
 class Samples(Model):
@@ -156,7 +158,9 @@ class Primitive(Model):
     """A movement primitive: its cluster label sequence, kind, instances and mean curve."""
 
     id: int
-    labels: list[int]
+    name: str = Field(default="", description='what people call it: kind and order, '
+                      '"twist 1" (empty from a service that does not name primitives)')
+    labels: list[int] = Field(description="its cluster sequence (for researchers)")
     kind: str
     length: int
     n_instances: int
@@ -202,6 +206,16 @@ class Sweep(SweepSummary):
     rows: list[SweepScores]
 
 
+class EvidenceWarning(Model):
+    """Where a library's evidence is thin: a ``code``, a ``message`` to show, and the
+    ``group`` or ``primitive`` it is about."""
+
+    code: str
+    message: str
+    group: str | None = None
+    primitive: int | None = None
+
+
 class Library(Model):
     """The result of a succeeded job: clusters, primitives and how they were found."""
 
@@ -218,8 +232,12 @@ class Library(Model):
     n_clusters: int
     cluster_sizes: list[int] = Field(default_factory=list)
     channels: list[str] = Field(default_factory=list)
+    channel_labels: dict[str, str] = Field(
+        default_factory=dict, description="what each channel means anatomically")
     preprocessing: dict[str, Any] | None = None
     primitives: list[Primitive]
+    warnings: list[EvidenceWarning] = Field(
+        default_factory=list, description="where the library's evidence is thin")
 
     def primitive(self, primitive_id: int) -> Primitive:
         """The primitive with this id (KeyError if there is none)."""
@@ -229,19 +247,36 @@ class Library(Model):
         raise KeyError(primitive_id)
 
 
-class Prevalence(Model):
-    """Share of each tooth group's samples each primitive explains: ``values[g][p]``, with
-    bootstrap confidence intervals (None where a value is undefined)."""
-
+class _Shares(Model):
     groups: list[str]
-    primitives: list[int]
     values: list[list[float | None]]
     ci_low: list[list[float | None]]
     ci_high: list[list[float | None]]
+    unexplained: list[float | None] | None = Field(
+        default=None, description="per group, the share of its samples no primitive "
+                                  "explains (None from a library stored before)")
+    unexplained_ci_low: list[float | None] | None = None
+    unexplained_ci_high: list[float | None] | None = None
     n_extractions: list[int] = Field(default_factory=list)
     n_samples: list[int] = Field(default_factory=list)
     confidence: float | None = None
     n_bootstrap: int | None = None
+
+
+class MovementPrevalence(_Shares):
+    """Share of each tooth group's samples the primitives of each movement kind explain
+    together: ``values[g][m]`` for ``movements[m]``."""
+
+    movements: list[str]
+
+
+class Prevalence(_Shares):
+    """Share of each tooth group's samples each primitive explains: ``values[g][p]``, with
+    bootstrap confidence intervals (None where a value is undefined), the unexplained
+    share, and the same by movement kind (``by_movement``)."""
+
+    primitives: list[int]
+    by_movement: MovementPrevalence | None = None
 
     def value(self, group: str, primitive: int) -> float | None:
         """``values[g][p]`` by group name and primitive id."""
@@ -255,6 +290,7 @@ class Occurrence(Model):
     primitives: list[int]
     counts: list[list[int]]
     values: list[list[float | None]]
+    unexplained: list[float | None] | None = None
 
 
 class Fourier(Model):

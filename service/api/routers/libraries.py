@@ -13,7 +13,7 @@ from typing import Annotated, Literal
 import numpy as np
 from fastapi import APIRouter, Path, Response
 
-from mdssb import MDSSB, preprocess
+from mdssb import CHANNEL_LABELS, MDSSB, analysis, preprocess
 from service.api.deps import DbSession, Pagination, Reader, ShortReads
 from service.api.errors import ERROR_RESPONSES, Problem, field_problem, found, not_found
 from service.api.figures import (
@@ -115,7 +115,8 @@ def get_library(library_id: str, session: DbSession, caller: Reader):
     primitives = []
     for p in model.primitives_:
         primitives.append({
-            "id": p.id, "labels": list(p.labels), "kind": p.kind, "length": p.length,
+            "id": p.id, "name": p.name, "labels": list(p.labels), "kind": p.kind,
+            "length": p.length,
             "n_instances": len(p.instances), "duration_s": p.duration_s,
             "energy_share": p.energy_share, "mean_curve": p.mean_curve.tolist(),
             "spread": p.spread.tolist(),
@@ -131,8 +132,11 @@ def get_library(library_id: str, session: DbSession, caller: Reader):
         # The stability report holds NaN when no bootstrap was run.
         "m_sim_search": _finite(model.m_sim_search_), "stability": _finite(model.stability_),
         "n_clusters": len(model.clusters_), "cluster_sizes": model.cluster_sizes_.tolist(),
-        "channels": list(model.channels_), "preprocessing": model.preprocessing_,
-        "primitives": primitives,
+        "channels": list(model.channels_),
+        "channel_labels": {c: CHANNEL_LABELS.get(c, c) for c in model.channels_},
+        "preprocessing": model.preprocessing_, "primitives": primitives,
+        "warnings": _finite(analysis.evidence_warnings(row.groups, model.primitives_,
+                                                        row.prevalence)),
     }
 
 
@@ -239,8 +243,8 @@ def get_figure(library_id: str,
         raise unknown_figure(f"no figure {stem!r}; valid names: "
                              f"{plots.describe_figures(model, len(row.extraction_ids))}")
     kw: dict = {}
-    if key == "prevalence":
-        kw["table"] = row.prevalence
+    if key in ("prevalence", "library", "occurrence") or key.startswith("primitive-"):
+        kw["table"] = row.prevalence  # the warnings name the shares with wide intervals
     elif key == "fourier":
         kw["table"] = row.fourier
     features = None

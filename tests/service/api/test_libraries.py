@@ -93,9 +93,20 @@ def test_detail(client, built):
     assert {"neighbour_ari", "bootstrap_ari_mean"} <= set(out["stability"])
     assert out["params"] == built["fields"]["params"] and out["created_at"]
     assert len(out["primitives"]) == len(model["primitives"])
+    # Teacher-facing words: anatomical channel names, primitives named by kind and order.
+    assert out["channel_labels"]["rz"] == "twisting (about the long axis)"
+    assert out["channel_labels"]["rx"].startswith("rocking bucco-lingually")
+    kinds = [p["kind"] for p in out["primitives"]]
+    words = {"compound": "rock+twist"}
+    assert [p["name"] for p in out["primitives"]] == [
+        f"{words.get(k, k)} {kinds[:i + 1].count(k)}" for i, k in enumerate(kinds)]
+    # 12 recordings, 3 of them canines at most: thin evidence is said.
+    codes = {w["code"] for w in out["warnings"]}
+    assert "few_in_group" in codes and "few_extractions" not in codes
+    assert all(w["message"] for w in out["warnings"])
     for p, stored in zip(out["primitives"], model["primitives"], strict=True):
-        assert set(p) == {"id", "labels", "kind", "length", "n_instances", "duration_s",
-                          "energy_share", "mean_curve", "spread", "instances"}
+        assert set(p) == {"id", "name", "labels", "kind", "length", "n_instances",
+                          "duration_s", "energy_share", "mean_curve", "spread", "instances"}
         assert p["id"] == stored["id"] and p["labels"] == stored["labels"]
         assert p["length"] == len(p["labels"]) and p["kind"] == stored["kind"]
         assert p["n_instances"] == len(p["instances"]) == len(stored["instances"]) > 0
@@ -123,8 +134,22 @@ def test_prevalence_occurrence_fourier(client, built):
     assert np.all(low <= values + 1e-12) and np.all(values <= high + 1e-12)
     assert np.all(values >= 0) and np.all(values.sum(axis=1) <= 1 + 1e-9)
     assert prev["confidence"] == 0.95 and sum(prev["n_extractions"]) == 12
+    # What no primitive explains completes each group, with its interval.
+    np.testing.assert_allclose(values.sum(axis=1) + prev["unexplained"], 1.0)
+    assert np.all(np.asarray(prev["unexplained_ci_low"]) <= np.asarray(prev["unexplained"])
+                  + 1e-12)
+    # And by movement: the primitives of one kind together.
+    moves = prev["by_movement"]
+    kinds = [p["kind"] for p in built["model"]["primitives"]]
+    assert set(moves["movements"]) == set(kinds) and moves["groups"] == groups
+    for m, kind in enumerate(moves["movements"]):
+        np.testing.assert_allclose(
+            np.asarray(moves["values"])[:, m],
+            values[:, [k for k, x in enumerate(kinds) if x == kind]].sum(axis=1))
+    np.testing.assert_allclose(moves["unexplained"], prev["unexplained"])
     occ = client.get(f"{base}/occurrence").json()
     assert occ == built["fields"]["occurrence"] and occ["groups"] == groups
+    np.testing.assert_allclose(occ["unexplained"], prev["unexplained"])
     assert np.shape(occ["values"]) == np.shape(occ["counts"]) == (n, len(groups))
     np.testing.assert_allclose(np.sum(occ["values"], axis=1), 1.0)
     four = client.get(f"{base}/fourier").json()

@@ -258,3 +258,31 @@ def test_a_retried_start_with_the_same_idempotency_key_gets_the_same_session(cli
                409, "Idempotency-Key")
     listed = client.get("/v1/sessions", params={"student": "retrier"}).json()
     assert [s["id"] for s in listed["items"]] == [first.json()["id"]]
+
+
+def test_a_library_stored_before_the_movement_table_still_gives_movement_feedback(
+        client, rig, library_id):  # library_id: its expert uploads are this library's too
+    from support import insert_library
+
+    from service.jobs.compute import build_library
+    from service.jobs.params import JobFilter, JobParams
+    from service.store import queries
+    from service.store.engine import transaction
+
+    params = JobParams(n_bootstrap=0)
+    with transaction(client.app.state.sessions) as session:
+        ids = queries.matching_extraction_ids(session, JobFilter().model_dump())
+        fields = build_library(queries.recordings(session, ids), params)
+    expected = fields["prevalence"].pop("by_movement")  # as an older service stored it
+    old_id = insert_library(client, fields, params, {})
+    s = start(client, old_id, tooth=11)
+    rig.listen(s["id"])
+    e = synthetic.extraction(11, seed=8, duration_s=15.0)
+    rig.stream(s["id"], rows_of(e), batch=10, speed=0)
+    wait_until(lambda: stored(client, s["id"])["stored"] == len(e.t))
+    feedback = client.post(f"/v1/sessions/{s['id']}/end").json()["feedback"]
+    assert feedback["final"] and feedback["evidence"]
+    row = expected["groups"].index("incisor")
+    for m, kind in enumerate(expected["movements"]):
+        # Made from the stored model by the same rule the job uses.
+        assert feedback["experts"][kind]["value"] == pytest.approx(expected["values"][row][m])

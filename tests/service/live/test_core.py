@@ -17,8 +17,10 @@ def recording():
 
 @pytest.fixture(scope="module")
 def prevalence(fitted, expert_groups):
-    return analysis.prevalence(fitted.sample_labels_, expert_groups, len(fitted.primitives_),
-                               n_bootstrap=0)
+    """The experts' table by movement, what a session's feedback compares with."""
+    return analysis.prevalence_by_movement(
+        fitted.sample_labels_, expert_groups, [p.kind for p in fitted.primitives_],
+        n_bootstrap=200)
 
 
 def session(fitted, prevalence, e, lookahead_s=1.0, now=0.0, **setup):
@@ -226,16 +228,29 @@ def test_a_jump_of_minutes_in_t_is_refused_and_labelling_goes_on(fitted, prevale
 
 def test_feedback_compares_the_student_with_the_experts(fitted, prevalence, recording):
     live = session(fitted, prevalence, recording)
-    assert live.compute_feedback()["n_samples"] == 0
+    first = live.compute_feedback()
+    assert first["n_samples"] == 0 and not first["evidence"] and first["new"]
+    assert first["summary"].startswith("Keep going")
     assert live.compute_feedback() is None  # nothing new labelled
-    feed(live, [rows_of(recording)])
+    feed(live, [rows_of(recording)[:1500]])
+    during = live.compute_feedback()
+    assert during["evidence"] and not during["final"] and during["new"]
+    assert during["n_samples"] == live.labeller.n_segments * fitted.l_seg
+    # The student's shares are the labeller's instances, by movement kind.
+    explained = {}
+    for event in live.labeller.primitives:
+        explained[event["kind"]] = explained.get(event["kind"], 0) + event["end"] - event["start"]
+    assert during["student"] == {k: pytest.approx(explained.get(k, 0) / during["n_samples"])
+                                 for k in during["movements"]}
+    row = prevalence["groups"].index("incisor")
+    assert during["experts"]["twist"]["value"] == pytest.approx(
+        prevalence["values"][row][prevalence["movements"].index("twist")])
+    feed(live, [rows_of(recording)[1500:]])
     live.end(now=1e9)
-    feedback = live.compute_feedback()
-    assert feedback["group"] == "incisor" and feedback["sentences"]
-    assert 0 <= sum(feedback["student"]) <= 1
-    assert feedback["experts"] == [pytest.approx(v) for v in
-                                   prevalence["values"][prevalence["groups"].index("incisor")]]
-    assert feedback["n_samples"] == live.labeller.n_segments * fitted.l_seg
+    final = live.compute_feedback(force=True)
+    assert final["final"] and final["new"]
+    assert "so far" not in final["summary"] and "You twisted" in final["summary"]
+    assert final["n_samples"] == live.labeller.n_segments * fitted.l_seg
 
 
 def test_a_seq_beyond_the_cap_is_refused_never_stored_and_makes_no_gap(fitted, prevalence,

@@ -4,14 +4,19 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+# Quiet installs: no pip version notice, and not setuptools' warning that an editable
+# install's folders shadow the package (what an editable install is for), which would
+# otherwise open the output of `make demo` on a fresh clone.
+PIP := PYTHONWARNINGS="ignore:Editable installation" $(BIN)/python -m pip install --quiet \
+	--disable-pip-version-check
 
 .PHONY: test demo lint bench clean
 
 $(STAMP): pyproject.toml clients/python/pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[service,plots,postgres,dask,dev]'
-	$(BIN)/python -m pip install --quiet -e 'clients/python[live]'
+	$(PIP) --upgrade pip
+	$(PIP) -e '.[service,plots,postgres,dask,dev]'
+	$(PIP) -e 'clients/python[live]'
 	touch $(STAMP)
 
 lint: $(STAMP)

@@ -53,8 +53,10 @@ class Settings(BaseSettings):
                            description="Folder for the default SQLite database and figures.")
     database_url: str | None = Field(
         default=None, description="SQLAlchemy URL; default a SQLite file under data_dir.")
-    host: str = "127.0.0.1"
-    port: int = Field(default=8000, ge=0, le=65535)
+    host: str = Field(default="127.0.0.1",
+                      description="Address the HTTP API listens on; an address beyond "
+                                  "loopback needs tokens.")
+    port: int = Field(default=8000, ge=0, le=65535, description="Port of the HTTP API.")
     advertise_url: str | None = Field(
         default=None,
         description="The URL other instances use to reach this one (they forward requests "

@@ -17,6 +17,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import textwrap
 import time
 from pathlib import Path
 
@@ -84,24 +85,51 @@ def _upload_experts(client, n: int, seed: int) -> None:
             successful=e.successful, specimen=e.specimen, t=e.t, position=e.position,
             quaternion=e.quaternion, force=e.force, torque=e.torque,
             tooth_frame=e.tooth_frame)
-    print(f"  stored in {time.perf_counter() - started:.1f} s", flush=True)
+    print(f"  {n} recordings stored in {time.perf_counter() - started:.1f} s", flush=True)
+
+
+def _interval(value, low, high) -> str:
+    return f"{_share(value)} [{_share(low)}-{_share(high)}]"
+
+
+def _print_table(table, columns, names) -> None:
+    """A prevalence table (by primitive or by movement) with its unexplained column."""
+    unexplained = table.unexplained
+    rows = []
+    for i, g in enumerate(table.groups):
+        cells = [_interval(table.values[i][k], table.ci_low[i][k], table.ci_high[i][k])
+                 for k in range(len(columns))]
+        if unexplained is not None:
+            cells.append(_interval(unexplained[i], table.unexplained_ci_low[i],
+                                   table.unexplained_ci_high[i]))
+        rows.append((g, *cells, table.n_extractions[i]))
+    heads = (*names, *(["unexplained"] if unexplained is not None else []))
+    print(format_table(rows, ("group", *heads, "recordings"), "  "))
 
 
 def _print_library(library, prevalence) -> None:
-    print(f"\nLibrary {library.id}: m_sim {library.m_sim:.5f}, {library.n_clusters} clusters, "
-          f"{len(library.primitives)} primitives")
+    print(f"\nLibrary {library.id}: {len(library.primitives)} primitives from "
+          f"{len(library.groups)} expert recordings (m_sim {library.m_sim:.5f}, "
+          f"{library.n_clusters} clusters)")
     print(format_table(
-        [(p.id, p.kind, "-".join(map(str, p.labels)), p.length, p.n_instances,
-          f"{p.duration_s['median']:.1f} s") for p in library.primitives],
-        ("primitive", "kind", "clusters", "length", "instances", "median duration"), "  "))
-    kinds = {p.id: p.kind for p in library.primitives}
+        [(p.name, p.n_instances, f"{p.duration_s['median']:.1f} s",
+          "-".join(map(str, p.labels))) for p in library.primitives],
+        ("primitive", "instances", "median duration", "clusters (for researchers)"), "  "))
+    names = {p.id: p.name for p in library.primitives}
     print(f"\nPrevalence: the share of each tooth group's motion a primitive explains, "
-          f"{prevalence.confidence:.0%} bootstrap interval over extractions")
-    print(format_table(
-        [(g, *(f"{_share(prevalence.values[i][k])} [{_share(prevalence.ci_low[i][k])}-"
-               f"{_share(prevalence.ci_high[i][k])}]" for k in range(len(prevalence.primitives))))
-         for i, g in enumerate(prevalence.groups)],
-        ("group", *(f"P{p} {kinds.get(p, '')}" for p in prevalence.primitives)), "  "))
+          f"with its {prevalence.confidence:.0%} bootstrap interval over the recordings; "
+          "'unexplained' is the motion no primitive matched")
+    _print_table(prevalence, prevalence.primitives,
+                 [names.get(p, str(p)) for p in prevalence.primitives])
+    movements = prevalence.by_movement
+    if movements is not None:
+        print("\nBy movement: the primitives of one kind together")
+        _print_table(movements, movements.movements, movements.movements)
+    if library.warnings:
+        print("\nWhere the evidence is thin:")
+        for w in library.warnings:
+            print(textwrap.fill(w.message, width=88, initial_indent="  ! ",
+                                subsequent_indent="    "))
 
 
 def _write_figures(client, library, folder: Path) -> None:

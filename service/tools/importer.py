@@ -1,18 +1,21 @@
 """``mdssb import``: a folder of CSV recordings and a metadata file, into the library.
 
-The metadata file (``metadata.csv`` in the folder unless another is named) has one row
-per recording: ``file`` (the CSV's name, relative to the folder), ``tooth``,
-``operator``, ``operator_level``, ``successful`` (true/false), ``specimen`` and,
-optionally, ``notes`` and ``tooth_frame`` (JSON: ``{"position": [..], "quaternion":
+The format, with examples and every error, is in docs/import.md (``mdssb import
+--help`` has a summary; examples/recordings is a sample folder). The metadata file
+(``metadata.csv`` in the folder, else ``metadata.json``, unless another is named) has
+one row per recording: ``file`` (the CSV's name, relative to the folder), ``tooth``,
+``operator``, ``operator_level`` and ``successful`` (true/false), and optionally
+``specimen``, ``notes`` and ``tooth_frame`` (JSON: ``{"position": [..], "quaternion":
 [w, x, y, z]}``). A ``.json`` metadata file holds a list of such objects instead.
 
 Every row and every recording is checked, with the service's own rules, before the
 first upload, so a folder with one bad file stores nothing and the report names every
 problem at once: a line for each problem of each file (its metadata's and its
-recording's, as the service would name them). Each upload carries an
+recording's, as the service would name them). Then the service is asked once whether
+it is there, so a stopped one is one line at once. Each upload carries an
 ``Idempotency-Key`` made from the file's name, bytes and metadata: running the same
-import again (after an interruption, say) stores nothing twice, and a recording deleted
-since is stored again.
+import again (after an interruption, say) stores nothing twice, and says which files
+were new and which already stored; a recording deleted since is stored again.
 """
 
 from __future__ import annotations
@@ -53,19 +56,26 @@ def find_metadata(folder: Path, metadata: str | None) -> Path:
 def read_metadata(path: Path) -> list[tuple[str, dict]]:
     """(where, row) per recording; ``where`` names the line or item for error messages."""
     if path.suffix.lower() == ".json":
-        items = json.loads(path.read_text(encoding="utf-8"))
+        try:
+            items = json.loads(path.read_text(encoding="utf-8"))
+        except ValueError as e:  # not JSON, or not UTF-8
+            raise ValueError(f"{path.name}: not a JSON file ({e})") from None
         if not isinstance(items, list) or not all(isinstance(i, dict) for i in items):
             raise ValueError(f"{path.name}: expected a JSON list of objects, one per recording")
         # null means "not given", as an empty cell does in the CSV form.
         return [(f"{path.name}[{k}]", {key: _text(v) for key, v in item.items()
                                        if v is not None})
                 for k, item in enumerate(items)]
-    with path.open(newline="", encoding="utf-8-sig") as f:
-        reader = csv.DictReader(f)
-        # Line 1 is the header, so the first recording is on line 2.
-        return [(f"{path.name} line {k}", {key: value for key, value in row.items()
-                                           if key is not None and value not in (None, "")})
-                for k, row in enumerate(reader, start=2)]
+    try:
+        with path.open(newline="", encoding="utf-8-sig") as f:
+            reader = csv.DictReader(f)
+            # Line 1 is the header, so the first recording is on line 2.
+            return [(f"{path.name} line {k}", {key: value for key, value in row.items()
+                                               if key is not None and value not in (None, "")})
+                    for k, row in enumerate(reader, start=2)]
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{path.name}: not UTF-8 text ({e.reason} at byte {e.start}); "
+                         "save it as CSV UTF-8") from None
 
 
 def _text(value) -> str:
@@ -103,7 +113,9 @@ def plan(folder: Path, metadata: str | None = None) -> tuple[list[Planned], list
     try:
         source = find_metadata(folder, metadata)
         rows = read_metadata(source)
-    except (ValueError, OSError) as e:
+    except OSError as e:
+        return [], [f"{e.filename or metadata}: {e.strerror or e}"]
+    except ValueError as e:  # UnicodeDecodeError of a CSV file too
         return [], [str(e)]
     planned, problems, seen = [], [], set()
     for where, row in rows:
@@ -136,9 +148,52 @@ def plan(folder: Path, metadata: str | None = None) -> tuple[list[Planned], list
     return planned, problems
 
 
+#: What a client command says when nothing answers at its ``--url``.
+UNREACHABLE = ('cannot reach the service at {url}: is "mdssb serve" running there? '
+               "(set --url or MDSSB_URL)")
+
+
+def unreachable(url: str, token: str | None = None, timeout: float = 5.0) -> str | None:
+    """None when something answers HTTP at ``url``; else the one line to print.
+
+    One ``GET /healthz`` without retries: a refused connection (no service there) is
+    known at once, where an upload would be retried with backoff first (the SDK's
+    `ConnectionFailed` after every attempt)."""
+    import httpx
+    from mdssb_client import Client, ConnectionFailed, MDSSBError
+
+    try:
+        with Client(url, token=token, timeout=timeout, retries=0) as probe:
+            probe.health()
+    except ConnectionFailed as e:
+        return _unreachable(url, e)
+    except MDSSBError:
+        return None  # it answered: whatever is wrong, the requests themselves will say
+    except httpx.InvalidURL as e:
+        return f"--url {url!r} is not a URL ({e}; set --url or MDSSB_URL)"
+    return None
+
+
+def _unreachable(url: str, error) -> str:
+    """The line for a `ConnectionFailed`: no connection (nothing listens there, an
+    unknown host), or a connection that broke or timed out (a service in trouble)."""
+    import httpx
+
+    if isinstance(error.__cause__, httpx.ConnectError | httpx.ConnectTimeout):
+        return UNREACHABLE.format(url=url)
+    if isinstance(error.__cause__, httpx.UnsupportedProtocol):
+        return f"--url {url!r} is not an http:// or https:// URL (set --url or MDSSB_URL)"
+    cause = error.__cause__ or error
+    return f"the service at {url} did not answer ({type(cause).__name__}: {cause})"
+
+
 def run(args) -> int:
-    """``mdssb import FOLDER``: check every recording, then upload them all."""
-    from mdssb_client import Client, MDSSBError
+    """``mdssb import FOLDER``: check every recording, then upload them all.
+
+    Exit code 0 when every recording is stored (now, or by an earlier run); 1 when a
+    file has a problem (nothing is uploaded), the service refused one, or the service
+    cannot be reached (then it stops at once)."""
+    from mdssb_client import Client, ConnectionFailed, MDSSBError
 
     planned, problems = plan(Path(args.folder), args.metadata)
     if problems:
@@ -147,17 +202,31 @@ def run(args) -> int:
         for problem in problems:
             print(f"  {problem}", file=sys.stderr)
         return 1
-    failed = 0
+    problem = unreachable(args.url, args.token)
+    if problem:
+        print(f"mdssb import: nothing was uploaded; {problem}", file=sys.stderr)
+        return 1
+    new = old = failed = 0
     with Client(args.url, token=args.token) as client:
-        for item in planned:
-            meta = {k: v for k, v in item.metadata.items() if v is not None}
+        for k, item in enumerate(planned):
+            meta = {key: v for key, v in item.metadata.items() if v is not None}
             try:
                 stored = client.upload_csv(item.path, idempotency_key=item.key, **meta)
+            except ConnectionFailed as e:  # the service went away: the rest would too
+                print(f"  {item.path.name}: not stored", file=sys.stderr)
+                print(f"mdssb import: stopped after {k} of {len(planned)} recordings "
+                      f"({new} new, {old} already stored); {_unreachable(args.url, e)}",
+                      file=sys.stderr)
+                return 1
             except MDSSBError as e:
                 failed += 1
                 print(f"  {item.path.name}: refused: {e}", file=sys.stderr)
                 continue
-            print(f"  {item.path.name}: {stored.id} (tooth {stored.tooth}, "
-                  f"{stored.n_samples} samples, {stored.duration_s:.1f} s)", flush=True)
-    print(f"mdssb import: {len(planned) - failed} of {len(planned)} recordings stored")
+            seen = stored.replayed  # its key had stored it before
+            old, new = old + seen, new + (not seen)
+            print(f"  {item.path.name}: {'already stored' if seen else 'stored'} as "
+                  f"{stored.id} (tooth {stored.tooth}, {stored.n_samples} samples, "
+                  f"{stored.duration_s:.1f} s)", flush=True)
+    print(f"mdssb import: {len(planned)} recordings: {new} new, {old} already stored"
+          + (f", {failed} refused" if failed else ""))
     return 1 if failed else 0

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import sys
+import textwrap
 import threading
 
 import numpy as np
@@ -17,40 +18,68 @@ from service.tools.rig import paced
 
 
 class EventPrinter:
-    """Prints a live session's events as they arrive (called off Zenoh's threads)."""
+    """Prints a live session's events as a teacher reads them, in time order.
 
-    def __init__(self, t0: float, out=sys.stdout, feedback_every_s: float = 5.0):
+    Primitive instances by name once complete, a progress line every
+    ``progress_every_s`` of labelled motion, and feedback when what it says changed
+    (its ``new``). An instance is reported when the run of its last cluster closes, a
+    little after it ended, so every line waits ``hold_s`` of session time and the lines
+    come out sorted by the session time they are about. Called off Zenoh's threads;
+    `flush` prints what is left.
+    """
+
+    def __init__(self, t0: float, out=sys.stdout, progress_every_s: float = 5.0,
+                 hold_s: float = 3.0):
         self.t0 = t0
         self.out = out
-        self.feedback_every_s = feedback_every_s
+        self.progress_every_s = progress_every_s
+        self.hold_s = hold_s
         self.segments = 0
-        self._last_feedback = -np.inf
+        self._next_progress = progress_every_s
+        self._held: list[tuple[float, int, str]] = []
+        self._order = 0  # keeps lines of one time in arrival order
         self._lock = threading.Lock()
 
     def __call__(self, event: dict) -> None:
         with self._lock:
-            line = self._line(event)
+            at, line = self._line(event)
             if line:
-                print(line, file=self.out, flush=True)
+                self._order += 1
+                self._held.append((at, self._order, line))
+            self._print_until(at - self.hold_s)
 
-    def _line(self, event: dict) -> str | None:
+    def flush(self) -> None:
+        """Print every line still held."""
+        with self._lock:
+            self._print_until(np.inf)
+
+    def _print_until(self, at: float) -> None:
+        self._held.sort()
+        while self._held and self._held[0][0] <= at:
+            print(self._held.pop(0)[2], file=self.out, flush=True)
+
+    def _line(self, event: dict) -> tuple[float, str | None]:
         kind = event.get("type")
         if kind == "segment":
             self.segments += 1
-            cluster = event["cluster"]
-            label = "no cluster close enough" if cluster < 0 else f"cluster {cluster}"
-            return f"  {event['t_end'] - self.t0:5.1f} s  window {event['segment']:3d}: {label}"
+            at = event["t_end"] - self.t0
+            if at < self._next_progress:
+                return at, None
+            self._next_progress = (at // self.progress_every_s + 1) * self.progress_every_s
+            return at, f"  {at:5.1f} s  {self.segments} windows of motion labelled"
         if kind == "primitive":
-            return (f"  {event['t_end'] - self.t0:5.1f} s  primitive {event['primitive']} "
-                    f"({event['kind']}) from {event['t_start'] - self.t0:.1f} s")
+            at = event["t_end"] - self.t0
+            name = event.get("name") or f"primitive {event['primitive']}"
+            return at, (f"  {at:5.1f} s  {name} ({event['kind']}), from "
+                        f"{event['t_start'] - self.t0:.1f} s to {at:.1f} s")
         if kind == "feedback":
-            if event["seconds"] - self._last_feedback < self.feedback_every_s:
-                return None
-            self._last_feedback = event["seconds"]
-            return f"  feedback at {event['seconds']:.0f} s: {event['summary']}"
+            at = event["seconds"]
+            if not event.get("new", True):
+                return at, None
+            return at, f"  {at:5.1f} s  feedback: {event['summary']}"
         if kind in ("gap", "duplicate", "rejected"):
-            return f"  {kind}: {json.dumps(event)}"
-        return None
+            return -np.inf, f"  {kind}: {json.dumps(event)}"
+        return -np.inf, None
 
 
 def rehearse(client, *, library_id: str, tooth: int, student: str | None, recording,
@@ -95,14 +124,17 @@ def rehearse(client, *, library_id: str, tooth: int, student: str | None, record
         for lo, hi in paced(t, batch, speed):
             session.send(*(column[lo:hi] for column in columns))
         final = session.end()
+    printer.flush()
+    counts = final.counts
     print(f"\nSession {final.id} ended: {printer.segments} windows labelled, "
-          + ", ".join(f"{getattr(final.counts, k)} {k}" for k in (
-              "stored", "duplicates", "gaps", "rejected", "primitives")), file=out)
-    sentences = (final.feedback or {}).get("sentences", [])
-    if sentences:
+          f"{counts.stored} samples stored, {counts.primitives} primitive instances; "
+          f"{counts.duplicates} duplicate, {counts.missing} missing and {counts.rejected} "
+          "refused samples", file=out)
+    summary = (final.feedback or {}).get("summary")
+    if summary:
         print("Feedback for the student:", file=out)
-        for sentence in sentences:
-            print(f"  {sentence}", file=out)
+        print(textwrap.fill(summary, width=88, initial_indent="  ",
+                            subsequent_indent="  "), file=out)
     return final
 
 

@@ -59,3 +59,26 @@ def test_openapi_describes_problem_responses(client):
     assert "ProblemDetails" in doc["components"]["schemas"]
     responses = doc["paths"]["/v1/teeth/{fdi}"]["get"]["responses"]
     assert "404" in responses and "application/problem+json" in responses["404"]["content"]
+
+
+@pytest.mark.parametrize(("body", "field", "detail"), [
+    ({"params": {"m_sim": -1}}, "params.m_sim", 'must be a positive number or "auto"'),
+    ({"params": {"m_sim": "fast"}}, "params.m_sim", 'must be a number or "auto"'),
+    ({"params": {"n_shards": 0}}, "params.n_shards", 'must be an integer of at least 1 or "auto"'),
+    ({"params": {"n_shards": 2.5}}, "params.n_shards", 'must be an integer or "auto"'),
+    ({"kind": "sweep", "grid": {"m_sim": ["auto", -1e-3]}}, "grid.m_sim[1]",
+     'must be a positive number or "auto"'),
+])
+def test_a_field_of_either_kind_is_named_as_written_with_one_readable_error(client, body,
+                                                                            field, detail):
+    # m_sim and n_shards are a number or "auto": pydantic names each member it tried
+    # ("params.m_sim.constrained-float", "params.n_shards.function-before[...]").
+    r = client.post("/v1/jobs", json=body)
+    assert r.status_code == 422 and r.headers["content-type"] == "application/problem+json"
+    assert r.json()["errors"] == [{"field": field, "detail": detail}]
+    assert r.json()["detail"] == f"{field}: {detail}"
+
+
+def test_a_body_that_is_not_json_is_named_body(client):
+    r = client.post("/v1/jobs", content=b"{nope", headers={"content-type": "application/json"})
+    assert r.status_code == 422 and r.json()["errors"][0]["field"] == "body"

@@ -94,7 +94,8 @@ def test_import_checks_everything_first_then_stores_each_file_once(service, tmp_
     write_metadata(folder, rows)
     out = mdssb("import", str(folder), "--url", service)
     assert out.returncode == 0, out.stderr
-    assert "3 of 3 recordings stored" in out.stdout
+    assert "3 recordings: 3 new, 0 already stored" in out.stdout
+    assert "rec-1.csv: stored as " in out.stdout
     first = stored_by(service, "importer")
     assert sorted(e["specimen"] for e in first) == ["jaw-0", "jaw-1", "jaw-2"]
     one = next(e for e in first if e["specimen"] == "jaw-1")
@@ -103,6 +104,9 @@ def test_import_checks_everything_first_then_stores_each_file_once(service, tmp_
 
     again = mdssb("import", str(folder), "--url", service)  # an interrupted import, re-run
     assert again.returncode == 0, again.stderr
+    # The service answers a key it has seen with "Idempotent-Replayed": said as such.
+    assert "3 recordings: 0 new, 3 already stored" in again.stdout, again.stdout
+    assert "rec-1.csv: already stored as " in again.stdout
     assert sorted(e["id"] for e in stored_by(service, "importer")) == sorted(
         e["id"] for e in first)
 
@@ -157,7 +161,7 @@ def test_replay_streams_a_stored_extraction_as_a_live_session(service, library_i
     out = mdssb("replay", "--url", service, "--library", library_id, "--extraction",
                 extraction["id"], "--student", "rehearsal", "--speed", "8")
     assert out.returncode == 0, out.stderr
-    assert "window   0:" in out.stdout and "ended" in out.stdout
+    assert "windows of motion labelled" in out.stdout and "ended" in out.stdout
     assert_replayed(service, library_id, "rehearsal", e, extraction["id"])
 
 
@@ -173,7 +177,7 @@ def test_replay_streams_a_csv_recording_in_the_tooth_frame_given(service, librar
     out = mdssb(*replay, "--tooth", "36", "--tooth-frame", json.dumps(
         e.to_dict()["tooth_frame"]), "--speed", "8")
     assert out.returncode == 0, out.stderr
-    assert "window   0:" in out.stdout and "ended" in out.stdout
+    assert "windows of motion labelled" in out.stdout and "ended" in out.stdout
     assert_replayed(service, library_id, "csv-rehearsal", e, extraction["id"])
 
 
@@ -210,7 +214,8 @@ def test_demo_tells_the_whole_story_and_stops_its_service(tmp_path):
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
     text = out.stdout
     for expected in ("Uploading 24 synthetic expert extractions", "MDSSB job",
-                     "Prevalence", "window   0:", "Feedback for the student",
+                     "Prevalence", "unexplained", "windows of motion labelled",
+                     "Feedback for the student",
                      "The service has stopped"):
         assert expected in text, expected
     assert (figures / "prevalence.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

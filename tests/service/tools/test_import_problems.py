@@ -3,13 +3,18 @@
 from __future__ import annotations
 
 import csv
+import time
 from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 
 from mdssb import synthetic
+from service import cli
+from service.live.transport import free_port
 from service.tools import importer
+
+EXAMPLES = Path(__file__).resolve().parents[3] / "examples"
 
 COLUMNS = ("t", "px", "py", "pz", "qw", "qx", "qy", "qz", "fx", "fy", "fz", "tx", "ty", "tz")
 
@@ -71,3 +76,40 @@ def test_the_command_prints_every_problem_and_uploads_nothing(tmp_path, capsys):
     assert "3 problem(s)" in err
     for field in ("tooth", "operator", "operator_level"):
         assert f"(one.csv): {field}: " in err, err
+
+
+def test_a_stopped_service_is_one_clear_line_at_once_not_a_retried_error_per_file(capsys):
+    url = f"http://127.0.0.1:{free_port()}"  # nothing listens there
+    started = time.monotonic()
+    assert cli.main(["import", str(EXAMPLES / "recordings"), "--url", url]) == 1
+    assert cli.main(["replay", "--url", url, "--library", "l", "--extraction", "e"]) == 1
+    # The SDK would retry each upload with backoff (3.5 s a file); the probe does not.
+    assert time.monotonic() - started < 3
+    lines = capsys.readouterr().err.splitlines()
+    assert lines == [
+        f'mdssb import: nothing was uploaded; cannot reach the service at {url}: is '
+        '"mdssb serve" running there? (set --url or MDSSB_URL)',
+        f'mdssb replay: cannot reach the service at {url}: is "mdssb serve" running '
+        'there? (set --url or MDSSB_URL)']
+
+
+
+def test_a_service_gone_during_the_import_stops_it_at_the_first_file(monkeypatch, capsys):
+    import mdssb_client
+
+    class NoRetries(mdssb_client.Client):
+        def __init__(self, *args, **kw):
+            super().__init__(*args, **{**kw, "retries": 0})
+
+    # Up when asked, gone by the first upload.
+    monkeypatch.setattr(importer, "unreachable", lambda *args, **kw: None)
+    monkeypatch.setattr(mdssb_client, "Client", NoRetries)
+    url = f"http://127.0.0.1:{free_port()}"
+    args = SimpleNamespace(folder=str(EXAMPLES / "recordings"), metadata=None, url=url,
+                           token=None)
+    assert importer.run(args) == 1
+    err = capsys.readouterr().err.splitlines()
+    assert err == ["  incisor-11.csv: not stored",
+                   "mdssb import: stopped after 0 of 3 recordings (0 new, 0 already stored); "
+                   f'cannot reach the service at {url}: is "mdssb serve" running there? '
+                   "(set --url or MDSSB_URL)"]

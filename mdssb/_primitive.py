@@ -170,6 +170,19 @@ def motion_kind(energy_share: dict) -> str:
 _KIND_WORDS = {"compound": "rock+twist"}
 
 
+def movement_label(kind: str) -> str:
+    """What tables and names call a movement kind: Table I's "rock+twist" for a
+    compound, else the kind itself.
+
+    Examples
+    --------
+    >>> from mdssb._primitive import movement_label
+    >>> movement_label("compound"), movement_label("twist")
+    ('rock+twist', 'twist')
+    """
+    return _KIND_WORDS.get(kind, kind)
+
+
 def primitive_names(kinds) -> list[str]:
     """Each primitive's name: its kind and its order among those of that kind.
 
@@ -186,7 +199,7 @@ def primitive_names(kinds) -> list[str]:
     names = []
     for kind in kinds:
         seen[kind] = seen.get(kind, 0) + 1
-        names.append(f"{_KIND_WORDS.get(kind, kind)} {seen[kind]}")
+        names.append(f"{movement_label(kind)} {seen[kind]}")
     return names
 
 

@@ -10,12 +10,13 @@ import numpy as np
 from scipy.stats import gaussian_kde
 
 from ._errors import InputError
+from ._primitive import movement_label
 from .teeth import GROUPS
 
 __all__ = [
     "MIN_EVIDENCE_S", "MOVEMENT_ORDER", "explained_samples", "occurrence", "prevalence",
     "prevalence_by_movement", "movements", "fourier_baseline", "feedback",
-    "evidence_warnings",
+    "evidence_warnings", "movement_label",
 ]
 
 
@@ -502,47 +503,52 @@ def prevalence_by_movement(sample_labels, groups, kinds, **kwargs) -> dict:
 
 
 def _percent(x: float) -> str:
-    return f"{100 * x:.0f}%"
+    return f"{_whole_percent(x)}%"
+
+
+def _whole_percent(x: float) -> int:
+    return int(round(100 * x))
 
 
 def _range(low: float, high: float) -> str:
-    low, high = f"{100 * low:.0f}", f"{100 * high:.0f}"
+    low, high = _whole_percent(low), _whole_percent(high)
     return f"{low}%" if low == high else f"{low}-{high}%"
 
 
 def _assess(student: float, experts: dict | None) -> str | None:
-    if experts is None:
+    """less, as much or more, on the whole percentages a sentence prints, so that the
+    word never contradicts the numbers beside it; None without a comparison."""
+    if experts is None or experts.get("too_few"):
         return None
-    if student < experts["ci_low"]:
+    share = _whole_percent(student)
+    if share < _whole_percent(experts["ci_low"]):
         return "less"
-    if student > experts["ci_high"]:
+    if share > _whole_percent(experts["ci_high"]):
         return "more"
     return "as much"
 
 
+_VERDICT = {"less": "less than", "more": "more than", "as much": "as much as"}
+_LEAD = {"less": "less {} than", "more": "more {} than", "as much": "as much {} as"}
+
+
 def _comparison(kind: str, share: float, experts: dict | None, assessment: str | None,
                 before: str | None, final: bool) -> str:
-    """One sentence: the student's share of a movement against the experts'."""
-    noun, verb, past = _WORDS.get(kind, (f"{kind} movements", f"move ({kind})",
-                                         f"moved ({kind})"))
-    you = f"You {past if final else verb} for {_percent(share)} of your motion"
+    """One sentence: the share of the student's motion that matched a movement, against
+    the experts'."""
+    noun = _WORDS.get(kind, (f"{kind} movements",))[0]
+    matched = f"{_percent(share)} of your motion {'matched' if final else 'matches'} {noun}"
     if experts is None:
-        return you + " (no expert recordings of this tooth group to compare with)."
-    theirs = f"the experts for {_range(experts['ci_low'], experts['ci_high'])}"
-    if final:
-        word = {"less": "less than", "more": "more than", "as much": "as much as"}[assessment]
-        return f"{you}, {word} the experts ({_range(experts['ci_low'], experts['ci_high'])})."
-    if before == assessment:
-        lead = {"less": f"Still less {noun} than the experts",
-                "more": f"Still more {noun} than the experts",
-                "as much": f"Still as much {noun} as the experts"}[assessment]
-        return f"{lead}: {_percent(share)} of your motion, {theirs}."
-    if before is not None:
-        lead = {"less": f"Now less {noun} than the experts",
-                "more": f"Now more {noun} than the experts",
-                "as much": f"Now as much {noun} as the experts"}[assessment]
-        return f"{lead}: {_percent(share)} of your motion, {theirs}."
-    return f"{you}; {theirs}."
+        return matched + " (no expert recordings of this tooth group to compare with)."
+    theirs = _range(experts["ci_low"], experts["ci_high"])
+    if assessment is None:  # too few expert recordings for a verdict
+        n = experts["n_extractions"]
+        return (f"{matched}; the experts' {theirs}, from only {n} recording"
+                f"{'s' if n != 1 else ''} of this tooth group: too few to compare.")
+    if final or before is None:
+        return f"{matched}, {_VERDICT[assessment]} the experts' {theirs}."
+    lead = ("Still " if before == assessment else "Now ") + _LEAD[assessment].format(noun)
+    return f"{lead} the experts: {_percent(share)} of your motion, theirs {theirs}."
 
 
 def feedback(explained, n_samples: int, primitives, experts: dict, tooth, *, fs: float = 100.0,
@@ -604,12 +610,14 @@ def feedback(explained, n_samples: int, primitives, experts: dict, tooth, *, fs:
     ...     print(sentence)
     For this upper right central incisor the recommended movement is twisting about the
     long axis.
-    You twist for 25% of your motion; the experts for 40-60%.
+    25% of your motion matches twisting about the long axis, less than the experts'
+    40-60%.
     75% of your motion matches no movement of the library (experts: 50%).
     >>> print(feedback([600, 400], 4000, library, experts, 11, final=True)["summary"])
     ... # doctest: +NORMALIZE_WHITESPACE
-    40 s of motion were labelled. You twisted for 25% of your motion, less than the experts
-    (40-60%). 75% of your motion matched no movement of the library (experts: 50%).
+    40 s of motion were labelled. 25% of your motion matched twisting about the long axis,
+    less than the experts' 40-60%. 75% of your motion matched no movement of the library
+    (experts: 50%).
     """
     from .teeth import Tooth
     from .teeth import tooth as tooth_of
@@ -620,10 +628,16 @@ def feedback(explained, n_samples: int, primitives, experts: dict, tooth, *, fs:
     if not isinstance(tooth, Tooth):
         tooth = tooth_of(tooth)
     n_samples = max(int(n_samples), 0)
+    if (explained < 0).any() or explained.sum() > n_samples:
+        raise InputError("explained", f"{explained.sum():g} explained samples of {n_samples} "
+                                      "labelled: each must be >= 0 and together at most "
+                                      "n_samples")
     seconds = n_samples / fs
     recommended = _RECOMMENDED_KIND.get(tooth.movement, tooth.movement)
     kinds = [p.kind for p in primitives]
-    names = movements([*kinds, recommended])
+    # Only what the library can recognise is compared: a recommended kind it has no
+    # primitive of is said to be missing, never scored as 0% on both sides.
+    names = movements(kinds)
     student = {k: float(sum(e for e, kind in zip(explained, kinds, strict=True) if kind == k)
                         / max(n_samples, 1)) for k in names}
     unexplained_student = 1.0 - sum(student.values()) if n_samples else None
@@ -640,9 +654,11 @@ def feedback(explained, n_samples: int, primitives, experts: dict, tooth, *, fs:
                          "ci_low": experts["ci_low"][row][m],
                          "ci_high": experts["ci_high"][row][m],
                          "n_extractions": experts["n_extractions"][row]}
-        else:  # the library has no primitive of this kind: the experts' share is 0
+        else:  # a table made without this kind's primitives: the experts' share is 0
             expert[k] = {"value": 0.0, "ci_low": 0.0, "ci_high": 0.0,
                          "n_extractions": experts["n_extractions"][row]}
+        if expert[k] is not None:
+            expert[k]["too_few"] = expert[k]["n_extractions"] < MIN_GROUP_EXTRACTIONS
     unexplained_experts = experts["unexplained"][row] if row is not None else None
     evidence = seconds >= MIN_EVIDENCE_S
     assessment = {k: _assess(student[k], expert[k]) if evidence else None for k in names}
@@ -655,6 +671,8 @@ def feedback(explained, n_samples: int, primitives, experts: dict, tooth, *, fs:
     elif recommended == "compound":
         noun = f"rocking ({tooth.direction}) combined with twisting"
     advice = f"For {where} the recommended movement is {noun}."
+    if recommended not in names:
+        advice += " The library has no primitive of it, so it is not compared."
     sentences = []
     if not evidence:
         if final:
@@ -673,7 +691,10 @@ def feedback(explained, n_samples: int, primitives, experts: dict, tooth, *, fs:
         rest = ("matched" if final else "matches") + " no movement of the library"
         unexplained = f"{_percent(unexplained_student)} of your motion {rest}"
         if unexplained_experts is not None:
-            unexplained += f" (experts: {_percent(unexplained_experts)})"
+            low = (experts.get("unexplained_ci_low") or [None] * (row + 1))[row]
+            high = (experts.get("unexplained_ci_high") or [None] * (row + 1))[row]
+            unexplained += (f" (experts: {_percent(unexplained_experts)})" if low is None
+                            else f" (experts: {_range(low, high)})")
         sentences = [advice, *compared.values(), unexplained + "."]
         if final:
             summary = " ".join([f"{seconds:.0f} s of motion were labelled.",
@@ -683,11 +704,15 @@ def feedback(explained, n_samples: int, primitives, experts: dict, tooth, *, fs:
             # first among equals; else the recommended one.
             def gap(k):
                 e = expert[k]
-                if e is None:
+                if assessment[k] is None:
                     return -1.0
-                return max(e["ci_low"] - student[k], student[k] - e["ci_high"], 0.0)
-            worst = max(mentioned, key=lambda k: (gap(k), k == recommended))
-            summary = compared[worst if gap(worst) > 0 else recommended]
+                if assessment[k] == "as much":
+                    return 0.0
+                return max(e["ci_low"] - student[k], student[k] - e["ci_high"])
+            worst = max(mentioned, key=lambda k: (gap(k), k == recommended), default=None)
+            fallback = recommended if recommended in compared else worst
+            summary = (compared[worst if worst is not None and gap(worst) > 0 else fallback]
+                       if compared else unexplained + ".")
     new = (previous is None or final or evidence != bool(previous.get("evidence"))
            or assessment != previous.get("assessment"))
     return {

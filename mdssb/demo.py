@@ -102,10 +102,11 @@ def main(argv=None) -> int:
              prevalence, [p.name for p in model.primitives_]),
             ("By movement: the primitives of one kind together",
              experts := analysis.prevalence_by_movement(model.sample_labels_, groups, kinds),
-             analysis.movements(kinds))):
+             [analysis.movement_label(k) for k in analysis.movements(kinds)])):
         rows = [(name, *(f"{table['values'][g][k]:.0%} [{table['ci_low'][g][k]:.0%}-"
                          f"{table['ci_high'][g][k]:.0%}]" for k in range(len(names))),
-                 f"{table['unexplained'][g]:.0%}")
+                 f"{table['unexplained'][g]:.0%} [{table['unexplained_ci_low'][g]:.0%}-"
+                 f"{table['unexplained_ci_high'][g]:.0%}]")
                 for g, name in enumerate(table["groups"])]
         print(f"{title} (95% bootstrap interval over extractions):")
         print(format_table(rows, ("group", *names, "unexplained")))

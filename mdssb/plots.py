@@ -1666,6 +1666,11 @@ def sweep_scores(rows, *, title: str | None = None) -> Figure:
             shown = np.ma.masked_invalid(grid)
             ax.imshow(shown, cmap=cmap, aspect="auto")
             low, high = (float(shown.min()), float(shown.max())) if shown.count() else (0, 1)
+            if key == "stability" and not shown.count():
+                # A sweep over one recording has nothing to resample: say so, not grey.
+                ax.text((len(m_sims) - 1) / 2, (len(l_segs) - 1) / 2,
+                        "not measured:\nneeds 2 or more recordings", ha="center",
+                        va="center", fontsize=_LABEL, color="0.25")
             for a in range(len(l_segs)):
                 for b in range(len(m_sims)):
                     v = grid[a, b]

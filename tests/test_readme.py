@@ -78,7 +78,7 @@ def test_the_sdk_block_runs_as_pasted_against_a_running_service(service, tmp_pat
     assert final.state == "ended" and final.counts.stored == len(namespace["student"].t)
     assert final.feedback["sentences"]
     assert (tmp_path / "prevalence.png").read_bytes()[:4] == b"\x89PNG"
-    assert "You " in capsys.readouterr().out
+    assert "of your motion matched" in capsys.readouterr().out
 
 
 def _commands(block: str):

@@ -353,7 +353,8 @@ class SessionCore:
         self._unstored.insert(0, rows)
 
     def compute_feedback(self, *, force: bool = False) -> dict | None:
-        """The feedback event, or None when nothing new was labelled (unless ``force``).
+        """The feedback event, or None when nothing new was labelled (unless ``force``)
+        and always before the first labelled window of an active session.
 
         Worded against the last one (`mdssb.analysis.feedback`'s ``previous``), so a
         comparison that holds reads "still ...", and ``new`` says when what it says
@@ -361,6 +362,8 @@ class SessionCore:
         """
         if not (force or self._labelled_since_feedback):
             return None
+        if self.labeller.n_segments == 0 and self.state != SessionState.ENDED:
+            return None  # nothing to say before the first window is labelled
         self._labelled_since_feedback = False
         primitives = self.model.primitives_
         explained = np.zeros(len(primitives))

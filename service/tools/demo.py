@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 
 from mdssb import synthetic
+from mdssb.analysis import movement_label
 from mdssb.demo import format_table
 from mdssb.teeth import tooth
 from service.live.transport import free_port
@@ -124,7 +125,8 @@ def _print_library(library, prevalence) -> None:
     movements = prevalence.by_movement
     if movements is not None:
         print("\nBy movement: the primitives of one kind together")
-        _print_table(movements, movements.movements, movements.movements)
+        _print_table(movements, movements.movements,
+                     [movement_label(k) for k in movements.movements])
     if library.warnings:
         print("\nWhere the evidence is thin:")
         for w in library.warnings:

@@ -38,6 +38,8 @@ class EventPrinter:
         self._next_progress = progress_every_s
         self._held: list[tuple[float, int, str]] = []
         self._order = 0  # keeps lines of one time in arrival order
+        self._latest = 0.0  # session time of the latest window labelled
+        self._advised = False  # the tooth's recommendation is printed once
         self._lock = threading.Lock()
 
     def __call__(self, event: dict) -> None:
@@ -62,7 +64,7 @@ class EventPrinter:
         kind = event.get("type")
         if kind == "segment":
             self.segments += 1
-            at = event["t_end"] - self.t0
+            at = self._latest = event["t_end"] - self.t0
             if at < self._next_progress:
                 return at, None
             self._next_progress = (at // self.progress_every_s + 1) * self.progress_every_s
@@ -70,16 +72,34 @@ class EventPrinter:
         if kind == "primitive":
             at = event["t_end"] - self.t0
             name = event.get("name") or f"primitive {event['primitive']}"
-            return at, (f"  {at:5.1f} s  {name} ({event['kind']}), from "
-                        f"{event['t_start'] - self.t0:.1f} s to {at:.1f} s")
+            start = event["t_start"] - self.t0
+            return at, f"  {at:5.1f} s  {name}, from {start:.1f} s to {at:.1f} s"
         if kind == "feedback":
             at = event["seconds"]
-            if not event.get("new", True):
+            # The final report is the summary `rehearse` prints once at the end.
+            if not event.get("new", True) or event.get("final"):
                 return at, None
-            return at, f"  {at:5.1f} s  feedback: {event['summary']}"
-        if kind in ("gap", "duplicate", "rejected"):
-            return -np.inf, f"  {kind}: {json.dumps(event)}"
-        return -np.inf, None
+            lines = [f"  {at:5.1f} s  feedback: {event['summary']}"]
+            if not self._advised and event.get("sentences"):
+                self._advised = True
+                lines.insert(0, f"  {at:5.1f} s  advice: {event['sentences'][0]}")
+            return at, "\n".join(lines)
+        # Problems with the samples carry no session time: they belong to the latest.
+        at = self._latest
+        if kind == "gap":
+            return at, (f"  {at:5.1f} s  gap: samples {event['from_seq']}-{event['to_seq']} "
+                        "did not arrive")
+        if kind == "duplicate":
+            return at, f"  {at:5.1f} s  {_samples(event['count'])} arrived twice (dropped)"
+        if kind == "rejected":
+            reasons = "; ".join(event.get("reasons", []))
+            return at, (f"  {at:5.1f} s  {_samples(event['count'])} refused"
+                        + (f": {reasons}" if reasons else ""))
+        return at, None
+
+
+def _samples(n: int) -> str:
+    return f"{n} sample{'' if n == 1 else 's'}"
 
 
 def rehearse(client, *, library_id: str, tooth: int, student: str | None, recording,

@@ -1,5 +1,7 @@
 """Feedback by movement, checked against hand-computed cases (docs/algorithm.md)."""
 
+import re
+
 import numpy as np
 import pytest
 
@@ -25,12 +27,14 @@ def test_two_primitives_of_one_kind_are_one_movement():
     assert report["sentences"] == [
         "For this upper right central incisor the recommended movement is twisting about "
         "the long axis.",
-        "You twist for 25% of your motion; the experts for 40-60%.",
-        "You rock for 5% of your motion; the experts for 2-8%.",
+        "25% of your motion matches twisting about the long axis, less than the experts' "
+        "40-60%.",
+        "5% of your motion matches rocking across the long axis, as much as the experts' "
+        "2-8%.",
         "70% of your motion matches no movement of the library (experts: 45%).",
     ]
     # The headline is the movement furthest outside the experts' interval.
-    assert report["summary"] == "You twist for 25% of your motion; the experts for 40-60%."
+    assert report["summary"] == report["sentences"][1]
 
 
 def test_a_session_with_no_samples_says_so_and_nothing_else():
@@ -50,25 +54,26 @@ def test_wording_follows_the_session_and_never_repeats_a_verdict():
     first = analysis.feedback([600, 400, 200], 4000, TWO_TWISTS, EXPERTS, 11)
     still = analysis.feedback([900, 400, 250], 5000, TWO_TWISTS, EXPERTS, 11, previous=first)
     assert still["summary"] == ("Still less twisting about the long axis than the experts: "
-                                "26% of your motion, the experts for 40-60%.")
+                                "26% of your motion, theirs 40-60%.")
     assert not still["new"]  # the verdict held: only the numbers moved
     now = analysis.feedback([2000, 900, 300], 6000, TWO_TWISTS, EXPERTS, 11, previous=still)
     assert now["assessment"]["twist"] == "as much" and now["new"]
     assert now["summary"] == ("Now as much twisting about the long axis as the experts: "
-                              "48% of your motion, the experts for 40-60%.")
+                              "48% of your motion, theirs 40-60%.")
     # A verdict that held once more reads "still" again, but the first evidence is new.
     waiting = analysis.feedback([100, 0, 0], 500, TWO_TWISTS, EXPERTS, 11)
     after = analysis.feedback([600, 400, 200], 4000, TWO_TWISTS, EXPERTS, 11, previous=waiting)
-    assert after["new"] and after["summary"].startswith("You twist")
+    assert after["new"] and after["summary"].startswith("25% of your motion matches twisting")
 
 
 def test_the_final_summary_is_in_the_past_tense():
     report = analysis.feedback([600, 400, 200], 4000, TWO_TWISTS, EXPERTS, 11, final=True)
     assert report["final"] and report["new"]
     assert report["summary"] == (
-        "40 s of motion were labelled. You twisted for 25% of your motion, less than the "
-        "experts (40-60%). You rocked for 5% of your motion, as much as the experts (2-8%). "
-        "70% of your motion matched no movement of the library (experts: 45%).")
+        "40 s of motion were labelled. 25% of your motion matched twisting about the long "
+        "axis, less than the experts' 40-60%. 5% of your motion matched rocking across the "
+        "long axis, as much as the experts' 2-8%. 70% of your motion matched no movement of "
+        "the library (experts: 45%).")
     assert "so far" not in " ".join(report["sentences"])
 
 
@@ -83,8 +88,59 @@ def test_the_recommendation_comes_from_the_tooth_table():
     # No expert recordings of canines: said so, no verdict.
     assert canine["experts"]["rock"] is None and canine["assessment"]["rock"] is None
     assert "no expert recordings of this tooth group" in canine["sentences"][1]
-    # The library has no primitive of the recommended kind: the experts' share is 0.
-    assert canine["student"]["compound"] == 0.0
+    # The library has no primitive of the recommended kind: said, never scored as 0%.
+    assert "compound" not in canine["movements"] and "compound" not in canine["assessment"]
+    assert canine["sentences"][0].endswith("The library has no primitive of it, so it is "
+                                           "not compared.")
+    assert not re.search(r"(?<![\d.])0%", " ".join(canine["sentences"]) + canine["summary"])
+
+
+def test_a_recommended_kind_the_library_lacks_never_heads_the_summary():
+    # Canine experts: twist 13% [4-20%], rock 23% [4-36%]; the student inside both.
+    experts = {"groups": ["canine"], "movements": ["twist", "rock"],
+               "values": [[0.13, 0.23]], "ci_low": [[0.04, 0.04]],
+               "ci_high": [[0.20, 0.36]], "unexplained": [0.64], "n_extractions": [8]}
+    report = analysis.feedback([400, 0, 800], 4000, TWO_TWISTS, experts, 13)
+    assert report["assessment"] == {"twist": "as much", "rock": "as much"}
+    assert report["summary"] == ("10% of your motion matches twisting about the long axis, "
+                                 "as much as the experts' 4-20%.")
+    final = analysis.feedback([400, 0, 800], 4000, TWO_TWISTS, experts, 13, final=True)
+    assert "at once" not in final["summary"] and "(0%)" not in final["summary"]
+
+
+def test_the_verdict_agrees_with_the_rounded_numbers_it_prints():
+    experts = {**EXPERTS, "ci_low": [[0.40, 0.02], [0.0, 0.6]]}
+    # 39.98% prints as 40%: inside 40-60%, so "as much", never "less ... (40-60%)".
+    report = analysis.feedback([1599.2, 0, 0], 4000, TWO_TWISTS, experts, 11)
+    assert report["assessment"]["twist"] == "as much"
+    assert report["sentences"][1] == ("40% of your motion matches twisting about the long "
+                                      "axis, as much as the experts' 40-60%.")
+
+
+def test_too_few_expert_recordings_give_numbers_but_no_verdict():
+    experts = {**EXPERTS, "n_extractions": [1, 9]}
+    report = analysis.feedback([600, 400, 200], 4000, TWO_TWISTS, experts, 11)
+    assert report["assessment"] == {"twist": None, "rock": None}
+    assert report["experts"]["twist"]["too_few"]
+    assert report["sentences"][1] == ("25% of your motion matches twisting about the long "
+                                      "axis; the experts' 40-60%, from only 1 recording of "
+                                      "this tooth group: too few to compare.")
+    molar = analysis.feedback([0, 0, 2800], 4000, TWO_TWISTS, experts, 36)
+    assert molar["assessment"]["rock"] == "as much" and not molar["experts"]["rock"]["too_few"]
+
+
+def test_more_explained_than_labelled_is_refused():
+    with pytest.raises(ValueError, match="explained"):
+        analysis.feedback([800, 800, 0], 1000, TWO_TWISTS, EXPERTS, 11)
+    with pytest.raises(ValueError, match="explained"):
+        analysis.feedback([-1, 0, 0], 1000, TWO_TWISTS, EXPERTS, 11)
+
+
+def test_the_experts_unexplained_share_has_its_interval():
+    experts = {**EXPERTS, "unexplained_ci_low": [0.35, 0.2], "unexplained_ci_high": [0.55, 0.4]}
+    report = analysis.feedback([600, 400, 200], 4000, TWO_TWISTS, experts, 11)
+    assert report["sentences"][-1] == ("70% of your motion matches no movement of the "
+                                       "library (experts: 35-55%).")
 
 
 def test_prevalence_by_movement_takes_one_kind_together_with_its_own_interval():

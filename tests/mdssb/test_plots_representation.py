@@ -58,3 +58,12 @@ def test_each_representation_has_rows_of_its_own_and_no_cell_is_drawn_twice():
 def test_a_sweep_of_one_other_representation_says_which():
     fig = plots.sweep_scores(rows_of(["spectrum+level"], qs=(0.5,)))
     assert [label for label, _ in panels(fig)] == ["spectrum+level\nl_seg (samples), q = 0.5"]
+
+
+def test_stability_left_unmeasured_is_said_not_left_grey():
+    index = [key for key, *_ in plots._SWEEP_SCORES].index("stability")
+    unmeasured = plots.sweep_scores(rows_of(qs=(0.5,)))  # one recording: stability None
+    texts = [t.get_text() for t in unmeasured.axes[index].texts]
+    assert texts == ["not measured:\nneeds 2 or more recordings"]
+    measured = plots.sweep_scores([{**r, "stability": 0.8} for r in rows_of(qs=(0.5,))])
+    assert "not measured" not in " ".join(t.get_text() for t in measured.axes[index].texts)

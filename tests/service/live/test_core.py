@@ -228,11 +228,14 @@ def test_a_jump_of_minutes_in_t_is_refused_and_labelling_goes_on(fitted, prevale
 
 def test_feedback_compares_the_student_with_the_experts(fitted, prevalence, recording):
     live = session(fitted, prevalence, recording)
+    # Nothing is said before a window is labelled, even when asked to report anyway.
+    assert live.compute_feedback() is None and live.compute_feedback(force=True) is None
+    feed(live, [rows_of(recording)[:300]])
     first = live.compute_feedback()
-    assert first["n_samples"] == 0 and not first["evidence"] and first["new"]
+    assert 0 < first["n_samples"] < 1000 and not first["evidence"] and first["new"]
     assert first["summary"].startswith("Keep going")
     assert live.compute_feedback() is None  # nothing new labelled
-    feed(live, [rows_of(recording)[:1500]])
+    feed(live, [rows_of(recording)[300:1500]])
     during = live.compute_feedback()
     assert during["evidence"] and not during["final"] and during["new"]
     assert during["n_samples"] == live.labeller.n_segments * fitted.l_seg
@@ -249,7 +252,7 @@ def test_feedback_compares_the_student_with_the_experts(fitted, prevalence, reco
     live.end(now=1e9)
     final = live.compute_feedback(force=True)
     assert final["final"] and final["new"]
-    assert "so far" not in final["summary"] and "You twisted" in final["summary"]
+    assert "so far" not in final["summary"] and "of your motion matched" in final["summary"]
     assert final["n_samples"] == live.labeller.n_segments * fitted.l_seg
 
 

@@ -30,6 +30,9 @@ __all__ = ["StreamingLabeller"]
 
 #: Longest gap between consecutive samples a labeller takes (see `push`).
 MAX_GAP_S = 600.0
+#: Decimals of a ``segment`` event's ``motion`` values: 1e-4 rad is 0.006 degrees, far
+#: below what a plot shows, and keeps a session's stored event log small.
+MOTION_DECIMALS = 4
 _GRID_KEYS = ("channels", "fs")
 _FILTER_KEYS = ("fs", "cutoff", "order", "savgol_window", "savgol_order")
 _PREPROCESS_KEYS = ("channels", "fs", "cutoff", "order", "savgol_window", "savgol_order")
@@ -64,6 +67,12 @@ class StreamingLabeller:
         fitted with (``model.preprocessing_``), else the defaults with its channels.
     context_s : float
         Signal kept before a window for the filter to settle.
+    motion_hz : float, optional
+        Also give each ``segment`` event a ``motion``: the window's feature values
+        (filtered, as they were labelled) at about this rate, a list per channel keyed by
+        the channel's name (``{"rx": [...], ...}``, so that a display needs nothing else
+        to name them), rounded to `MOTION_DECIMALS` decimals; for a display that plots
+        the motion as it is labelled. None (the default): no ``motion``.
 
     Attributes
     ----------
@@ -98,7 +107,8 @@ class StreamingLabeller:
     """
 
     def __init__(self, model_or_library, lookahead_s: float = 1.0, *, tooth_frame=None,
-                 preprocessing=None, context_s: float = 2.0):
+                 preprocessing=None, context_s: float = 2.0,
+                 motion_hz: float | None = None):
         self.model = _load(model_or_library)
         if not lookahead_s >= 0:
             raise InputError("lookahead_s", f"must be >= 0, got {lookahead_s!r}")
@@ -123,6 +133,11 @@ class StreamingLabeller:
         self.preprocessing = params
         self.fs = float(params.get("fs", self.model.fs))
         self.l_seg = self.model.l_seg
+        if motion_hz is not None and not 0 < motion_hz <= self.fs:
+            raise InputError("motion_hz", f"must be in (0, {self.fs:g}], got {motion_hz!r}")
+        #: Grid points between two ``motion`` values; None: segment events carry none.
+        self._motion_step = (None if motion_hz is None
+                             else max(int(round(self.fs / motion_hz)), 1))
         self._library = [p.labels for p in self.model.primitives_]
         self._longest = max((len(p) for p in self._library), default=1)
         self.n_samples = 0
@@ -324,15 +339,23 @@ class StreamingLabeller:
         # Windows that only lengthen the last run leave the collapsed labels, and so
         # every instance and which of them are closed, as they were.
         changed = final or not self.segment_labels or (labels != self.segment_labels[-1]).any()
-        for k, label, distance in zip(range(self.n_segments, ready), labels, distances,
-                                      strict=True):
+        motion = None
+        if self._motion_step is not None:
+            motion = np.round(windows[:, ::self._motion_step, :], MOTION_DECIMALS)
+            motion = motion.transpose(0, 2, 1)
+        for i, (k, label, distance) in enumerate(zip(range(self.n_segments, ready), labels,
+                                                     distances, strict=True)):
             start = k * self.l_seg
-            events.append({
+            event = {
                 "type": "segment", "segment": k, "start": start, "end": start + self.l_seg,
                 "t_start": self._t0 + start / self.fs,
                 "t_end": self._t0 + (start + self.l_seg) / self.fs,
                 "cluster": int(label), "distance": float(distance),
-            })
+            }
+            if motion is not None:
+                event["motion"] = dict(zip(self.model.channels_, motion[i].tolist(),
+                                           strict=True))
+            events.append(event)
             self.segment_labels.append(int(label))
         self.n_segments = ready
         if changed:

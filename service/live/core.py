@@ -45,6 +45,9 @@ _QUOTED_REASONS = 5
 #: Samples a session holds at most unless told otherwise: 2 h at 100 Hz (the service's
 #: default of ``MDSSB_SESSION_MAX_SAMPLES``).
 MAX_SAMPLES = 720_000
+#: Rate of the motion each segment event carries (`StreamingLabeller`'s ``motion_hz``):
+#: enough for a scrolling plot of a hand's motion, 30 numbers a second with 3 channels.
+MOTION_HZ = 10.0
 
 
 @dataclass(frozen=True)
@@ -94,7 +97,7 @@ class SessionCore:
         self.seals: dict[str, Seal] | None
         self.reseal(setup.token_digest)
         self.labeller = StreamingLabeller(model, setup.lookahead_s,
-                                          tooth_frame=setup.tooth_frame)
+                                          tooth_frame=setup.tooth_frame, motion_hz=MOTION_HZ)
         self.lock = threading.Lock()
         self.state = SessionState.ACTIVE
         self.counts = _counts()
@@ -394,6 +397,19 @@ class SessionCore:
         """Segment labels and primitive instances so far."""
         return {"segment_labels": list(self.labeller.segment_labels),
                 "primitives": list(self.labeller.primitives)}
+
+    def glance(self) -> dict:
+        """What a class overview shows of the session now (GET /v1/sessions, ``glance``):
+        seconds labelled, the kind of the latest primitive instance, and the latest
+        feedback's verdicts."""
+        latest = self.labeller.primitives[-1]["kind"] if self.labeller.primitives else None
+        feedback = self.feedback or {}
+        return {"seconds": self.labeller.n_segments * self.labeller.l_seg / self.labeller.fs,
+                "segments": self.labeller.n_segments, "movement": latest,
+                "recommended": feedback.get("recommended"),
+                "evidence": bool(feedback.get("evidence")),
+                "assessment": feedback.get("assessment"),
+                "summary": feedback.get("summary")}
 
     def snapshot(self) -> dict:
         """State, counts, ``last_seq``, labels and feedback (GET /v1/sessions/{id})."""

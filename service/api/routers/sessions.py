@@ -126,8 +126,31 @@ class SessionOut(SessionSummary):
     feedback: dict | None
 
 
+Verdict = Literal["less", "as much", "more"] | None
+
+
+class SessionGlance(BaseModel):
+    """An active session at a glance, for a class overview without a stream per session."""
+
+    seconds: float = Field(description="seconds of motion labelled so far")
+    segments: int = Field(description="windows labelled so far")
+    movement: str | None = Field(description="kind of the latest primitive instance")
+    recommended: str | None = Field(description="the movement recommended for the tooth "
+                                                "(null before the first feedback)")
+    evidence: bool = Field(description="enough motion to compare with the experts")
+    assessment: dict[str, Verdict] | None = Field(
+        description="the latest feedback's verdict per movement kind")
+    summary: str | None = Field(description="the latest feedback's summary")
+
+
+class SessionItem(SessionSummary):
+    glance: SessionGlance | None = Field(
+        description="an active session labelled by the instance answering, now; null for "
+                    "an ended one or one another instance labels (GET /v1/sessions/{id})")
+
+
 class SessionPage(BaseModel):
-    items: list[SessionSummary]
+    items: list[SessionItem]
     total: int
 
 
@@ -262,7 +285,7 @@ def _replayed(session, bridge: LiveBridge, answer: JSONResponse) -> JSONResponse
 
 
 @router.get("", response_model=SessionPage)
-def list_sessions(session: DbSession, caller: AnyCaller, paging: Pagination,
+def list_sessions(request: Request, session: DbSession, caller: AnyCaller, paging: Pagination,
                   state: SessionStateName | None = None,
                   student: Annotated[str | None, Query(max_length=200)] = None,
                   library_id: Annotated[str | None, Query(max_length=64)] = None,
@@ -273,7 +296,19 @@ def list_sessions(session: DbSession, caller: AnyCaller, paging: Pagination,
     elif caller.role == SESSION:
         raise Problem(403, "Forbidden", "a session token reads its own session only")
     rows, total = queries.list_live_sessions(session, filters, paging.limit, paging.offset)
-    return {"items": [_summary(r) for r in rows], "total": total}
+    # Only the sessions labelled here, from memory: a listing neither forwards nor takes
+    # a session over, and answers while the live bridge is down.
+    bridge = request.app.state.live
+    here = bridge.owned.snapshot() if bridge is not None and bridge.is_open else {}
+    return {"items": [{**_summary(r), "glance": _glance(here.get(r.id), r)} for r in rows],
+            "total": total}
+
+
+def _glance(live, row) -> dict | None:
+    if live is None or row.state != SessionState.ACTIVE:
+        return None
+    with live.lock:
+        return live.glance()
 
 
 def _readable_row(read: Reads, session_id: str, caller: Caller):
@@ -351,10 +386,17 @@ def _event_source(bridge: LiveBridge, read: Reads, session_id: str, caller: Call
 
 
 async def _events(session_id: str, request: Request, caller: AnyCaller, read: ShortReads,
-                  last_event_id: Annotated[str | None, Header(max_length=20)] = None):
+                  last_event_id: Annotated[str | None, Header(max_length=20)] = None,
+                  resume_from: Annotated[str | None, Query(
+                      alias="last_event_id", max_length=20,
+                      description="resume after this event id, as the Last-Event-ID header "
+                                  "does (which wins when both are given): a new EventSource "
+                                  "cannot send headers")] = None):
     """The events to stream, here or from the owner; checked before streaming starts, so
     that an error is an error answer. Held open until the stream ends, with one of the
     caller's stream slots (`limits.StreamSlots`)."""
+    if last_event_id is None:
+        last_event_id = resume_from
     bridge = bridge_of(request)
     with request.app.state.streams.hold(caller, request.app.state.settings):
         try:

@@ -7,25 +7,12 @@ import uuid
 
 import numpy as np
 import pytest
-from support import expert_library, wait_until
+from support import wait_until
 
 from mdssb import synthetic
-from service.tools.rig import Rig, rows_of
+from service.tools.rig import rows_of
 
 PROBLEM = "application/problem+json"
-
-
-@pytest.fixture(scope="module")
-def library_id(client):
-    return expert_library(client, n=24, seed=3)
-
-
-@pytest.fixture(scope="module")
-def rig(client):
-    endpoint = client.get("/v1/live").json()["endpoints"][0]
-    r = Rig(endpoint)
-    yield r
-    r.close()
 
 
 def start(client, library_id, tooth=11, **extra) -> dict:

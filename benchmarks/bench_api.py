@@ -15,7 +15,6 @@ import json
 import os
 import signal
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -34,6 +33,8 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
+from _service import serve  # noqa: E402
+
 from mdssb import MDSSB, preprocess_many, synthetic  # noqa: E402
 from service.jobs.compute import build_library  # noqa: E402
 from service.jobs.params import JobParams  # noqa: E402
@@ -46,22 +47,6 @@ ROUNDS = 5
 #: user reading a result leaves it that time, and the direct runs should not share the
 #: CPU with it.
 PAUSE_S = 3.0
-
-
-def serve(folder):
-    process = subprocess.Popen(
-        [sys.executable, "-m", "service.cli", "serve", "--port", str(PORT), "--data-dir",
-         folder, "--workers", "1", "--log-level", "warning"],
-        start_new_session=True, env={**os.environ, "MDSSB_TOKENS": "",
-                                             # never Zenoh's default port in a benchmark
-                                             "MDSSB_ZENOH_LISTEN": "tcp/127.0.0.1:0"})
-    for _ in range(300):
-        try:
-            if httpx.get(f"http://127.0.0.1:{PORT}/readyz").status_code == 200:
-                return process
-        except httpx.HTTPError:
-            time.sleep(0.1)
-    raise SystemExit("service did not start")
 
 
 def npz(e) -> bytes:
@@ -127,7 +112,7 @@ def main():
     binaries = [npz(e) for e in library]
     out["client_npz_encode_s"] = round(time.perf_counter() - start, 2)
     with tempfile.TemporaryDirectory() as folder:
-        service = serve(folder)
+        service = serve(folder, PORT)
         try:
             with httpx.Client(base_url=f"http://127.0.0.1:{PORT}", timeout=120) as client:
                 # Ready, the service still spawns its spare job process (1-2 s of

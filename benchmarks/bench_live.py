@@ -42,6 +42,8 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
+from _service import build_library, serve  # noqa: E402
+
 from mdssb import synthetic  # noqa: E402
 from service.live.transport import free_port  # noqa: E402
 from service.tools.rig import Rig, rows_of  # noqa: E402
@@ -120,36 +122,6 @@ def rig_main(args) -> None:
 
 
 # -- the orchestration --------------------------------------------------------------------
-
-
-def serve(folder: str, port: int, zenoh_port: int, tokens: str = "") -> subprocess.Popen:
-    process = subprocess.Popen(
-        [sys.executable, "-m", "service.cli", "serve", "--port", str(port), "--data-dir",
-         folder, "--workers", "1", "--log-level", "warning",
-         "--zenoh-listen", f"tcp/127.0.0.1:{zenoh_port}"],
-        start_new_session=True, env={**os.environ, "MDSSB_TOKENS": tokens,
-                                     # hundreds of sessions from one caller (docs/live.md)
-                                     "MDSSB_MAX_SESSIONS_PER_TEACHER": "100000"})
-    for _ in range(300):
-        try:
-            if httpx.get(f"http://127.0.0.1:{port}/readyz").status_code == 200:
-                return process
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.1)
-    raise SystemExit("the service did not start")
-
-
-def build_library(client: httpx.Client) -> str:
-    ids = [client.post("/v1/extractions", json=e.to_dict()).json()["id"]
-           for e in synthetic.library(40, seed=0)]
-    job = client.post("/v1/jobs", json={"params": {"n_bootstrap": 0},
-                                        "filter": {"ids": ids}}).json()
-    while (state := client.get(f"/v1/jobs/{job['id']}").json())["status"] != "succeeded":
-        if state["status"] in ("failed", "cancelled"):
-            raise SystemExit(f"library job {state['status']}: {state['error']}")
-        time.sleep(0.2)
-    return state["library_id"]
 
 
 def run(client, service, endpoint, library_id, n: int, duration: float,
@@ -236,12 +208,15 @@ def main() -> None:
     port, zenoh_port = free_port(), free_port()
     endpoint = f"tcp/127.0.0.1:{zenoh_port}"
     with tempfile.TemporaryDirectory() as folder:
-        service = serve(folder, port, zenoh_port, tokens=BENCH_TOKENS if args.flood else "")
+        # Hundreds of sessions from one caller (docs/live.md).
+        service = serve(folder, port, zenoh_port=zenoh_port,
+                        tokens=BENCH_TOKENS if args.flood else "",
+                        env={"MDSSB_MAX_SESSIONS_PER_TEACHER": "100000"})
         headers = {"Authorization": f"Bearer {BENCH_TOKENS.partition(':')[2]}"}
         try:
             with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=120,
                               headers=headers if args.flood else None) as client:
-                library_id = build_library(client)
+                library_id = build_library(client, 40)
                 for n in (int(x) for x in args.sessions.split(",")):
                     for flood in (False, True) if args.flood else (False,):
                         print(json.dumps(run(client, service, endpoint, library_id, n,

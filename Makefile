@@ -10,7 +10,7 @@ STAMP := $(VENV)/.installed
 PIP := PYTHONWARNINGS="ignore:Editable installation" $(BIN)/python -m pip install --quiet \
 	--disable-pip-version-check
 
-.PHONY: test demo lint bench clean
+.PHONY: test demo lint bench screenshots clean
 
 $(STAMP): pyproject.toml clients/python/pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -24,6 +24,10 @@ lint: $(STAMP)
 
 test: lint
 	$(BIN)/python -m pytest
+
+# The web view's pictures in docs/screenshots/, taken by its browser tests (docs/web.md).
+screenshots: $(STAMP)
+	MDSSB_SCREENSHOTS=1 $(BIN)/python -m pytest -q tests/web
 
 demo: $(STAMP)
 	$(BIN)/mdssb demo

@@ -14,12 +14,23 @@ from service.api.body_guard import BodyGuard, LoopbackGuard
 from service.api.deps import live_session_of, token_hash
 from service.api.forwarding import Forwarder
 from service.api.limits import StreamSlots
-from service.api.routers import extractions, health, jobs, libraries, live, sessions, sweeps, teeth
+from service.api.routers import (
+    extractions,
+    health,
+    jobs,
+    libraries,
+    live,
+    me,
+    sessions,
+    sweeps,
+    teeth,
+)
 from service.jobs import make_dispatcher
 from service.live.bridge import LiveBridge
 from service.settings import Settings
 from service.store import migrate
 from service.store.engine import make_engine, make_sessionmaker
+from service.web import install as install_web
 
 log = logging.getLogger("mdssb.service")
 
@@ -68,6 +79,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         description="Movement primitives of tooth extraction: an expert library, MDSSB jobs "
                     "over it, and live feedback for students.",
         lifespan=lifespan,
+        # Served by service.web from the package: FastAPI's own would load from a CDN.
+        docs_url=None, redoc_url=None,
     )
     app.state.settings = settings
     app.state.engine = make_engine(settings.url)
@@ -76,8 +89,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.live = None
     app.state.streams = StreamSlots()  # event streams open here, per caller
     errors.install(app)
-    for module in (health, teeth, extractions, jobs, libraries, sweeps, sessions, live):
+    for module in (health, me, teeth, extractions, jobs, libraries, sweeps, sessions, live):
         app.include_router(module.router)
+    install_web(app)
     app.add_middleware(
         BodyGuard, token_roles=settings.token_roles,
         session_token=lambda token: _session_state(app.state.sessions, token),

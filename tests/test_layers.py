@@ -28,6 +28,8 @@ ALLOWED = {
     "service.api": {"service.store", "service.ingest", "service.jobs", "service.live",
                     "service.clock", "service.settings"},
     "service.tools": {"service.ingest", "service.live"},
+    # The page and its files: the API's data reaches it over HTTP only.
+    "service.web": {"service.settings"},
 }
 #: Third-party packages a part must not use: upload rules hold no web or database code.
 FORBIDDEN = {"service.ingest": {"fastapi", "starlette", "sqlalchemy", "zenoh"},

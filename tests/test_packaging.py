@@ -1,5 +1,6 @@
-"""The built distribution works outside the source tree: `mdssb migrate` included, and
-its metadata asks for numpy and scipy alone unless an extra is named."""
+"""The built distribution works outside the source tree: `mdssb migrate` included, the
+web view and its vendored assets with their licences, and its metadata asks for numpy
+and scipy alone unless an extra is named."""
 
 from __future__ import annotations
 
@@ -64,3 +65,18 @@ def test_the_wheel_carries_the_migrations_and_migrates_a_database(wheel, tmp_pat
     assert out.returncode == 0, out.stderr
     head = ScriptDirectory.from_config(migrate.alembic_config("sqlite://")).get_current_head()
     assert out.stdout.strip() == head
+
+
+def test_the_wheel_carries_the_web_view_and_its_vendored_assets(wheel):
+    names = set(zipfile.ZipFile(wheel).namelist())
+    static = ROOT / "service" / "web" / "static"
+    shipped = {f"service/web/static/{p.relative_to(static).as_posix()}"
+               for p in static.rglob("*") if p.is_file()}
+    assert {"service/web/static/index.html", "service/web/static/style.css",
+            "service/web/static/js/core.js", "service/web/static/js/app.js",
+            "service/web/static/vendor/swagger-ui-dist/swagger-ui-bundle.js",
+            "service/web/static/vendor/swagger-ui-dist/swagger-ui.css",
+            "service/web/static/vendor/swagger-ui-dist/LICENSE",
+            "service/web/static/vendor/redoc/bundles/redoc.standalone.js",
+            "service/web/static/vendor/redoc/LICENSE"} <= shipped
+    assert shipped <= names, sorted(shipped - names)

@@ -276,3 +276,18 @@ class SweepSummary(BaseModel):
 class SweepOut(SweepSummary):
     n_extractions: int
     rows: list[SweepScores]
+
+
+class Me(BaseModel):
+    """Who the bearer token is: what the web view asks first, to know what to offer."""
+
+    role: Literal["admin", "researcher", "student", "session"] | None = Field(
+        description="the token's role; null when no token was sent (and the service asks "
+                    "for one: `auth`)")
+    name: str | None = Field(description="the token's name (MDSSB_TOKENS); null for a "
+                                          "session's token, without a token, and "
+                                          "without tokens")
+    session_id: str | None = Field(description="the live session a session token is of; "
+                                               "null for any other caller")
+    auth: bool = Field(description="whether the service asks for tokens; false: everyone "
+                                   "is admin, on loopback only")

@@ -59,9 +59,11 @@ def rig(web, sessions, out: Path, *, duration: float, speed: float = 1.0, seed: 
     command = [sys.executable, str(RIG), "--endpoint", web.zenoh_endpoint,
                "--tooth", str(tooth), "--seed", str(seed), "--duration", str(duration),
                "--speed", str(speed), "--batch", "5", "--linger", "1", "--out", str(out),
-               "--bearer", web.tokens[ender]]
+               f"--bearer={web.tokens[ender]}"]
     for s in sessions:
-        command += ["--session", s["id"], "--token", s["token"]]
+        # In one argument: a session's token may begin with "-", which argparse would
+        # take for an option.
+        command += ["--session", s["id"], f"--token={s['token']}"]
         if end:
             command += ["--end-url", f"{web.url}/v1/sessions/{s['id']}/end"]
     return subprocess.Popen(command)

@@ -10,9 +10,10 @@ import re
 import uuid
 from urllib.parse import urlsplit
 
+import numpy as np
 import pytest
 
-from mdssb import synthetic
+from mdssb import SAMPLE_ARRAYS, synthetic
 
 COLUMNS = "t,px,py,pz,qw,qx,qy,qz,fx,fy,fz,tx,ty,tz"
 #: The page's --danger colour, as getComputedStyle gives it.
@@ -212,10 +213,22 @@ def test_an_upload_with_mistakes_names_each_beside_its_field(page, web, sign_in,
     assert api_ids(web, operator=operator)[1] == 0
 
 
-def test_a_good_upload_appears_in_the_list(page, web, sign_in, tmp_path):
+def npz_file(path, extraction, **changed):
+    """``extraction``'s five arrays as a numpy archive, with ``changed`` arrays swapped in."""
+    arrays = {name: np.asarray(getattr(extraction, name)) for name in SAMPLE_ARRAYS}
+    np.savez(path, **{**arrays, **changed})
+    return path
+
+
+@pytest.mark.parametrize("kind", ["csv", "npz"])
+def test_a_good_upload_appears_in_the_list(page, web, sign_in, tmp_path, kind):
     operator = f"web-good-{uuid.uuid4().hex[:8]}"
-    path = tmp_path / "good.csv"
-    path.write_text(csv_text(synthetic.library(1, seed=22)[0]))
+    path = tmp_path / f"good.{kind}"
+    recording = synthetic.library(1, seed=22)[0]
+    if kind == "csv":
+        path.write_text(csv_text(recording))
+    else:
+        npz_file(path, recording)
     sign_in(page, web, "researcher")
     page.goto(f"{web.url}/#/recordings?operator={operator}")
     page.wait_for_selector("#upload-form")
@@ -246,3 +259,24 @@ def test_a_student_sees_recordings_but_no_upload(tablet_page, web, sign_in, chec
     assert tablet_page.evaluate("document.documentElement.scrollWidth") <= 768
     check_a11y(tablet_page)
     assert ("POST", "/v1/extractions") not in requests
+
+
+def test_an_npz_upload_with_a_nan_is_named_beside_the_file(page, web, sign_in, tmp_path):
+    operator = f"web-nan-{uuid.uuid4().hex[:8]}"
+    recording = synthetic.library(1, seed=23)[0]
+    force = np.array(recording.force, dtype=float)
+    force[7, 1] = np.nan
+    path = npz_file(tmp_path / "nan.npz", recording, force=force)
+    sign_in(page, web, "researcher")
+    page.goto(f"{web.url}/#/recordings?operator={operator}")
+    page.wait_for_selector("#upload-form")
+    page.set_input_files("#upload-file", str(path))
+    page.fill("#upload-tooth", "36")
+    page.fill("#upload-operator", operator)
+    page.select_option("#upload-level", "student")
+    page.click("#upload-form button[type=submit]")
+    message = page.locator("#upload-file + .field-error")
+    message.wait_for()
+    assert "force" in message.inner_text()
+    assert page.get_attribute("#upload-file", "aria-invalid") == "true"
+    assert api_ids(web, operator=operator)[1] == 0  # nothing stored

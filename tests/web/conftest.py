@@ -87,7 +87,10 @@ def web(tmp_path_factory):
         log.close()
 
 
-@pytest.fixture(scope="session")
+# Per module, not per session: Playwright's sync API holds an asyncio loop running in
+# the thread while it is started, and the tests that a worker runs after the browser
+# tests (`make test` spreads files over workers) call asyncio.run() themselves.
+@pytest.fixture(scope="module")
 def browser():
     if not CHROMIUM.exists():
         raise RuntimeError(f"{CHROMIUM} is missing: install Debian's chromium "

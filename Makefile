@@ -22,11 +22,8 @@ $(STAMP): pyproject.toml clients/python/pyproject.toml
 lint: $(STAMP)
 	$(BIN)/ruff check .
 
-# One worker per core, each taking whole test files, so that a module's service and
-# database are set up once; most tests wait on processes of their own, so the cores
-# stay busy (README, "Development").
 test: lint
-	$(BIN)/python -m pytest -n auto --dist loadfile
+	$(BIN)/python -m pytest
 
 # The web view's pictures in docs/screenshots/, taken by its browser tests (docs/web.md).
 screenshots: $(STAMP)

@@ -88,8 +88,8 @@ def web(tmp_path_factory):
 
 
 # Per module, not per session: Playwright's sync API holds an asyncio loop running in
-# the thread while it is started, and the tests that a worker runs after the browser
-# tests (`make test` spreads files over workers) call asyncio.run() themselves.
+# the thread while it is started, and a test run after the browser tests in the same
+# process (a chosen order, or files spread over workers) may call asyncio.run().
 @pytest.fixture(scope="module")
 def browser():
     if not CHROMIUM.exists():

@@ -16,7 +16,8 @@ import sys
 
 #: The import names of what ``pip install 'mdssb[service]'`` brings.
 SERVICE_EXTRA = ("fastapi", "uvicorn", "sqlalchemy", "alembic", "pydantic",
-                 "pydantic_settings", "httpx", "msgspec", "matplotlib", "zenoh", "cryptography")
+                 "pydantic_settings", "httpx", "msgspec", "matplotlib", "zenoh", "cryptography",
+                 "rosbags")
 #: The client SDK with its ``live`` extra, which demo, import and replay are written on.
 CLIENT_SDK = ("mdssb_client", "zenoh", "cryptography")
 _INSTALL_SERVICE = "pip install 'mdssb[service]'"
@@ -169,6 +170,13 @@ and optionally
   notes             free text (default empty)
   tooth_frame       the tooth's pose in the sensor frame, JSON (default none):
                     {"position": [x, y, z], "quaternion": [w, x, y, z]}
+  pose_topic, wrench_topic, frame_id
+                    of a rosbag2 recording (default: as the options below say)
+
+A recording may also be a rosbag2 recording, a bag folder or an .mcap file, with
+the forceps' pose (PoseStamped or TransformStamped) and the jaw's wrench
+(WrenchStamped) on two topics; its samples are the pose's, the wrench on the
+pose's clock (docs/ros2.md). --list-topics shows what a bag holds.
 
 Every file is checked before anything is uploaded; a problem stores nothing and
 is named with its file, line and field. Running the same import again stores
@@ -272,13 +280,25 @@ def build_parser() -> argparse.ArgumentParser:
                         help="bearer token, one of the service's MDSSB_TOKENS (env "
                              "MDSSB_TOKEN; default none)")
     p = sub.add_parser("import", parents=[client],
-                       help="upload a folder of CSV recordings described by a metadata file",
-                       description="Upload a folder of CSV recordings, described by a "
+                       help="upload a folder of recordings (CSV, rosbag2) described by a "
+                            "metadata file",
+                       description="Upload a folder of recordings (CSV or rosbag2), described by a "
                        "metadata file, to a running service.",
                        epilog=_IMPORT_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("folder", help="the folder of CSV recordings and their metadata file")
+    p.add_argument("folder", help="the folder of recordings and their metadata file (with "
+                                  "--list-topics: a rosbag2 folder or .mcap file)")
     p.add_argument("--metadata", help="the metadata file, a path or a name in FOLDER "
                                       "(default metadata.csv, else metadata.json, in FOLDER)")
+    p.add_argument("--list-topics", action="store_true",
+                   help="list the topics of the bag FOLDER names, with their types and "
+                        "counts, and stop")
+    for option, what in (("pose-topic", "the forceps' pose (PoseStamped or "
+                                         "TransformStamped)"),
+                         ("wrench-topic", "the jaw's wrench (WrenchStamped)"),
+                         ("frame-id", "the frame both must be given in")):
+        p.add_argument(f"--{option}", help=f"of a rosbag2 recording: {what}, for every row "
+                                           "that names none (default: the one topic of its "
+                                           "kind; the pose's frame)")
     p.set_defaults(run=_tool("importer", probe=False))
     p = sub.add_parser("replay", parents=[client],
                        help="stream a stored or CSV recording as a live session",

@@ -24,7 +24,7 @@ ALLOWED = {
     "service.store": {"service.clock"},
     "service.ingest": set(),
     "service.jobs": {"service.store", "service.clock", "service.settings"},
-    "service.live": {"service.store", "service.clock", "service.settings"},
+    "service.live": {"service.store", "service.ingest", "service.clock", "service.settings"},
     "service.api": {"service.store", "service.ingest", "service.jobs", "service.live",
                     "service.clock", "service.settings"},
     "service.tools": {"service.ingest", "service.live"},

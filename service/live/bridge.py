@@ -87,7 +87,7 @@ class LiveBridge:
                               max_samples=settings.session_max_samples)
         self.owned = OwnedSessions(sessions, self.name, build=self._build, on_drop=self._drop)
         self.presence = Presence(sessions, self.name, settings.api_url,
-                                 on_beat=self.owned.release_lost)
+                                 on_beat=self._on_beat)
         self.labelling = LabellingLoop(self.transport.inbox, self.owned,
                                        self.transport.publish, self.busy, sealed=self.sealed)
         self.storage = Storage(sessions, self.owned, self.busy)
@@ -109,6 +109,7 @@ class LiveBridge:
         self.presence.start(self.endpoints)
         self.owned.load()
         self.transport.subscribe()
+        self.listen_ros()
         for name, target, args in (("drain", self.transport.drain, ()),
                                    ("work", self.labelling.run, (self._stop,)),
                                    ("store", self.storage.run, (self._stop, self.idle.sweep)),
@@ -144,6 +145,24 @@ class LiveBridge:
     def store(self) -> None:
         """Write every session's new rows and counts now."""
         self.storage.store()
+
+    def _on_beat(self) -> None:
+        self.owned.release_lost()
+        self.listen_ros()
+
+    def listen_ros(self) -> None:
+        """Take the messages of the ROS 2 keys of every active ROS-fed session, whichever
+        instance labels it (docs/ros2.md): messages that come here for a session whose
+        owner is gone take it over, as sample rows do. Read at start, after every
+        heartbeat, and when a session here starts or ends."""
+        with transaction(self.db, read_only=True) as db:
+            active = queries.active_ros_sessions(db)
+        routes = {ros[f"{kind}_key"]: (session_id, kind)
+                  for session_id, ros in active.items() for kind in ("pose", "wrench")}
+        for session_id in active:
+            self.owned.expect(session_id)
+        self.labelling.ros_routes = routes  # replaced whole: the work thread reads it
+        self.transport.listen_ros(set(routes))
 
     # -- state, for GET /v1/live ----------------------------------------------------------
 
@@ -181,6 +200,8 @@ class LiveBridge:
     def register(self, session_id: str, core: SessionCore) -> None:
         """Start labelling a session whose row is committed."""
         self.owned.register(session_id, core)
+        if core.ros is not None:
+            self.listen_ros()
 
     def reseal(self, session_id: str, token_hash: str) -> None:
         """Seal a session labelled here with the keys of its new token (a repeated start
@@ -251,6 +272,8 @@ class LiveBridge:
         self.transport.publish(session_id, "labels", events, core.seal_of("labels"))
         self.transport.publish(session_id, "feedback", feedback, core.seal_of("feedback"))
         self.owned.ended(session_id)
+        if core.ros is not None:
+            self.listen_ros()
         return core
 
     def idle_left(self, session_ids: list[str]) -> float:
@@ -289,7 +312,7 @@ def new_core(db: Session, row: LiveSession, sealed: bool = False,
                          tooth_name=tooth.name, lookahead_s=row.lookahead_s,
                          tooth_frame=row.tooth_frame,
                          token_digest=bytes.fromhex(row.token_hash) if sealed else None,
-                         max_samples=max_samples)
+                         max_samples=max_samples, ros=row.ros or None)
     return SessionCore(setup, model, experts, now=time.monotonic())
 
 

@@ -34,6 +34,7 @@ import numpy as np
 
 from mdssb import analysis
 from mdssb.stream import StreamingLabeller
+from service.live.ros_feed import RosFeed
 from service.live.sealing import Seal, session_seals
 from service.live.wire import check_rows
 from service.store.states import SessionState
@@ -64,6 +65,9 @@ class SessionSetup:
     token_digest: bytes | None = None
     #: Samples the session holds at most: ``seq`` 0 to ``max_samples - 1``.
     max_samples: int = MAX_SAMPLES
+    #: A session fed by ROS 2 (`service.live.ros_feed`): ``pose_key``, ``wrench_key``,
+    #: ``pose_type``, ``frame_id``; None for a rig that sends sample rows.
+    ros: dict | None = None
 
 
 def _counts() -> dict[str, int]:
@@ -98,6 +102,9 @@ class SessionCore:
         self.reseal(setup.token_digest)
         self.labeller = StreamingLabeller(model, setup.lookahead_s,
                                           tooth_frame=setup.tooth_frame, motion_hz=MOTION_HZ)
+        #: What turns the messages of a session fed by ROS 2 into rows; None otherwise.
+        self.ros = None if setup.ros is None else RosFeed(setup.ros["pose_type"],
+                                                          setup.ros.get("frame_id"))
         self.lock = threading.Lock()
         self.state = SessionState.ACTIVE
         self.counts = _counts()
@@ -433,6 +440,8 @@ class SessionCore:
         """
         rows = rows[rows[:, 0] < self.setup.max_samples]
         rows = rows[np.argsort(rows[:, 0], kind="stable")]
+        if self.ros is not None and len(rows):  # its rows go on after the stored ones
+            self.ros.next_seq, self.ros.after_t = int(rows[-1, 0]) + 1, float(rows[-1, 1])
         step = max(self.labeller.l_seg // 2, 1)
         for lo in range(0, len(rows), step):
             self._accept(rows[lo:lo + step], now)

@@ -1,11 +1,13 @@
 """The labelling loop: samples in, labels and feedback out, every few milliseconds.
 
 Each tick of `LabellingLoop` takes what the transport's inbox holds, groups it by
-session (`wire.session_of`), decodes it, hands each session's rows to its `SessionCore`
-as one batch, advances every session that got rows or waits for some, labels every
-window that became ready in one batch (`StreamingLabeller.label_many`), and publishes
-the events; ten times a second it looks whether a session's feedback is due
-(docs/live.md: at least once a second, at most twice).
+session (`wire.session_of`, or the ROS 2 keys a session named: ``ros_routes``),
+decodes it (sample rows, or a ROS-fed session's pose and wrench through its
+`RosFeed`), hands each session's rows to its `SessionCore` as one batch, advances
+every session that got rows or waits for some, labels every window that became ready
+in one batch (`StreamingLabeller.label_many`), and publishes the events; ten times a
+second it looks whether a session's feedback is due (docs/live.md: at least once a
+second, at most twice).
 
 It runs on the bridge's *work* thread, the only thread that ever holds more than one
 session's lock.
@@ -58,16 +60,21 @@ class LabellingLoop:
     sealed : bool
         Whether payloads are sealed (`service.live.sealing`): then a message for an
         ended session gets no answer, as there is no key left to seal one with.
+    ros_routes : dict, optional
+        ``key -> (session id, "pose" or "wrench")`` of the ROS 2 keys sessions take their
+        samples from; replaced whole, never changed in place, by its owner.
     """
 
     def __init__(self, inbox: queue.SimpleQueue, owned: OwnedSessions,
                  publish: Callable[[str, str, object, Seal | None], None], busy: Busy,
-                 sealed: bool = False):
+                 sealed: bool = False, ros_routes: dict | None = None):
         self.inbox, self.owned, self.publish, self.busy = inbox, owned, publish, busy
         self.sealed = sealed
+        self.ros_routes: dict[str, tuple[str, str]] = ros_routes or {}
         self.stats = {"messages": 0, "samples": 0, "unknown_session_messages": 0,
                       "ended_session_messages": 0, "unreadable_messages": 0,
-                      "other_instance_messages": 0, "unsealed_messages": 0}
+                      "other_instance_messages": 0, "unsealed_messages": 0,
+                      "ros_messages": 0}
         #: Longest wait of a message between arrival and labelling (reset when read).
         self.lag_s = 0.0
         self._last_notice: dict[str, float] = {}
@@ -106,9 +113,15 @@ class LabellingLoop:
         now = time.monotonic()
         if messages:
             self.lag_s = max(self.lag_s, now - messages[0][2])
-        by_session: dict[str, list[bytes]] = defaultdict(list)
+        by_session: dict[str, list[tuple[str, bytes]]] = defaultdict(list)
+        routes = self.ros_routes
         for key, payload, _ in messages:
-            by_session[session_of(key) or ""].append(payload)
+            session_id = session_of(key)
+            kind = "samples"
+            if session_id is None and key in routes:
+                session_id, kind = routes[key]
+                self.stats["ros_messages"] += 1
+            by_session[session_id or ""].append((kind, payload))
         self.stats["messages"] += len(messages)
         sessions = self.owned.snapshot()
         self._receive(by_session, sessions, now)
@@ -131,7 +144,8 @@ class LabellingLoop:
                 break
         return messages
 
-    def _receive(self, by_session: dict[str, list[bytes]], sessions: dict[str, SessionCore],
+    def _receive(self, by_session: dict[str, list[tuple[str, bytes]]],
+                 sessions: dict[str, SessionCore],
                  now: float) -> None:
         """Decode and deliver each session's messages; a session looked up on the way
         (rebuilt, taken over) is added to ``sessions``."""
@@ -154,8 +168,8 @@ class LabellingLoop:
                 with core.lock:
                     core.receive(rows, now, usable=usable)  # the messages of a tick as one batch
 
-    def _advance(self, by_session: dict[str, list[bytes]], sessions: dict[str, SessionCore],
-                 now: float) -> dict[str, list[dict]]:
+    def _advance(self, by_session: dict[str, list[tuple[str, bytes]]],
+                 sessions: dict[str, SessionCore], now: float) -> dict[str, list[dict]]:
         """The new events of every session that got rows or has rows waiting."""
         events: dict[str, list[dict]] = {}
         due: list[tuple[str, SessionCore]] = []
@@ -203,10 +217,12 @@ class LabellingLoop:
                 "reasons": ["the session has ended"]}], None)
         return None
 
-    def _decode(self, core: SessionCore, payloads: list[bytes]) -> np.ndarray:
+    def _decode(self, core: SessionCore, messages: list[tuple[str, bytes]]) -> np.ndarray:
         """The readable rows of one session's messages; the unreadable ones refused."""
+        if core.ros is not None or any(kind != "samples" for kind, _ in messages):
+            return self._decode_ros(core, messages)
         readable = []
-        for payload in payloads:
+        for _, payload in messages:
             if core.seals is not None:
                 try:
                     payload = self._open(core, payload)
@@ -223,6 +239,32 @@ class LabellingLoop:
                     core.refuse(decoded.refused, decoded.problems)
             readable.append(decoded.rows)
         return np.concatenate(readable) if readable else np.zeros((0, ROW_WIDTH))
+
+    def _decode_ros(self, core: SessionCore, messages: list[tuple[str, bytes]]) -> np.ndarray:
+        """The rows a ROS-fed session's pose and wrench messages complete, each run of
+        one kind decoded at once, in the order they came (CDR carries no seal: docs/ros2.md
+        says what protects these keys)."""
+        rows, refused, start = [], [], 0
+        with core.lock:
+            if core.ros is None:  # sample rows sent to a session of ROS keys, or the reverse
+                core.refuse(len(messages), ["the session takes its samples from its "
+                                            "samples_key, not from ROS keys"])
+                return np.zeros((0, ROW_WIDTH))
+            for end in range(1, len(messages) + 1):
+                kind = messages[start][0]
+                if end < len(messages) and messages[end][0] == kind:
+                    continue
+                if kind == "samples":
+                    refused += ["sample rows on samples_key: the session takes its samples "
+                                "from its ROS keys"] * (end - start)
+                else:
+                    made, why = core.ros.take(kind, [p for _, p in messages[start:end]])
+                    rows.append(made)
+                    refused += why
+                start = end
+            if refused:
+                core.refuse(len(refused), refused)
+        return np.concatenate(rows) if rows else np.zeros((0, ROW_WIDTH))
 
     def _open(self, core: SessionCore, payload: bytes) -> bytes:
         """A samples payload opened; a seal that does not verify is tried again with the

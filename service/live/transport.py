@@ -6,8 +6,12 @@ labels and feedback on its keys (`wire.session_key`). Its `drain` runs on a thre
 its own and blocks on the subscriber's bounded FIFO channel, moving every message to
 an unbounded in-process queue, `inbox`, at once, so Zenoh's channel never fills and
 drops. `publish` only queues; `send`, on a thread of its own too, puts what is queued,
-so a peer that stops reading can never hold up the labelling. Nothing here runs inside
-a Zenoh callback.
+so a peer that stops reading can never hold up the labelling.
+
+The ROS 2 keys of sessions fed through Zenoh's ROS 2 bridge (`listen_ros`, docs/ros2.md)
+are subscribed one key each, so nothing else on a shared router comes in; a message on
+one is put in `inbox` by a Zenoh callback, the only code that runs in one here (a put
+into an unbounded queue, which never waits and never calls Zenoh).
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ import json
 import logging
 import queue
 import socket
+import threading
 import time
 from pathlib import Path
 
@@ -147,6 +152,8 @@ class Transport:
         self.dropped = 0
         self._session: zenoh.Session | None = None
         self._subscriber = None
+        self._ros: dict[str, zenoh.Subscriber] = {}
+        self._ros_lock = threading.Lock()
 
     def open(self) -> None:
         """Open the session, listening on `endpoints` (raises RuntimeError if it cannot)."""
@@ -170,6 +177,26 @@ class Transport:
         """Take every session's samples, for `drain` to move to `inbox`."""
         self._subscriber = self._session.declare_subscriber(
             SAMPLES_KEYS, zenoh.handlers.FifoChannel(CHANNEL_CAPACITY))
+
+    def listen_ros(self, keys: set[str]) -> None:
+        """Take the messages of exactly these ROS 2 keys from now on (besides every
+        session's samples): subscribe to the new ones, drop the others."""
+        with self._ros_lock:
+            if self._session is None or self._session.is_closed():
+                return
+            for key in set(self._ros) - keys:
+                try:
+                    self._ros.pop(key).undeclare()
+                except zenoh.ZError:  # the session is closing
+                    pass
+            for key in keys - set(self._ros):
+                try:
+                    self._ros[key] = self._session.declare_subscriber(key, self._take_ros)
+                except zenoh.ZError:
+                    log.warning("could not subscribe to the ROS key %s", key)
+
+    def _take_ros(self, sample) -> None:
+        self.inbox.put((str(sample.key_expr), sample.payload.to_bytes(), time.monotonic()))
 
     def drain(self) -> None:
         """Move messages from the subscriber to `inbox` until the session closes."""
@@ -224,7 +251,9 @@ class Transport:
     def close(self) -> None:
         """Close the session (an open one hangs exit); ends `drain`."""
         if self._session is not None:
-            self._session.close()
+            with self._ros_lock:
+                self._ros.clear()
+                self._session.close()
 
     @property
     def is_open(self) -> bool:

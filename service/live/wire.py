@@ -38,7 +38,9 @@ _MAX_SEQ = 2.0**53  # float64 holds every integer below this, not every one abov
 
 #: What a session's keys carry: the rig's samples, the service's labels and feedback.
 KEY_KINDS = ("samples", "labels", "feedback")
-_PREFIX = "mdssb/sessions"
+#: The first chunk of every key of the service's own.
+SESSIONS_ROOT = "mdssb"
+_PREFIX = f"{SESSIONS_ROOT}/sessions"
 
 
 def session_key(session_id: str, kind: str) -> str:

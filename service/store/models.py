@@ -230,6 +230,9 @@ class LiveSession(Base):
     summary: Mapped[dict | None] = mapped_column(JSON, nullable=True)
     events: Mapped[list | None] = mapped_column(JSON, nullable=True)
     extraction_id: Mapped[str | None] = mapped_column(String(32), nullable=True)
+    #: A session fed by ROS 2 (docs/ros2.md): ``pose_key``, ``wrench_key``,
+    #: ``pose_type``, ``frame_id``; None when its rig sends ``mdssb.sample.v1`` rows.
+    ros: Mapped[dict | None] = mapped_column(JSON, nullable=True)
     #: The `ServiceInstance` that labels the session while it is active.
     instance: Mapped[str | None] = mapped_column(String(200), nullable=True, index=True)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=clock.now)

@@ -334,6 +334,13 @@ def add_live_session(session: Session, **fields) -> LiveSession:
     return row
 
 
+def active_ros_sessions(session: Session) -> dict[str, dict]:
+    """The ROS settings (``LiveSession.ros``) of every active session fed by ROS 2."""
+    rows = session.execute(select(LiveSession.id, LiveSession.ros).where(
+        LiveSession.state == SessionState.ACTIVE, LiveSession.ros.is_not(None)))
+    return {session_id: ros for session_id, ros in rows if ros}
+
+
 def get_live_session(session: Session, session_id: str) -> LiveSession | None:
     return session.get(LiveSession, session_id)
 

@@ -1,4 +1,4 @@
-"""``mdssb import``: a folder of CSV recordings and a metadata file, into the library.
+"""``mdssb import``: a folder of recordings and a metadata file, into the library.
 
 The format, with examples and every error, is in docs/import.md (``mdssb import
 --help`` has a summary; examples/recordings is a sample folder). The metadata file
@@ -7,6 +7,12 @@ one row per recording: ``file`` (the CSV's name, relative to the folder), ``toot
 ``operator``, ``operator_level`` and ``successful`` (true/false), and optionally
 ``specimen``, ``notes`` and ``tooth_frame`` (JSON: ``{"position": [..], "quaternion":
 [w, x, y, z]}``). A ``.json`` metadata file holds a list of such objects instead.
+
+A recording is a CSV file, or a rosbag2 recording (docs/ros2.md): a bag folder or an
+``.mcap`` file, whose row may name ``pose_topic``, ``wrench_topic`` and ``frame_id``
+(``--pose-topic`` and the others give them for every row that does not). A bag is read
+here (`service.ingest.parse_bag`) and its samples on the pose's clock are uploaded as
+an npz, so a bag in SQLite storage is imported as an MCAP one is.
 
 Every row and every recording is checked, with the service's own rules, before the
 first upload, so a folder with one bad file stores nothing and the report names every
@@ -27,18 +33,32 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from service.ingest import UploadError, metadata_fields, parse_csv
+from service.ingest import (
+    ROS_OPTIONS,
+    Upload,
+    UploadError,
+    metadata_fields,
+    parse_bag,
+    parse_csv,
+)
 
 METADATA_FILES = ("metadata.csv", "metadata.json")
 
 
 @dataclass(frozen=True)
 class Planned:
-    """One recording to upload: its file, its checked metadata and its idempotency key."""
+    """One recording to upload: its file, its checked metadata and its idempotency key;
+    for a bag, what was read from it."""
 
     path: Path
     metadata: dict
     key: str
+    bag: Upload | None = None
+
+
+def is_bag(path: Path) -> bool:
+    """Whether ``path`` names a rosbag2 recording (a folder, or an ``.mcap`` file)."""
+    return path.is_dir() or path.suffix.lower() == ".mcap"
 
 
 def find_metadata(folder: Path, metadata: str | None) -> Path:
@@ -87,10 +107,16 @@ def _text(value) -> str:
     return str(value)
 
 
-def _checked(path: Path, row: dict) -> tuple[bytes | None, list[tuple[str, str]], str | None]:
-    """The recording's bytes, every ``(field, detail)`` problem of its metadata and its
-    recording as the service names them, and why the file cannot be read (None: it
-    can; its metadata is then checked alone)."""
+def _checked(path: Path, row: dict) -> tuple[bytes | Upload | None,
+                                             list[tuple[str, str]], str | None]:
+    """The recording's bytes (a bag: what was read from it), every ``(field, detail)``
+    problem of its metadata and its recording as the service names them, and why the
+    file cannot be read (None: it can; its metadata is then checked alone)."""
+    if is_bag(path):
+        try:
+            return parse_bag(path, row), [], None
+        except UploadError as e:
+            return None, e.errors, None
     try:
         body, unreadable = path.read_bytes(), None
     except OSError as e:
@@ -105,8 +131,10 @@ def _checked(path: Path, row: dict) -> tuple[bytes | None, list[tuple[str, str]]
     return body, [], unreadable
 
 
-def plan(folder: Path, metadata: str | None = None) -> tuple[list[Planned], list[str]]:
-    """Check everything; the uploads to make, or the problems (then upload nothing)."""
+def plan(folder: Path, metadata: str | None = None, ros: dict | None = None
+         ) -> tuple[list[Planned], list[str]]:
+    """Check everything; the uploads to make, or the problems (then upload nothing).
+    ``ros``: the `ROS_OPTIONS` of every bag whose row does not give them."""
     folder = Path(folder)
     if not folder.is_dir():
         return [], [f"{folder}: not a folder"]
@@ -132,17 +160,24 @@ def plan(folder: Path, metadata: str | None = None) -> tuple[list[Planned], list
         if isinstance(row.get("successful"), str):
             # Spreadsheets and pandas write True/FALSE; the service's form is lower case.
             row["successful"] = row["successful"].strip().lower()
+        bag = path.exists() and is_bag(path)
+        if bag:
+            row = {**{k: v for k, v in (ros or {}).items() if v}, **row}
         body, found, unreadable = _checked(path, row)
         problems += [f"{where} ({name}): {field}: {detail}" for field, detail in found]
         if unreadable is not None:
             problems.append(f"{where}: file: {name}: {unreadable}")
         if found or unreadable is not None:
             continue
-        meta = metadata_fields(row, from_query=True)
-        # The name too: two files with equal bytes and metadata are two recordings.
-        digest = hashlib.sha256(b"\0".join([name.encode(), body, json.dumps(
+        meta = metadata_fields({k: v for k, v in row.items() if k not in ROS_OPTIONS},
+                               from_query=True)
+        # The name too: two files with equal bytes and metadata are two recordings. A
+        # bag by the samples read from it: what is stored, whatever its storage.
+        content = b"".join(a.tobytes() for a in body.arrays().values()) if bag else body
+        digest = hashlib.sha256(b"\0".join([name.encode(), content, json.dumps(
             meta, sort_keys=True).encode()])).hexdigest()
-        planned.append(Planned(path, meta, f"mdssb-import-{digest[:48]}"))
+        planned.append(Planned(path, meta, f"mdssb-import-{digest[:48]}",
+                               body if bag else None))
     if not rows:
         problems.append(f"{source.name}: lists no recording")
     return planned, problems
@@ -195,7 +230,11 @@ def run(args) -> int:
     cannot be reached (then it stops at once)."""
     from mdssb_client import Client, ConnectionFailed, MDSSBError
 
-    planned, problems = plan(Path(args.folder), args.metadata)
+    if args.list_topics:
+        return list_topics(Path(args.folder))
+    planned, problems = plan(Path(args.folder), args.metadata,
+                             {"pose_topic": args.pose_topic,
+                              "wrench_topic": args.wrench_topic, "frame_id": args.frame_id})
     if problems:
         print(f"mdssb import: nothing was uploaded; {len(problems)} problem(s):",
               file=sys.stderr)
@@ -211,7 +250,11 @@ def run(args) -> int:
         for k, item in enumerate(planned):
             meta = {key: v for key, v in item.metadata.items() if v is not None}
             try:
-                stored = client.upload_csv(item.path, idempotency_key=item.key, **meta)
+                if item.bag is None:
+                    stored = client.upload_csv(item.path, idempotency_key=item.key, **meta)
+                else:
+                    stored = client.upload_extraction(idempotency_key=item.key, format="npz",
+                                                      **meta, **item.bag.arrays())
             except ConnectionFailed as e:  # the service went away: the rest would too
                 print(f"  {item.path.name}: not stored", file=sys.stderr)
                 print(f"mdssb import: stopped after {k} of {len(planned)} recordings "
@@ -230,3 +273,23 @@ def run(args) -> int:
     print(f"mdssb import: {len(planned)} recordings: {new} new, {old} already stored"
           + (f", {failed} refused" if failed else ""))
     return 1 if failed else 0
+
+
+def list_topics(path: Path) -> int:
+    """``mdssb import --list-topics BAG``: a bag's topics, their types and counts."""
+    from service.ingest.rosbag_reader import POSE_TYPES, WRENCH_TYPES, topics
+
+    try:
+        found = topics(path)
+    except UploadError as e:
+        print(f"mdssb import: {e.detail}", file=sys.stderr)
+        return 1
+    kinds = {**dict.fromkeys(POSE_TYPES, "pose"), **dict.fromkeys(WRENCH_TYPES, "wrench")}
+    width = max((len(t.name) for t in found), default=5)
+    for t in found:
+        kind = kinds.get(t.msgtype)
+        print(f"{t.name:<{width}}  {t.msgtype}  {t.count} messages"
+              + (f"  (a {kind}: --{kind}-topic)" if kind else ""))
+    if not found:
+        print(f"{path}: no topics")
+    return 0

@@ -5,6 +5,11 @@ eclipse-zenoh in client mode and the service's wire format (`service.live.wire`)
 the tests and benchmarks use to drive the service from another process, independently
 of the client SDK. `rows_of` gives a recording's ``mdssb.sample.v1`` rows and `paced`
 the timing of a rig that sends each message once its last sample is measured.
+
+A rig on ROS 2 is played too (docs/ros2.md): `ros_messages` gives a recording's pose
+and wrench as the CDR messages ROS 2 serialises (written by rosbags, not by the
+service's reader), and `Rig.stream_ros` puts each one on its topic's Zenoh key, one
+put per message, as Zenoh's ROS 2 bridge does.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ import numpy as np
 import zenoh
 
 from mdssb import SAMPLE_ARRAYS
+from service.ingest.ros_messages import POSE_TYPES
 from service.live.sealing import Seal, SealError, session_seals
 from service.live.transport import zenoh_config
 from service.live.wire import encode_rows, session_key
@@ -56,6 +62,64 @@ def paced(t, batch: int, speed: float):
         if speed > 0:
             time.sleep(max(0.0, started + (t[hi - 1] - t[0]) / speed - time.monotonic()))
         yield lo, hi
+
+
+def ros_messages(recording, *, wrench_hz: float = 1000.0, frame_id: str = "ft_sensor",
+                 pose_type: str = POSE_TYPES[0], start_ns: int = 1_700_000_000 * 10**9
+                 ) -> dict[str, list[tuple[int, bytes]]]:
+    """A recording as a ROS 2 rig publishes it: ``{"pose": [(stamp_ns, cdr), ...],
+    "wrench": [...]}``.
+
+    The pose comes at the recording's times, the wrench at ``wrench_hz`` from the first
+    pose to the first sample at or after the last one (interpolated from the
+    recording's, held at its last value past its end), both stamped ``start_ns`` plus the time
+    from the recording's first sample, in ``frame_id``; ``pose_type`` is PoseStamped or
+    TransformStamped (its child frame ``forceps``).
+    """
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    types = store.types
+    t = np.asarray(recording.t, dtype=np.float64) - float(recording.t[0])
+    pose_ns = start_ns + np.round(t * 1e9).astype(np.int64)
+    step_ns = int(round(1e9 / wrench_hz))
+    # To the first sample at or after the last pose: every pose has a wrench after it.
+    wrench_ns = np.arange(pose_ns[0], pose_ns[-1] + step_ns, step_ns, dtype=np.int64)
+    at = (wrench_ns - start_ns) / 1e9
+    wrench = np.column_stack([np.interp(at, t, column) for column in np.column_stack(
+        [recording.force, recording.torque]).T])
+
+    def header(ns: int):
+        stamp = types["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9)
+        return types["std_msgs/msg/Header"](stamp=stamp, frame_id=frame_id)
+
+    def vector(kind: str, xyz):
+        return types[f"geometry_msgs/msg/{kind}"](x=float(xyz[0]), y=float(xyz[1]),
+                                                   z=float(xyz[2]))
+
+    def quaternion(wxyz):
+        return types["geometry_msgs/msg/Quaternion"](x=float(wxyz[1]), y=float(wxyz[2]),
+                                                     z=float(wxyz[3]), w=float(wxyz[0]))
+
+    poses = []
+    for ns, p, q in zip(pose_ns.tolist(), recording.position, recording.quaternion,
+                        strict=True):
+        if pose_type == POSE_TYPES[0]:
+            message = types[pose_type](header=header(ns), pose=types["geometry_msgs/msg/Pose"](
+                position=vector("Point", p), orientation=quaternion(q)))
+        else:
+            message = types[pose_type](
+                header=header(ns), child_frame_id="forceps",
+                transform=types["geometry_msgs/msg/Transform"](
+                    translation=vector("Vector3", p), rotation=quaternion(q)))
+        poses.append((ns, bytes(store.serialize_cdr(message, pose_type))))
+    wrenches = []
+    kind = "geometry_msgs/msg/WrenchStamped"
+    for ns, w in zip(wrench_ns.tolist(), wrench, strict=True):
+        message = types[kind](header=header(ns), wrench=types["geometry_msgs/msg/Wrench"](
+            force=vector("Vector3", w[:3]), torque=vector("Vector3", w[3:])))
+        wrenches.append((ns, bytes(store.serialize_cdr(message, kind))))
+    return {"pose": poses, "wrench": wrenches}
 
 
 class Rig:
@@ -130,6 +194,34 @@ class Rig:
             self.send(session_id, encode_rows(rows[lo:hi]))
             sent[lo:hi] = time.time()
         return sent.tolist()
+
+    def stream_ros(self, keys: dict[str, str], messages: dict[str, list[tuple[int, bytes]]],
+                   speed: float = 1.0) -> dict[str, list[float]]:
+        """Put ROS 2 messages on their keys (``{"pose": key, "wrench": key}``) in the order
+        of their stamps, one put each, paced at ``speed`` x real time (0: no pacing).
+
+        Returns the wall time each message was sent, by kind.
+        """
+        publishers = {kind: self.session.declare_publisher(
+            key, congestion_control=zenoh.CongestionControl.BLOCK)
+            for kind, key in keys.items()}
+        deadline = time.monotonic() + 10
+        while (not all(p.matching_status.matching for p in publishers.values())
+               and time.monotonic() < deadline):
+            time.sleep(0.01)
+        order = sorted((ns, kind, k) for kind, items in messages.items()
+                       for k, (ns, _) in enumerate(items))
+        sent = {kind: [0.0] * len(items) for kind, items in messages.items()}
+        first = order[0][0] if order else 0
+        started = time.monotonic()
+        for ns, kind, k in order:
+            if speed > 0:
+                time.sleep(max(0.0, started + (ns - first) / 1e9 / speed - time.monotonic()))
+            publishers[kind].put(messages[kind][k][1])
+            sent[kind][k] = time.time()
+        for publisher in publishers.values():
+            publisher.undeclare()
+        return sent
 
     def events(self, session_id: str, channel: str = "labels") -> list[tuple[float, dict]]:
         """Events received so far on ``channel`` (labels or feedback), flattened, each

@@ -18,9 +18,13 @@ from mdssb_client import (
     ValidationFailed,
 )
 from mdssb_client._flow import Request, json_request
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
 from sdk_support import LIBRARY_SIZE, upload
 
 from mdssb import synthetic
+
+ROS2 = get_typestore(Stores.ROS2_HUMBLE)
 
 
 @pytest.fixture(scope="module")
@@ -91,6 +95,34 @@ def test_a_csv_upload_comes_back_bit_for_bit(client, recording, tmp_path):
     assert stored.specimen == "jaw-9" and stored.notes == "from a file"
     assert stored.tooth_frame.position == list(e.tooth_frame["position"])
     assert_same_samples(client.samples(stored.id), e)
+
+
+def test_an_mcap_upload_is_stored_as_its_pose_with_the_wrench_on_its_clock(client,
+                                                                          recording,
+                                                                          tmp_path):
+    from service.ingest import parse_mcap
+    from service.tools.rig import ros_messages
+
+    messages = ros_messages(recording, wrench_hz=500.0)
+    with Writer(tmp_path / "bag", version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        topics = {kind: w.add_connection(f"/{kind}", "geometry_msgs/msg/" + (
+            "PoseStamped" if kind == "pose" else "WrenchStamped"), typestore=ROS2)
+            for kind in messages}
+        for ns, kind, payload in sorted((ns, kind, p) for kind, items in messages.items()
+                                        for ns, p in items):
+            w.write(topics[kind], ns, payload)
+    path = tmp_path / "bag" / "bag.mcap"
+    meta = {"tooth": 21, "operator": "mcap-op", "operator_level": "expert",
+            "successful": True, "specimen": "jaw-ros"}
+    stored = client.upload_mcap(path, **meta, pose_topic="/pose", frame_id="ft_sensor")
+    want = parse_mcap(path.read_bytes(), {k: str(v).lower() for k, v in meta.items()})
+    assert stored.n_samples == want.n_samples == len(recording.t)
+    samples = client.samples(stored.id)
+    for name, values in want.arrays().items():
+        np.testing.assert_array_equal(np.asarray(getattr(samples, name)), values)
+    with pytest.raises(ValidationFailed) as e:
+        client.upload_mcap(path, **meta, wrench_topic="/pose")
+    assert e.value.errors[0]["field"] == "wrench_topic"
 
 
 def test_filters_and_pages(client):

@@ -7,6 +7,9 @@
 It streams a synthetic recording as ``mdssb.sample.v1`` rows (``--speed 1`` is real
 time at 100 Hz, 0 is as fast as it can), listens to the session's labels and
 feedback keys, and writes what it sent and received (with arrival times) as JSON.
+With ``--ros POSE_KEY,WRENCH_KEY`` (one session) it is a rig on ROS 2 behind Zenoh's
+ROS 2 bridge instead: the recording's pose and a ``--wrench-hz`` wrench as CDR
+messages, one put each on those keys (`service.tools.rig.ros_messages`).
 """
 
 from __future__ import annotations
@@ -16,7 +19,7 @@ import json
 import threading
 import time
 
-from service.tools.rig import Rig, rows_of
+from service.tools.rig import Rig, ros_messages, rows_of
 
 
 def main() -> None:
@@ -40,6 +43,9 @@ def main() -> None:
     parser.add_argument("--end-url", action="append", default=[],
                         help="POST here after the last sample (ends a session over REST)")
     parser.add_argument("--bearer", help="the token the --end-url requests send")
+    parser.add_argument("--ros", help="POSE_KEY,WRENCH_KEY: send ROS 2 messages there")
+    parser.add_argument("--wrench-hz", type=float, default=1000.0)
+    parser.add_argument("--pose-type", default="geometry_msgs/msg/PoseStamped")
     parser.add_argument("--out", required=True)
     args = parser.parse_args()
     e = synthetic.extraction(args.tooth, seed=args.seed, duration_s=args.duration)
@@ -52,8 +58,17 @@ def main() -> None:
             rig.listen(session_id)
             rig.publisher(session_id)
         sent = {}
-        threads = [threading.Thread(target=lambda s=s: sent.__setitem__(
-            s, rig.stream(s, rows, args.batch, args.speed))) for s in args.session]
+        if args.ros:
+            keys = dict(zip(("pose", "wrench"), args.ros.split(","), strict=True))
+            messages = ros_messages(e, wrench_hz=args.wrench_hz, pose_type=args.pose_type)
+            rows[:, 1] = [ns / 1e9 for ns, _ in messages["pose"]]  # the stamps, as t
+
+            def stream(s):
+                sent[s] = rig.stream_ros(keys, messages, args.speed)["pose"]
+        else:
+            def stream(s):
+                sent[s] = rig.stream(s, rows, args.batch, args.speed)
+        threads = [threading.Thread(target=stream, args=(s,)) for s in args.session]
         for thread in threads:
             thread.start()
         for thread in threads:

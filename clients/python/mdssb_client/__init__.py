@@ -39,6 +39,7 @@ from .models import (
     Prevalence,
     Primitive,
     PrimitiveSpan,
+    RosSource,
     Samples,
     SessionCreated,
     SessionState,
@@ -55,7 +56,7 @@ __all__ = [
     "EvidenceWarning", "Extraction", "Features", "Fourier", "Health", "Instance", "Job",
     "JobFailed", "Labels", "Library", "LibrarySummary", "LiveStatus", "MDSSBError",
     "MovementPrevalence", "NotFound", "Occurrence", "Page", "Prevalence", "Primitive",
-    "PrimitiveSpan", "RateLimited", "Samples", "ServerError", "SessionCreated",
+    "PrimitiveSpan", "RateLimited", "RosSource", "Samples", "ServerError", "SessionCreated",
     "SessionState", "SessionSummary", "StudentSession", "Sweep", "SweepScores",
     "SweepSummary", "Tooth", "ToothFrame", "ValidationFailed", "WaitTimeout", "__version__",
 ]

@@ -258,6 +258,31 @@ class API:
                                            **_key(idempotency_key)}),
                           _uploaded)
 
+    def upload_mcap(self, path: str | os.PathLike, *, tooth: int, operator: str,
+                    operator_level: str, successful: bool, specimen: str, tooth_frame=None,
+                    notes: str = "", pose_topic: str | None = None,
+                    wrench_topic: str | None = None, frame_id: str | None = None,
+                    idempotency_key: str | None = None) -> Extraction:
+        """Store a rosbag2 recording in one ``.mcap`` file (``application/x-mcap``).
+
+        The service takes the pose topic (PoseStamped or TransformStamped) and the wrench
+        topic (WrenchStamped), by default the one of each kind in the bag, and stores the
+        pose with the wrench on the pose's clock; ``frame_id`` is the frame both must be
+        in (by default the pose's). docs/ros2.md has the rules; a bag folder in SQLite
+        storage is imported with ``mdssb import``.
+        """
+        content = Path(path).read_bytes()
+        meta = _encode.metadata(tooth, operator, operator_level, successful, specimen, notes,
+                                tooth_frame)
+        options = {k: v for k, v in (("pose_topic", pose_topic), ("wrench_topic",
+                                                                 wrench_topic),
+                                     ("frame_id", frame_id)) if v is not None}
+        return self._send(Request("POST", "/v1/extractions",
+                                  params={**_encode.query(meta), **options}, content=content,
+                                  headers={"content-type": "application/x-mcap",
+                                           **_key(idempotency_key)}),
+                          _uploaded)
+
     def extractions(self, *, page_size: int = 100, **filters):
         """Every stored extraction matching the filters, across pages.
 
@@ -506,9 +531,12 @@ class API:
         ``student``: with a student token, None (the default): the session is the
         token's own student's, and another name is refused (`AuthError`, 403); a
         teacher's token names the student (`ValidationFailed` without one). ``extra``:
-        ``tooth_frame`` and ``lookahead_s`` (0.1-10 s, default 1). The answer holds the
-        session's Zenoh keys, its token and the ``endpoints`` to connect to;
-        `mdssb_client.StudentSession` does the streaming.
+        ``tooth_frame``, ``lookahead_s`` (0.1-10 s, default 1) and ``ros``, for a rig on
+        ROS 2: ``{"pose_key": ..., "wrench_key": ...}`` (and ``pose_type``,
+        ``frame_id``), the keys Zenoh's ROS 2 bridge puts its topics on (docs/ros2.md).
+        The answer holds the session's Zenoh keys, its token and the ``endpoints`` to
+        connect to; `mdssb_client.StudentSession` does the streaming of a rig that sends
+        sample rows.
         """
         body = {"library_id": library_id, "tooth": tooth}
         if student is not None:

@@ -342,6 +342,16 @@ class Counts(Model):
     primitives: int = 0
 
 
+class RosSource(Model):
+    """The ROS 2 keys a session takes its samples from (docs/ros2.md): the keys Zenoh's
+    ROS 2 bridge puts the rig's pose and wrench topics on."""
+
+    pose_key: str
+    wrench_key: str
+    pose_type: str = "geometry_msgs/msg/PoseStamped"
+    frame_id: str | None = None
+
+
 class SessionSummary(Model):
     """A live session as lists show it."""
 
@@ -357,6 +367,9 @@ class SessionSummary(Model):
     labels_key: str
     feedback_key: str
     extraction_id: str | None = None
+    ros: RosSource | None = Field(default=None, description="the ROS 2 keys it takes its "
+                                                            "samples from; None: its rig "
+                                                            "sends them to samples_key")
     created_at: datetime | None = None
     ended_at: datetime | None = None
 

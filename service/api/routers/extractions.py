@@ -14,7 +14,15 @@ from service.api import idempotency
 from service.api.deps import DbSession, Pagination, Reader, Writer
 from service.api.errors import ERROR_RESPONSES, Problem, field_problem, found, not_found
 from service.api.schemas import ExtractionOut, FeaturesOut, Page, SamplesOut
-from service.ingest import METADATA_KEYS, UploadError, parse_csv, parse_json, parse_npz
+from service.ingest import (
+    METADATA_KEYS,
+    ROS_OPTIONS,
+    UploadError,
+    parse_csv,
+    parse_json,
+    parse_mcap,
+    parse_npz,
+)
 from service.store import queries
 
 router = APIRouter(prefix="/v1/extractions", tags=["extractions"], responses=ERROR_RESPONSES)
@@ -65,10 +73,12 @@ _UPLOAD_BODY = {
             "application/json": {"schema": _JSON_BODY},
             "text/csv": {"schema": {"type": "string"}},
             "application/x-npz": {"schema": {"type": "string", "format": "binary"}},
+            "application/x-mcap": {"schema": {"type": "string", "format": "binary"}},
         },
         "description": "The JSON body of docs/api.md; or CSV (header t,px,py,pz,qw,qx,qy,qz,"
-                       "fx,fy,fz,tx,ty,tz) or an .npz of arrays, with the metadata as query "
-                       "parameters.",
+                       "fx,fy,fz,tx,ty,tz), an .npz of arrays or a rosbag2 recording as one "
+                       ".mcap file (docs/ros2.md: query parameters pose_topic, wrench_topic, "
+                       "frame_id), with the metadata as query parameters.",
     }
 }
 
@@ -84,12 +94,15 @@ def _parse(content_type: str, body: bytes, request: Request):
             return parse_csv(body, metadata)
         if kind in _NPZ:
             return parse_npz(body, metadata)
+        if kind == "application/x-mcap":
+            return parse_mcap(body, {**metadata, **{
+                k: v for k, v in request.query_params.items() if k in ROS_OPTIONS}})
     except UploadError as exc:  # every problem found, each naming its field
         raise Problem(422, "Invalid request", str(exc), exc.to_dicts()) from None
     # A body without a type is not taken for JSON: a CSV or npz sent without its
     # header would be refused as broken JSON, naming the wrong thing.
     detail = (f"{kind!r} is not an upload's type" if kind else "missing") + \
-        "; send application/json, text/csv or application/x-npz"
+        "; send application/json, text/csv, application/x-npz or application/x-mcap"
     raise Problem(415, "Unsupported media type", f"Content-Type: {detail}",
                   [{"field": "Content-Type", "detail": detail}])
 

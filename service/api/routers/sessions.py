@@ -16,7 +16,7 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Depends, Header, Query, Request
 from fastapi.responses import JSONResponse
 from fastapi.sse import EventSourceResponse, ServerSentEvent
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 from starlette.concurrency import run_in_threadpool
 
 from mdssb import InputError, teeth
@@ -39,12 +39,13 @@ from service.api.deps import (
 from service.api.errors import ERROR_RESPONSES, Problem, field_problem, found
 from service.api.schemas import ExtractionOut, SessionStateName, ToothFrameIn
 from service.ingest import UploadError, metadata_fields, upload_from_arrays
+from service.ingest.ros_messages import POSE_TYPES
 from service.jobs.params import Integer
 from service.live import ownership
 from service.live.bridge import LiveBridge
 from service.live.ownership import OwnedElsewhere
 from service.live.sealing import FORMAT as SEALED_FORMAT
-from service.live.wire import ROW_WIDTH, keys
+from service.live.wire import ROW_WIDTH, SESSIONS_ROOT, keys
 from service.store import queries
 from service.store.states import SessionState
 
@@ -54,6 +55,38 @@ _POLL_S = 0.05
 _ROUTE = "POST /v1/sessions"
 #: Every valid FDI code, so the OpenAPI document says exactly which teeth exist.
 _FDI_CODES = sorted(t.fdi for t in teeth.all_teeth())
+
+
+class RosIn(BaseModel):
+    """The ROS 2 topics of a session's rig, as Zenoh's ROS 2 bridge puts them on keys
+    (docs/ros2.md): the topic ``/lbr/state/pose`` is the key ``lbr/state/pose``."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    pose_key: str = Field(min_length=1, max_length=200,
+                          description="the key of the forceps' pose topic")
+    wrench_key: str = Field(min_length=1, max_length=200,
+                            description="the key of the jaw's wrench topic "
+                                        "(geometry_msgs/msg/WrenchStamped)")
+    pose_type: Literal[POSE_TYPES] = Field(
+        default=POSE_TYPES[0], description="the pose topic's message type")
+    frame_id: str | None = Field(
+        default=None, min_length=1, max_length=200,
+        description="the frame every message must be in (default: the first pose's)")
+
+    @field_validator("pose_key", "wrench_key")
+    @classmethod
+    def _one_key(cls, key: str) -> str:
+        """One Zenoh key, as the bridge makes it of a topic: no wildcard, no empty chunk."""
+        if key.startswith("/"):
+            raise ValueError(f"a key has no leading '/': the bridge puts the topic {key} on "
+                             f"the key {key.strip('/')}")
+        if any(c in key for c in "*$?#") or any(c.isspace() for c in key):
+            raise ValueError("one key, without the wildcards * and $* or the characters "
+                             "? # and white space")
+        if "" in key.split("/"):
+            raise ValueError("a key has no empty chunk ('//' or a trailing '/')")
+        return key
 
 
 class SessionIn(BaseModel):
@@ -70,6 +103,9 @@ class SessionIn(BaseModel):
     lookahead_s: float = Field(default=1.0, ge=0.1, le=10.0,
                                description="signal needed past a window before it is "
                                            "labelled (the zero-phase filter's look-ahead)")
+    ros: RosIn | None = Field(
+        default=None, description="a rig on ROS 2: the session takes its samples from these "
+                                  "keys instead of its samples_key (docs/ros2.md)")
 
 
 class Counts(BaseModel):
@@ -98,6 +134,8 @@ class SessionSummary(BaseModel):
     labels_key: str
     feedback_key: str
     extraction_id: str | None
+    ros: RosIn | None = Field(description="the ROS 2 keys it takes its samples from; null "
+                                          "when its rig sends them to samples_key")
     created_at: datetime
     ended_at: datetime | None
 
@@ -166,7 +204,7 @@ def _summary(row) -> dict:
     return {
         "id": row.id, "library_id": row.library_id, "tooth": row.tooth, "group": row.group,
         "student": row.student, "state": row.state, "lookahead_s": row.lookahead_s,
-        "last_seq": row.last_seq, "extraction_id": row.extraction_id,
+        "last_seq": row.last_seq, "extraction_id": row.extraction_id, "ros": row.ros or None,
         "created_at": row.created_at, "ended_at": row.ended_at, **keys(row.id),
     }
 
@@ -220,6 +258,7 @@ def start_session(body: SessionIn, request: Request, session: DbSession, caller:
         raise field_problem(e.field, e.detail) from None
     found(queries.get_library(session, body.library_id), "library", body.library_id)
     student = _student(body, caller)
+    ros = _ros_keys(session, body.ros)
     limits.check_session_start(session, request.app.state.settings, bridge, caller)
     token = secrets.token_urlsafe(32)
     row = queries.add_live_session(
@@ -228,7 +267,7 @@ def start_session(body: SessionIn, request: Request, session: DbSession, caller:
         tooth_frame=body.tooth_frame.model_dump() if body.tooth_frame else None,
         token_hash=token_hash(token),
         owner_hash=caller.token_hash, counts={},
-        instance=bridge.name)
+        instance=bridge.name, ros=ros)
     try:
         live = bridge.prepare(row)
     except InputError as e:  # the labeller refused the tooth frame
@@ -246,6 +285,28 @@ def start_session(body: SessionIn, request: Request, session: DbSession, caller:
     # is sent), so stored samples never precede their row.
     after_commit(session, lambda: bridge.register(row.id, live))
     return {**out, "token": token}
+
+
+def _ros_keys(session, ros: RosIn | None) -> dict | None:
+    """The session's ROS settings, once its keys are checked: two keys, neither among
+    the service's own nor taken by another active session (409)."""
+    if ros is None:
+        return None
+    for name in ("pose_key", "wrench_key"):
+        if getattr(ros, name).split("/")[0] == SESSIONS_ROOT:
+            raise field_problem(f"ros.{name}", f"{SESSIONS_ROOT}/... holds the service's own "
+                                               "keys; name the key of the rig's ROS topic")
+    if ros.pose_key == ros.wrench_key:
+        raise field_problem("ros.wrench_key", "the same key as ros.pose_key: pose and "
+                                              "wrench come on two topics")
+    taken = {key: session_id for session_id, other in queries.active_ros_sessions(
+        session).items() for key in (other["pose_key"], other["wrench_key"])}
+    for name in ("pose_key", "wrench_key"):
+        key = getattr(ros, name)
+        if key in taken:
+            raise field_problem(f"ros.{name}", f"{key} feeds active session {taken[key]}; "
+                                               "end it first", status=409)
+    return ros.model_dump()
 
 
 def _student(body: SessionIn, caller: Caller) -> str:

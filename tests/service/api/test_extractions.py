@@ -235,7 +235,8 @@ def test_oversized_body_unknown_id_and_content_type(client, settings):
         r = client.post("/v1/extractions", content=body, headers=headers)
         assert r.status_code == 415, r.text
         assert r.json()["errors"] == [{"field": "Content-Type", "detail": "missing; send "
-                                       "application/json, text/csv or application/x-npz"}]
+                                       "application/json, text/csv, application/x-npz or "
+                                       "application/x-mcap"}]
     r = client.get("/v1/extractions/does-not-exist")
     assert r.status_code == 404 and "does-not-exist" in r.json()["detail"]
     assert count(client) == before

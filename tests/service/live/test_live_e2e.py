@@ -6,15 +6,19 @@ import json
 import os
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import httpx
 import numpy as np
 import pytest
+from ros_bags import recording_bag
 from support import kill_all, start_service
 
 from mdssb import synthetic
+from service.ingest.rosbag_reader import read_bag
 from service.live.transport import free_port
 from service.tools.rig import Rig, rows_of
 
@@ -71,15 +75,32 @@ def start_session(service, tooth, student="student-e2e"):
     return r.json()
 
 
-def run_rig(service, sessions, tmp_path, *, tooth, seed, duration, speed, batch=5):
+def run_rig(service, sessions, tmp_path, *, tooth, seed, duration, speed, batch=5, ros=None):
     out = tmp_path / f"rig-{seed}.json"
     command = [sys.executable, str(RIG), "--endpoint", service.endpoint, "--tooth", str(tooth),
                "--seed", str(seed), "--duration", str(duration), "--speed", str(speed),
                "--batch", str(batch), "--out", str(out), "--linger", "2"]
+    if ros is not None:
+        command += ["--ros", f"{ros['pose_key']},{ros['wrench_key']}"]
     for s in sessions:
         command += ["--session", s["id"], "--end-url", f"{service.base}/v1/sessions/{s['id']}/end"]
     subprocess.run(command, check=True, timeout=duration / max(speed, 1) + 120)
     return json.loads(out.read_text())
+
+
+def label_delays(segments, t, sent):
+    """Per labelled window, from its last sample leaving the rig to its label arriving;
+    the last windows, labelled at the end without a look-ahead, are left out."""
+    t, sent = np.asarray(t), np.asarray(sent)
+    delays = []
+    for arrived, e in segments:
+        last = int(np.searchsorted(t, e["t_end"] - 1e-9)) - 1
+        # The sample that completes the look-ahead (the labeller's own rule).
+        trigger = int(np.searchsorted(t, e["t_end"] - 0.01 + LOOKAHEAD_S - 1e-9))
+        if trigger < len(t):
+            assert arrived >= sent[trigger], "a label came before its look-ahead was sent"
+            delays.append(arrived - sent[last])
+    return delays
 
 
 def windows_of(t, l_seg=100, fs=100.0) -> int:
@@ -110,19 +131,48 @@ def test_a_real_time_rig_gets_every_window_labelled_within_the_lookahead(service
     result = run_rig(service, [session], tmp_path, tooth=11, seed=31, duration=15.0,
                      speed=1.0)[session["id"]]
     segments = check_session(service, session, result, result["t"])
-    # The delay from a window's last sample leaving the rig to its label arriving; the
-    # last windows are labelled at the end, without waiting for a look-ahead.
-    t, sent = np.asarray(result["t"]), np.asarray(result["sent"])
-    delays = []
-    for arrived, e in segments:
-        last = int(np.searchsorted(t, e["t_end"] - 1e-9)) - 1
-        # The sample that completes the look-ahead (the labeller's own rule).
-        trigger = int(np.searchsorted(t, e["t_end"] - 0.01 + LOOKAHEAD_S - 1e-9))
-        if trigger < len(t):
-            assert arrived >= sent[trigger], "a label came before its look-ahead was sent"
-            delays.append(arrived - sent[last])
+    delays = label_delays(segments, result["t"], result["sent"])
     assert len(delays) >= 10
     assert max(delays) <= LOOKAHEAD_S + DELAY_MARGIN_S, max(delays)
+
+
+@pytest.mark.timeout(300)
+def test_a_rig_on_ros_2_is_labelled_in_time_and_as_its_sample_rows_are(service, tmp_path):
+    """A rig process puts the CDR of its pose (100 Hz) and wrench (1 kHz) topics on their
+    keys, one put each, as Zenoh's ROS 2 bridge does; the same recording as the bag
+    import stores it goes to a second session as sample rows."""
+    ros = {"pose_key": "rig3/lbr/state/pose", "wrench_key": "rig3/ft/wrench"}
+    r = service.post("/v1/sessions", json={"library_id": service.library_id, "tooth": 11,
+                                           "student": "student-ros", "ros": ros,
+                                           "lookahead_s": LOOKAHEAD_S})
+    assert r.status_code == 201, r.text
+    fed, as_rows = r.json(), start_session(service, tooth=11)
+    e = synthetic.extraction(11, seed=33, duration_s=15.0)  # what the rig process sends
+    arrays = read_bag(recording_bag(tmp_path / "bag", e))
+    rows = rows_of(SimpleNamespace(**arrays))
+    rig = Rig(service.endpoint)
+    try:
+        rig.publisher(as_rows["id"])
+        streamed = threading.Thread(target=rig.stream, args=(as_rows["id"], rows, 5, 1.0))
+        streamed.start()
+        result = run_rig(service, [fed], tmp_path, tooth=11, seed=33, duration=15.0,
+                         speed=1.0, ros=ros)[fed["id"]]
+        streamed.join()
+        ended = service.post(f"/v1/sessions/{as_rows['id']}/end")
+        assert ended.status_code == 200
+        batch = ended.json()["labels"]["segment_labels"]
+    finally:
+        rig.close()
+    segments = check_session(service, fed, result, arrays["t"])
+    live = [e["cluster"] for _, e in segments]
+    assert len(live) == len(batch) >= 14
+    assert np.mean(np.asarray(live) == np.asarray(batch)) >= 0.99
+    delays = label_delays(segments, result["t"], result["sent"])
+    assert len(delays) >= 10 and max(delays) <= LOOKAHEAD_S + DELAY_MARGIN_S, delays
+    extraction = service.get(f"/v1/sessions/{fed['id']}").json()["extraction_id"]
+    samples = service.get(f"/v1/extractions/{extraction}/samples").json()
+    for name, values in arrays.items():  # what the bag import stores, bit for bit
+        assert np.array_equal(np.asarray(samples[name]), values), name
 
 
 @pytest.mark.timeout(300)

@@ -17,7 +17,7 @@ import sys
 #: The import names of what ``pip install 'mdssb[service]'`` brings.
 SERVICE_EXTRA = ("fastapi", "uvicorn", "sqlalchemy", "alembic", "pydantic",
                  "pydantic_settings", "httpx", "msgspec", "matplotlib", "zenoh", "cryptography",
-                 "rosbags")
+                 "rosbags", "mcap")
 #: The client SDK with its ``live`` extra, which demo, import and replay are written on.
 CLIENT_SDK = ("mdssb_client", "zenoh", "cryptography")
 _INSTALL_SERVICE = "pip install 'mdssb[service]'"

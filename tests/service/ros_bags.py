@@ -85,3 +85,28 @@ def many_like(template: bytes, stamps_ns: np.ndarray, values: np.ndarray) -> lis
     width = 8 * values.shape[1]
     rows[:, len(template) - width:] = values.astype("<f8").view(np.uint8).reshape(-1, width)
     return [row.tobytes() for row in rows]
+
+
+def write_mcap(path: Path, topics: dict[str, tuple[str, list[tuple[int, bytes]]]], *,
+               chunked: bool = True, compression: str = "zstd") -> Path:
+    """An ``.mcap`` file written by the mcap library as ROS 2 writes one (``ros2msg``
+    schemas, ``cdr`` messages), in chunks compressed with ``compression`` ("zstd",
+    "lz4" or "none") or, ``chunked=False``, with every record in the data section."""
+    from mcap.writer import CompressionType, Writer
+
+    with path.open("wb") as f:
+        writer = Writer(f, compression=CompressionType[compression.upper()],
+                        use_chunking=chunked)
+        writer.start(profile="ros2", library="tests")
+        channels = {}
+        for topic, (msgtype, _) in topics.items():
+            definition, _ = STORE.generate_msgdef(msgtype)
+            schema = writer.register_schema(msgtype, "ros2msg", definition.encode())
+            channels[topic] = writer.register_channel(topic, "cdr", schema)
+        order = sorted((ns, topic, k) for topic, (_, items) in topics.items()
+                       for k, (ns, _) in enumerate(items))
+        for ns, topic, k in order:
+            writer.add_message(channels[topic], log_time=ns, data=topics[topic][1][k][1],
+                               publish_time=ns)
+        writer.finish()
+    return path

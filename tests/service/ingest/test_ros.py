@@ -20,6 +20,7 @@ from ros_bags import (
     vector,
     wrench_message,
     write_bag,
+    write_mcap,
 )
 
 from mdssb import synthetic
@@ -159,6 +160,20 @@ def test_a_bag_of_either_storage_reads_as_its_recording(bags, recording, storage
         np.testing.assert_allclose(arrays[name], want[name], rtol=1e-9, atol=1e-9)
     upload = parse_bag(path, {**META, "pose_topic": "/lbr/state/pose"})
     assert upload.n_samples == 2000 and upload.tooth == 11
+
+
+@pytest.mark.parametrize(("chunked", "compression"), [(True, "zstd"), (True, "lz4"),
+                                                      (False, "none")])
+def test_mcap_files_of_other_writers_read_alike(recording, bags, tmp_path, chunked,
+                                                compression):
+    """Compressed chunks, and a file without chunks, as the mcap library writes them."""
+    messages = ros_messages(recording)
+    path = write_mcap(tmp_path / "other.mcap", {
+        "/lbr/state/pose": (POSE, messages["pose"]), "/ft/wrench": (WRENCH, messages[
+            "wrench"])}, chunked=chunked, compression=compression)
+    theirs, ours = read_bag(path), read_bag(bags["mcap"])
+    for name, values in ours.items():
+        assert np.array_equal(theirs[name], values), name
 
 
 def test_a_transform_topic_is_a_pose_and_names_its_frame(recording, tmp_path):

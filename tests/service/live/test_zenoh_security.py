@@ -47,6 +47,7 @@ from service.tools.rig import paced
 pytestmark = pytest.mark.timeout(60)
 
 DOCS = Path(__file__).resolve().parents[3] / "docs" / "operations.md"
+ROS_DOCS = DOCS.with_name("ros2.md")
 MiB = 1024 * 1024
 #: Long enough for a message on loopback to have arrived if it was going to.
 SETTLE_S = 0.3
@@ -54,10 +55,10 @@ SETTLE_S = 0.3
 
 # -- configurations -----------------------------------------------------------------------
 
-def documented(name: str, folder: Path) -> str:
-    """The JSON5 block of docs/operations.md headed ``// /etc/mdssb/zenoh/{name}``, with its
-    files in ``folder``."""
-    blocks = re.findall(r"```json5\n(// /etc/mdssb/zenoh/(\S+)\n.*?)```", DOCS.read_text(),
+def documented(name: str, folder: Path, doc: Path = DOCS) -> str:
+    """The JSON5 block of ``doc`` (docs/operations.md) headed ``// /etc/mdssb/zenoh/{name}``,
+    with its files in ``folder``."""
+    blocks = re.findall(r"```json5\n(// /etc/mdssb/zenoh/(\S+)\n.*?)```", doc.read_text(),
                         re.S)
     return {found: text for text, found in blocks}[name].replace("/etc/mdssb/zenoh/",
                                                                   f"{folder}/")
@@ -311,6 +312,36 @@ def test_the_documented_rules_keep_a_rig_user_to_the_session_keys(tmp_path):
             time.sleep(SETTLE_S)
             labels.put(b"more labels")
             wait_until(lambda: followed, "another rig's labels", timeout=5)
+
+
+def test_the_documented_ros_rules_keep_each_bridge_to_its_own_rig_keys(tmp_path):
+    """docs/ros2.md: a bridge's CDR cannot be sealed; the access control lets rig 01's
+    user, and no other, publish on rig 01's keys, and no rig follow another's."""
+    rules = json.loads(zenoh.Config.from_json5(documented("service-ros.json5", tmp_path,
+                                                          ROS_DOCS)).get_json("access_control"))
+    listen = loopback()
+    pose, other = "rig-01/lbr/state/pose", "rig-02/ft/wrench"
+    transport = users(tmp_path, rig_01="pw1", rig_02="pw2", visitor="pw3")
+    with router(tmp_path, listen, transport=transport, access_control=rules) as service:
+        got = [collect(service, pose), collect(service, other)]
+        with rig(tmp_path, listen, transport=usrpwd("rig-01", "pw1")) as one, \
+                rig(tmp_path, listen, transport=usrpwd("rig-02", "pw2")) as two, \
+                rig(tmp_path, listen, transport=usrpwd("visitor", "pw3")) as visitor, \
+                rig(tmp_path, listen, transport=usrpwd("rig-02", "pw2")) as spy:
+            # A session's own puts reach its own subscribers; these listen on others'.
+            spied = [collect(spy, "rig-01/**"), collect(one, other), collect(spy, "**")]
+            publisher = one.declare_publisher(pose)
+            wait_until(lambda: publisher.matching_status.matching,
+                       "the service's subscriber, seen by the bridge", timeout=5)
+            two.put(pose, b"forged by rig 02")
+            visitor.put(pose, b"forged by a visitor")
+            time.sleep(SETTLE_S)
+            publisher.put(b"cdr of rig 01")
+            two.put(other, b"cdr of rig 02")
+            wait_until(lambda: all(got), "both bridges' messages", timeout=5)
+            time.sleep(SETTLE_S)
+    assert got == [[(pose, b"cdr of rig 01")], [(other, b"cdr of rig 02")]]
+    assert spied == [[], [], []]
 
 
 # -- TLS -----------------------------------------------------------------------------------

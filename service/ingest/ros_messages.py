@@ -146,9 +146,17 @@ def decode(payloads: Sequence[bytes], msgtype: str) -> Stream:
 
 def _u32(rows: np.ndarray, offset, big: np.ndarray) -> np.ndarray:
     """The uint32 at ``offset`` of each row (one offset for all, or one per row)."""
-    at = np.broadcast_to(np.asarray(offset)[..., None] + np.arange(4), (len(rows), 4))
-    raw = np.ascontiguousarray(np.take_along_axis(rows, at, axis=1))
-    return np.where(big, raw.view(">u4")[:, 0], raw.view("<u4")[:, 0]).astype(np.int64)
+    if isinstance(offset, int):
+        raw = np.ascontiguousarray(rows[:, offset:offset + 4])
+    else:
+        raw = np.ascontiguousarray(np.take_along_axis(rows, offset[:, None] + _FOUR, axis=1))
+    value = raw.view("<u4")[:, 0]
+    if big.any():
+        value = np.where(big, raw.view(">u4")[:, 0], value)
+    return value.astype(np.int64)
+
+
+_FOUR = np.arange(4)
 
 
 #: Encapsulation header, stamp, a string's length and its NUL.

@@ -113,7 +113,7 @@ def _choose(option: str, named: str | None, found: list[Topic]) -> Topic:
     what, types = _KINDS[option]
     listing = "; the bag's topics: " + ", ".join(map(str, found))
     if named is None:
-        fitting = [t for t in found if t.msgtype in types]
+        fitting = [t for t in found if t.msgtype in types and t.count]
         if len(fitting) != 1:
             problem = "several topics carry" if fitting else "no topic carries"
             raise UploadError(option, f"{problem} {what} ({' or '.join(types)}): name the "
@@ -287,6 +287,8 @@ def _whole(option: str, topic: str, stream: Stream) -> None:
         more = len(stream.problems) - 1
         raise UploadError(option, f"message {index} on {topic}: {why}"
                                   + (f" (and {more} more)" if more else ""))
+    if not len(stream):
+        raise UploadError(option, f"no message on {topic}")
     stamps, text = stream.stamp_ns, ros_messages.stamp_text
     k = ros_messages.first_disorder(stamps)
     if k is not None:

@@ -241,27 +241,28 @@ class LabellingLoop:
         return np.concatenate(readable) if readable else np.zeros((0, ROW_WIDTH))
 
     def _decode_ros(self, core: SessionCore, messages: list[tuple[str, bytes]]) -> np.ndarray:
-        """The rows a ROS-fed session's pose and wrench messages complete, each run of
-        one kind decoded at once, in the order they came (CDR carries no seal: docs/ros2.md
-        says what protects these keys)."""
-        rows, refused, start = [], [], 0
+        """The rows a ROS-fed session's pose and wrench messages complete (CDR carries no
+        seal: docs/ros2.md says what protects these keys).
+
+        The messages of each kind are decoded at once, the wrench's first: a feed makes
+        its rows from the stamps, whatever the order the two streams came in, so
+        poses that came with the wrench after them are complete in this tick."""
+        by_kind: dict[str, list[bytes]] = {"wrench": [], "pose": [], "samples": []}
+        for kind, payload in messages:
+            by_kind[kind].append(payload)
         with core.lock:
             if core.ros is None:  # sample rows sent to a session of ROS keys, or the reverse
                 core.refuse(len(messages), ["the session takes its samples from its "
                                             "samples_key, not from ROS keys"])
                 return np.zeros((0, ROW_WIDTH))
-            for end in range(1, len(messages) + 1):
-                kind = messages[start][0]
-                if end < len(messages) and messages[end][0] == kind:
-                    continue
-                if kind == "samples":
-                    refused += ["sample rows on samples_key: the session takes its samples "
-                                "from its ROS keys"] * (end - start)
-                else:
-                    made, why = core.ros.take(kind, [p for _, p in messages[start:end]])
+            refused = ["sample rows on samples_key: the session takes its samples from its "
+                       "ROS keys"] * len(by_kind.pop("samples"))
+            rows = []
+            for kind, payloads in by_kind.items():
+                if payloads:
+                    made, why = core.ros.take(kind, payloads)
                     rows.append(made)
                     refused += why
-                start = end
             if refused:
                 core.refuse(len(refused), refused)
         return np.concatenate(rows) if rows else np.zeros((0, ROW_WIDTH))

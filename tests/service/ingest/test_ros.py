@@ -242,6 +242,12 @@ def test_every_problem_of_a_bag_is_named_with_its_topic(tmp_path):
     assert len(read_bag(bag("c2", **ok, _pose2=(POSE, pose)), pose_topic="/pose2")["t"]) == 50
     field, detail = problem_of(bag("d", _pose=(POSE, pose)))
     assert field == "wrench_topic" and detail.startswith("no topic carries a wrench")
+    # A topic of a kind without messages is no topic of that kind; named, it is empty.
+    field, detail = problem_of(bag("d2", _pose=(POSE, pose), _quiet=(WRENCH, [])))
+    assert field == "wrench_topic" and detail.startswith("no topic carries a wrench")
+    assert len(read_bag(bag("d3", **ok, _quiet=(WRENCH, [])))["t"]) == 50
+    assert problem_of(bag("d4", **ok, _quiet=(WRENCH, [])), wrench_topic="/quiet") == (
+        "wrench_topic", "no message on /quiet")
     # An empty bag; not a bag at all.
     assert problem_of(bag("e", _pose=(POSE, []), _wrench=(WRENCH, []))) == (
         "body", "e: the bag holds no messages")

@@ -291,7 +291,7 @@ def build_parser() -> argparse.ArgumentParser:
                                       "(default metadata.csv, else metadata.json, in FOLDER)")
     p.add_argument("--list-topics", action="store_true",
                    help="list the topics of the bag FOLDER names, with their types and "
-                        "counts, and stop")
+                        "counts, and stop (default: import)")
     for option, what in (("pose-topic", "the forceps' pose (PoseStamped or "
                                          "TransformStamped)"),
                          ("wrench-topic", "the jaw's wrench (WrenchStamped)"),

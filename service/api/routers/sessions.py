@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import re
 import secrets
 from collections.abc import AsyncIterator, Callable
 from datetime import datetime
@@ -57,15 +58,21 @@ _ROUTE = "POST /v1/sessions"
 _FDI_CODES = sorted(t.fdi for t in teeth.all_teeth())
 
 
+#: One Zenoh key without wildcards, for the OpenAPI document (`RosIn._one_key` checks it
+#: with messages that say what is wrong).
+_KEY = r"^[^/*$?# \t\n\r\f\v]+(/[^/*$?# \t\n\r\f\v]+)*$"
+
+
 class RosIn(BaseModel):
     """The ROS 2 topics of a session's rig, as Zenoh's ROS 2 bridge puts them on keys
     (docs/ros2.md): the topic ``/lbr/state/pose`` is the key ``lbr/state/pose``."""
 
     model_config = ConfigDict(extra="forbid", strict=True)
 
-    pose_key: str = Field(min_length=1, max_length=200,
+    pose_key: str = Field(min_length=1, max_length=200, json_schema_extra={"pattern": _KEY},
                           description="the key of the forceps' pose topic")
     wrench_key: str = Field(min_length=1, max_length=200,
+                            json_schema_extra={"pattern": _KEY},
                             description="the key of the jaw's wrench topic "
                                         "(geometry_msgs/msg/WrenchStamped)")
     pose_type: Literal[POSE_TYPES] = Field(
@@ -81,11 +88,11 @@ class RosIn(BaseModel):
         if key.startswith("/"):
             raise ValueError(f"a key has no leading '/': the bridge puts the topic {key} on "
                              f"the key {key.strip('/')}")
-        if any(c in key for c in "*$?#") or any(c.isspace() for c in key):
-            raise ValueError("one key, without the wildcards * and $* or the characters "
-                             "? # and white space")
         if "" in key.split("/"):
             raise ValueError("a key has no empty chunk ('//' or a trailing '/')")
+        if not re.fullmatch(_KEY, key):  # fullmatch: a "$" of Python's takes a last "\n"
+            raise ValueError("one key, without the wildcards * and $* or the characters "
+                             "? #, spaces, tabs and line breaks")
         return key
 
 

@@ -1,11 +1,14 @@
 """The OpenAPI document is the contract: schemathesis checks every operation against it.
 
 All of schemathesis's phases (examples, coverage, fuzzing) and checks run, with one
-exception: for POST /v1/extractions and sweep jobs (POST /v1/jobs) the "schema-valid
-request accepted" check is left out, because what JSON Schema cannot say is checked on arrival
-and refused with a 422 naming the field: for an extraction, arrays of equal length,
-strictly increasing t and unit quaternions; for a sweep job, at most 200 grid points
-(the product of the three axes' lengths).
+exception: for POST /v1/extractions, sweep jobs (POST /v1/jobs) and sessions fed by
+ROS 2 (POST /v1/sessions with ``ros``) the "schema-valid request accepted" check is left
+out, because what JSON Schema cannot say is checked on arrival and refused with a 422
+naming the field: for an extraction, arrays of equal length, strictly increasing t and
+unit quaternions; for a sweep job, at most 200 grid points (the product of the three
+axes' lengths); for a ROS key, that it is not under ``mdssb/`` and ends where its
+pattern's ``$`` says (Python's regex ``$``, which schemathesis generates from, also
+takes a last newline, which is not a key).
 """
 
 import shutil
@@ -50,7 +53,9 @@ def test_every_phase_is_enabled():
 def test_every_operation_keeps_its_contract(case):
     excluded = []
     sweep = isinstance(case.body, dict) and case.body.get("kind") == "sweep"
+    ros = isinstance(case.body, dict) and case.body.get("ros") is not None
     if (case.method, case.path) == ("POST", "/v1/extractions") or (
-            (case.method, case.path) == ("POST", "/v1/jobs") and sweep):
+            (case.method, case.path) == ("POST", "/v1/jobs") and sweep) or (
+            (case.method, case.path) == ("POST", "/v1/sessions") and ros):
         excluded = [positive_data_acceptance]
     case.call_and_validate(excluded_checks=excluded)

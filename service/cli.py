@@ -292,13 +292,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--list-topics", action="store_true",
                    help="list the topics of the bag FOLDER names, with their types and "
                         "counts, and stop (default: import)")
-    for option, what in (("pose-topic", "the forceps' pose (PoseStamped or "
-                                         "TransformStamped)"),
-                         ("wrench-topic", "the jaw's wrench (WrenchStamped)"),
-                         ("frame-id", "the frame both must be given in")):
+    for option, what, default in (
+            ("pose-topic", "the forceps' pose (PoseStamped or TransformStamped)",
+             "the one topic of a pose type"),
+            ("wrench-topic", "the jaw's wrench (WrenchStamped)", "the one wrench topic"),
+            ("frame-id", "the frame both must be given in", "the pose's frame")):
         p.add_argument(f"--{option}", help=f"of a rosbag2 recording: {what}, for every row "
-                                           "that names none (default: the one topic of its "
-                                           "kind; the pose's frame)")
+                                           f"that names none (default: {default})")
     p.set_defaults(run=_tool("importer", probe=False))
     p = sub.add_parser("replay", parents=[client],
                        help="stream a stored or CSV recording as a live session",

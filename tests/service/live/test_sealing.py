@@ -23,7 +23,7 @@ from service.live.sealing import OVERHEAD, Seal, SealError, derive_key
 from service.live.transport import zenoh_config
 from service.live.wire import encode_rows, session_key
 from service.settings import Settings
-from service.tools.rig import Rig, rows_of
+from service.tools.rig import Rig, ros_messages, rows_of
 
 DOC = Path(__file__).resolve().parents[3] / "docs" / "live.md"
 TOKEN = "a-session-token"
@@ -201,6 +201,36 @@ def test_a_sealed_session_is_labelled_and_answers_sealed(sealed_client, library_
         spy.close()
     final = state(sealed_client, s["id"])
     assert final["counts"]["rejected"] == 0 and final["counts"]["stored"] == len(rows)
+
+
+def test_a_session_fed_by_ros_topics_on_a_sealed_service_answers_sealed(
+        sealed_client, library_id, endpoint):
+    """CDR from Zenoh's ROS 2 bridge carries no seal (docs/ros2.md): the samples are
+    taken as they come; the labels and feedback are sealed with the session's token."""
+    r = sealed_client.post("/v1/sessions", json={
+        "library_id": library_id, "tooth": 11, "student": "student-ros",
+        "ros": {"pose_key": "sealed-rig/pose", "wrench_key": "sealed-rig/wrench"}})
+    assert r.status_code == 201, r.text
+    s = r.json()
+    e = synthetic.extraction(11, seed=7, duration_s=6)
+    rig, spy = Rig(endpoint), Rig(endpoint)
+    try:
+        rig.seal(s["id"], s["token"])
+        rig.listen(s["id"])
+        spy.listen(s["id"])
+        rig.stream_ros({"pose": "sealed-rig/pose", "wrench": "sealed-rig/wrench"},
+                       ros_messages(e, wrench_hz=500.0), speed=0)
+        wait_until(lambda: state(sealed_client, s["id"])["counts"]["stored"] == len(e.t),
+                   "every pose stored", timeout=30)
+        sealed_client.post(f"/v1/sessions/{s['id']}/end")
+        assert rig.wait_for(s["id"], "ended", timeout=10)
+        assert any(e["type"] == "segment" for _, e in rig.events(s["id"]))
+        heard = [p for key, got in spy.received.items() for _, p in got]
+        assert heard and all(p.startswith(b"MDS\x01") and b"segment" not in p for p in heard)
+    finally:
+        rig.close()
+        spy.close()
+    assert state(sealed_client, s["id"])["counts"]["rejected"] == 0
 
 
 def test_unsealed_forged_and_replayed_samples_are_refused_and_never_stored(

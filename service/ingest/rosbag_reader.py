@@ -23,34 +23,27 @@ topic (``geometry_msgs/msg/PoseStamped`` or ``TransformStamped``) and one wrench
 Each problem is an `UploadError` naming the option at fault (``pose_topic``,
 ``wrench_topic``, ``frame_id``) or ``body``, with the topic and message in the detail.
 
-Reading: rosbags opens every bag and lists its topics. The messages of an MCAP bag are
-taken from its chunks as the mcap library decompresses them, the message records walked
-with ``struct`` (`_mcap_messages`): rosbags' own MCAP reader spends about 4 µs a message
-(2.7 s for ten minutes with a 1 kHz wrench, and the mcap library's reader more),
-this walk a fraction of that. SQLite bags are
-read with rosbags, whose reader is a query.
+Reading: an MCAP bag (a folder of ``.mcap`` files, or one) is read record by record
+(`service.ingest._mcap`: rosbags' own MCAP reader spends about 4 µs a message, 2.7 s
+for ten minutes with a 1 kHz wrench); an uploaded file is read from memory, and
+checked as what it is, a file someone sent. Every other bag (SQLite storage, or MCAP
+files compressed whole) is read with rosbags.
 """
 
 from __future__ import annotations
 
-import io
 import os
 import re
-import struct
-import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
-from mcap.opcode import Opcode
-from mcap.records import Channel, Chunk
-from mcap.stream_reader import get_chunk_data_stream
 from rosbags.rosbag2 import Reader
 from rosbags.rosbag2.errors import ReaderError
 
-from service.ingest import ros_messages
+from service.ingest import _mcap, ros_messages
 from service.ingest.errors import Problems, UploadError
 from service.ingest.ros_messages import POSE_TYPES, WRENCH_TYPES, Stream
 from service.ingest.rules import Upload, finish_upload, metadata_fields
@@ -92,13 +85,29 @@ def topics(path: str | os.PathLike) -> list[Topic]:
     Raises
     ------
     UploadError
-        ``body``: ``path`` is not a bag rosbags can read.
+        ``body``: ``path`` is not a bag that can be read.
     """
-    reader = _open(Path(path))
+    path = Path(path)
+    files = _mcap_files(path)
+    if files:
+        return _mcap_topics(_read_mcap([f.read_bytes() for f in files], path.name))
+    reader = _open(path)
     try:
         return _topics(reader)
     finally:
         reader.close()
+
+
+def _read_mcap(files: list[bytes], name: str) -> _mcap.Content:
+    try:
+        return _mcap.read(files)
+    except (McapError, ValueError, EOFError, UnicodeDecodeError) as e:
+        raise UploadError("body", f"{name}: not a readable MCAP file ({e})") from None
+
+
+def _mcap_topics(content: _mcap.Content) -> list[Topic]:
+    return [Topic(name, content.types[name], len(content.messages[name]))
+            for name in sorted(content.types)]
 
 
 def _topics(reader: Reader) -> list[Topic]:
@@ -157,100 +166,48 @@ def read_bag(path: str | os.PathLike, pose_topic: str | None = None,
         Every problem found, each naming ``body``, ``pose_topic``, ``wrench_topic`` or
         ``frame_id`` (see the module's notes).
     """
-    reader = _open(Path(path))
+    path = Path(path)
+    files = _mcap_files(path)
+    if files:
+        content = _read_mcap([f.read_bytes() for f in files], path.name)
+        return _arrays(path.name, _mcap_topics(content), content.messages.get, pose_topic,
+                       wrench_topic, frame_id)
+    reader = _open(path)
     try:
-        found = _topics(reader)
-        if not any(t.count for t in found):
-            raise UploadError("body", f"{Path(path).name}: the bag holds no messages")
-        problems = Problems()
-        chosen = {option: problems.check(_choose, option, named, found)
-                  for option, named in (("pose_topic", pose_topic),
-                                        ("wrench_topic", wrench_topic))}
-        problems.raise_found()
-        pose, wrench = chosen["pose_topic"], chosen["wrench_topic"]
-        raw: dict[str, list] = {pose.name: [], wrench.name: []}
-        files = _mcap_files(Path(path))
-        if files:
-            for file in files:
-                for topic, data in _mcap_messages(file, set(raw)).items():
-                    raw[topic] += data
-        else:
-            wanted = [c for c in reader.connections if c.topic in raw]
-            for connection, _, data in reader.messages(connections=wanted):
-                raw[connection.topic].append(data)
+        def fetch(topic: str) -> list:
+            wanted = [c for c in reader.connections if c.topic == topic]
+            return [data for _, _, data in reader.messages(connections=wanted)]
+
+        return _arrays(path.name, _topics(reader), fetch, pose_topic, wrench_topic,
+                       frame_id)
     finally:
         reader.close()
-    streams = {option: ros_messages.decode(raw[topic.name], topic.msgtype)
-               for option, topic in (("pose_topic", pose), ("wrench_topic", wrench))}
+
+
+def _arrays(name: str, found: list[Topic], fetch: Callable[[str], list], pose_topic,
+            wrench_topic, frame_id) -> dict[str, np.ndarray]:
+    """`read_bag` of a bag whose topics are ``found``, ``fetch(topic)`` giving the data
+    of a topic's messages."""
+    if not any(t.count for t in found):
+        raise UploadError("body", f"{name}: the bag holds no messages")
+    problems = Problems()
+    chosen = {option: problems.check(_choose, option, named, found)
+              for option, named in (("pose_topic", pose_topic),
+                                    ("wrench_topic", wrench_topic))}
+    problems.raise_found()
+    streams = {option: ros_messages.decode(fetch(topic.name), topic.msgtype)
+               for option, topic in chosen.items()}
     return aligned(streams["pose_topic"], streams["wrench_topic"], frame_id,
-                   {"pose_topic": pose.name, "wrench_topic": wrench.name})
-
-
-MCAP_MAGIC = b"\x89MCAP0\r\n"
-_RECORD = struct.Struct("<BQ")  # opcode, length: the head of every MCAP record
-_CHANNEL_ID = struct.Struct("<H")
-#: A message record's fields before its data: channel id, sequence, log and publish time.
-_MESSAGE_HEAD = 2 + 4 + 8 + 8
-
-
-def _mcap_messages(path: Path, topics: set[str]) -> dict[str, list[memoryview]]:
-    """The data of every message on ``topics`` in the MCAP file, by topic, in the order
-    recorded (chunk after chunk, as written). The file's data section is walked record
-    by record; the summary after it repeats what the data section holds."""
-    found: dict[str, list[memoryview]] = {topic: [] for topic in topics}
-    into: dict[int, list[memoryview]] = {}  # channel id -> the list of its topic
-    try:
-        data = path.read_bytes()
-        if not data.startswith(MCAP_MAGIC):
-            raise ValueError("it does not start with the MCAP magic")
-        at = len(MCAP_MAGIC)
-        while at < len(data):
-            opcode, length = _RECORD.unpack_from(data, at)
-            start, at = at + _RECORD.size, at + _RECORD.size + length
-            if opcode == Opcode.DATA_END:
-                break
-            if opcode == Opcode.CHUNK:
-                chunk = Chunk.read(_stream(memoryview(data)[start:at]))
-                stream, size = get_chunk_data_stream(chunk)
-                _take_messages(stream.read(size), 0, None, found, into)
-            else:  # a file written without chunks holds its records here
-                _take_messages(data, start - _RECORD.size, at, found, into)
-    except (McapError, OSError, ValueError, struct.error) as e:
-        raise UploadError("body", f"{path.name}: not a readable MCAP file ({e})") from None
-    return found
-
-
-def _take_messages(data: bytes, at: int, end: int | None, found: dict, into: dict) -> None:
-    """Append the data of the message records in ``data[at:end]`` to the lists of their
-    topics (``into``, by channel id, made from the channel records met on the way)."""
-    view, end = memoryview(data), len(data) if end is None else end
-    record, channel_id = _RECORD.unpack_from, _CHANNEL_ID.unpack_from
-    while at < end:
-        opcode, length = record(data, at)
-        start = at + _RECORD.size
-        at = start + length
-        if at > end:
-            raise ValueError(f"a record of {length} bytes runs past its end")
-        if opcode == Opcode.MESSAGE:
-            target = into.get(channel_id(data, start)[0])
-            if target is not None:
-                target.append(view[start + _MESSAGE_HEAD:at])
-        elif opcode == Opcode.CHANNEL:
-            channel = Channel.read(_stream(view[start:at]))
-            if channel.topic in found:
-                into[channel.id] = found[channel.topic]
-
-
-def _stream(record: memoryview) -> ReadDataStream:
-    return ReadDataStream(io.BytesIO(record))
+                   {option: topic.name for option, topic in chosen.items()})
 
 
 def _mcap_files(path: Path) -> list[Path]:
     """The MCAP files of a bag in the order recorded (a split bag's ``name_0.mcap``,
-    ``name_1.mcap``, ..., ``name_10.mcap``); none for SQLite storage."""
+    ``name_1.mcap``, ..., ``name_10.mcap``); none for SQLite storage or files
+    compressed whole (rosbags reads those)."""
     if path.is_file():
         return [path] if path.suffix.lower() == ".mcap" else []
-    if any(path.glob("*.db3")):
+    if not path.is_dir() or any(path.glob("*.db3")):
         return []
     return sorted(path.glob("*.mcap"), key=lambda p: [
         int(part) if part.isdigit() else part for part in re.split(r"(\d+)", p.name)])
@@ -361,12 +318,15 @@ def parse_bag(path: str | os.PathLike, query: dict) -> Upload:
 
 
 def parse_mcap(body: bytes, query: dict) -> Upload:
-    """An ``.mcap`` file sent whole (``application/x-mcap``), as an `Upload`; see
-    `parse_bag`. rosbags reads from a file, so the body is written to a temporary one,
-    removed before this returns."""
-    if not body.startswith(MCAP_MAGIC):
-        raise UploadError("body", "not an MCAP file (it does not start with the MCAP magic)")
-    with tempfile.TemporaryDirectory(prefix="mdssb-mcap-") as folder:
-        path = Path(folder) / "upload.mcap"
-        path.write_bytes(body)
-        return parse_bag(path, query)
+    """An ``.mcap`` file sent whole (``application/x-mcap``), with its metadata and
+    `ROS_OPTIONS` in ``query``, as an `Upload`; see `parse_bag`."""
+    problems = Problems()
+    meta = problems.check(metadata_fields, {k: v for k, v in query.items()
+                                            if k not in ROS_OPTIONS}, from_query=True)
+
+    def read() -> dict[str, np.ndarray]:
+        content = _read_mcap([body], "the body")
+        return _arrays("the body", _mcap_topics(content), content.messages.get,
+                       **_options(query))
+
+    return finish_upload(problems, meta, problems.check(read))

@@ -4,6 +4,7 @@ named, and a live feed that makes the rows an imported bag holds."""
 from __future__ import annotations
 
 import shutil
+import struct
 
 import numpy as np
 import pytest
@@ -398,3 +399,44 @@ def test_either_stream_may_run_ahead_of_the_other(recording, first):
     assert refused == [] and len(rows) == len(recording.t)
     full, _ = fed(RosFeed(POSE), messages, np.random.default_rng(4))
     assert np.array_equal(rows, full)
+
+
+def chunk_at(data: bytes) -> int:
+    """Where the first chunk record's body starts in an MCAP file."""
+    at = 8
+    while True:
+        opcode, length = struct.unpack_from("<BQ", data, at)
+        if opcode == 0x06:
+            return at + 9
+        at += 9 + length
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4"])
+def test_a_hostile_mcap_upload_is_refused_before_it_is_decompressed(tmp_path, compression):
+    """An upload is a file someone sent: a chunk that decompresses to more than it
+    says, or says more than a bag may hold, a record past the end, are refused."""
+    stamps = short_stream(5)
+    big = wrench_message(START, (0, 0, 0), (0, 0, 0), frame_id="x" * 20_000_000)
+    path = write_mcap(tmp_path / "bomb.mcap", {"/p": (POSE, pose_messages(stamps)),
+                                               "/w": (WRENCH, [(START, big)])},
+                      compression=compression)
+    data = bytearray(path.read_bytes())
+    assert len(data) < 1_000_000  # 20 MB of frame id, compressed
+    at = chunk_at(data)
+    said = bytearray(data)
+    struct.pack_into("<Q", said, at + 16, 1000)  # the chunk says it holds 1000 bytes
+    with pytest.raises(UploadError) as e:
+        parse_mcap(bytes(said), META)
+    assert e.value.field == "body" and "a chunk of 1001 bytes says it holds 1000" in str(e.value)
+    struct.pack_into("<Q", said, at + 16, 1 << 40)
+    with pytest.raises(UploadError) as e:
+        parse_mcap(bytes(said), META)
+    assert "more than 1073741824 bytes of records once decompressed" in str(e.value)
+    with pytest.raises(UploadError) as e:
+        parse_mcap(bytes(data[:at + 100]), META)
+    assert e.value.field == "body" and "runs past the end" in str(e.value)
+    other = bytearray(data)
+    struct.pack_into("<Q", other, at - 8, 1 << 62)  # the chunk record's own length
+    with pytest.raises(UploadError) as e:
+        parse_mcap(bytes(other), META)
+    assert e.value.field == "body" and "runs past the end" in str(e.value)

@@ -114,7 +114,11 @@ def test_a_teacher_follows_a_session_live_on_the_grid_and_its_page(
     card = f'.session-card[data-session-id="{session["id"]}"]'
     tablet_page.wait_for_selector(card)
     out = tmp_path / "rig.json"
-    process = rig(web, [session], out, duration=20.0, seed=41)
+    # Twice real time: what the page shows is on the recording's clock (the light after
+    # 10 s of motion, the motion plot's last 10 s), and a label's lag is measured from
+    # the rig receiving it, whatever the pace; ten wall seconds leave the grid's 1.5 s
+    # polls time to show the light before the session ends.
+    process = rig(web, [session], out, duration=20.0, speed=2.0, seed=41)
     try:
         # The grid: its student, tooth, and a light once 10 s of motion are compared.
         try:
@@ -178,7 +182,9 @@ def test_a_dropped_stream_resumes_without_a_duplicate_or_a_missing_window(web, p
                             tooth_frame=frame(21, 42, 14.0))
     open_session(page, web, "admin", session["id"])
     out = tmp_path / "rig.json"
-    process = rig(web, [session], out, duration=14.0, seed=42, tooth=21)
+    # Twice real time: the 14 s recording still outlasts the 2 s outage by seconds, and
+    # a resumed stream replays what it missed whenever it comes back.
+    process = rig(web, [session], out, duration=14.0, speed=2.0, seed=42, tooth=21)
     try:
         page.wait_for_function(
             "document.querySelector('section.timeline').dataset.segments >= 3", timeout=30_000)
@@ -320,9 +326,9 @@ def test_the_feedback_shown_is_the_latest_and_the_primitives_read_at_tablet_widt
     try:
         open_session(page, web, "researcher", session["id"])
         out = tmp_path / "rig.json"
-        # Four times real time, and not ended: the session stays active, and once the
+        # Eight times real time, and not ended: the session stays active, and once the
         # motion stops its feedback keeps coming (once a second), none of it new.
-        finished(rig(web, [session], out, duration=30.0, speed=4, seed=45, end=False), out,
+        finished(rig(web, [session], out, duration=30.0, speed=8, seed=45, end=False), out,
                  timeout=120)
         api = web.client("researcher")
         page.wait_for_function("window.__feedback.length >= 2 && "

@@ -73,6 +73,15 @@ class Cluster:
         os.killpg(process.pid, signal.SIGKILL)
         process.wait(timeout=10)
 
+    def restore(self) -> None:
+        """Start again the scheduler and the workers a test killed, under their names."""
+        if self.scheduler is not None and self.scheduler.poll() is not None:
+            self.start_scheduler()
+        for name, process in list(self.workers.items()):
+            if process.poll() is not None:
+                self.start_worker(name)
+        self.wait_for_workers(len(self.workers))
+
     def stop(self) -> None:
         for process in [*self.workers.values(), self.scheduler]:
             if process is not None and process.poll() is None:
@@ -80,13 +89,16 @@ class Cluster:
 
 
 @contextmanager
-def dask_cluster(logs: Path, n_workers: int = 2):
+def dask_cluster(logs: Path, n_workers: int = 2, wait: bool = True):
+    """The cluster's processes, once its workers are known to the scheduler (or at once,
+    not ``wait``: `Cluster.wait_for_workers` tells then)."""
     cluster = Cluster(logs)
     cluster.start_scheduler()
     try:
         for k in range(n_workers):
             cluster.start_worker(f"w{k}")
-        cluster.wait_for_workers(n_workers)
+        if wait:
+            cluster.wait_for_workers(n_workers)
         yield cluster
     finally:
         cluster.stop()
@@ -149,8 +161,12 @@ def database():
 def running(database, tmp_path_factory):
     """A cluster and a service using it, with 24 expert extractions uploaded."""
     folder = tmp_path_factory.mktemp("dask")
-    with dask_cluster(folder) as cluster, service_on(cluster, folder, database) as client:
+    # The service starts and takes the uploads while the cluster boots: it connects to
+    # the scheduler only once a job is queued.
+    with dask_cluster(folder, wait=False) as cluster, \
+            service_on(cluster, folder, database) as client:
         ids = upload(client, 24, seed=41)
+        cluster.wait_for_workers(len(cluster.workers))
         yield cluster, client, ids
 
 
@@ -222,19 +238,21 @@ def test_a_cancelled_dask_sweep_stops_its_points_and_writes_nothing(running, dat
 
 
 @contextmanager
-def slow_job_computing(folder: Path, seed: int):
-    """A cluster and service of their own, and a slow job computing on them."""
-    with fresh_postgres_database("mdssb_dask") as url, dask_cluster(folder) as cluster, \
-            service_on(cluster, folder, url) as client:
-        ids = upload(client, 24, seed=seed)
+def slow_job_computing(running, url: str):
+    """A slow job computing on the module's cluster and service; whatever of the cluster
+    the test kills is started again after it, so the next test finds it whole."""
+    cluster, client, ids = running
+    try:
         job_id = submit(client, {"params": SLOW, "filter": {"ids": ids}})
         yield url, cluster, client, job_id, computing(client, job_id)
+    finally:
+        cluster.restore()
 
 
 @pytest.mark.timeout(400)
-def test_a_dask_worker_killed_mid_job_reruns_it_elsewhere_once(tmp_path):
-    with slow_job_computing(tmp_path, seed=43) as (url, cluster, client, job_id, running):
-        first = running["node"]
+def test_a_dask_worker_killed_mid_job_reruns_it_elsewhere_once(running, database):
+    with slow_job_computing(running, database) as (url, cluster, client, job_id, job):
+        first = job["node"]
         names = {address: name for name, address in cluster.addresses().items()}
         cluster.kill(cluster.workers[names[first]])
         state = settled(client, job_id)
@@ -245,8 +263,8 @@ def test_a_dask_worker_killed_mid_job_reruns_it_elsewhere_once(tmp_path):
 
 
 @pytest.mark.timeout(400)
-def test_a_lost_scheduler_requeues_the_job_and_it_runs_once_it_is_back(tmp_path):
-    with slow_job_computing(tmp_path, seed=47) as (url, cluster, client, job_id, _):
+def test_a_lost_scheduler_requeues_the_job_and_it_runs_once_it_is_back(running, database):
+    with slow_job_computing(running, database) as (url, cluster, client, job_id, _):
         cluster.kill(cluster.scheduler)
         for worker in cluster.workers.values():
             cluster.kill(worker)

@@ -19,7 +19,8 @@ from service.live.transport import free_port
 from service.store import migrate
 
 MDSSB = Path(sys.executable).with_name("mdssb")
-JOBS = 4
+#: One job for each worker's one slot: both workers must take part.
+JOBS = 2
 
 
 @pytest.fixture(scope="module")

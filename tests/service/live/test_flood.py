@@ -20,6 +20,14 @@ HERE = Path(__file__).parents[1]
 LOOKAHEAD_S = 1.0
 #: As in test_live_e2e: allowed on top of the look-ahead on this shared 2-core machine.
 DELAY_MARGIN_S = 0.35
+#: How long the rig streams, in real time. The flood is a burst of well under a second,
+#: 3 s after the attacker connects (about 2 s into the stream); what a stalled peer can
+#: do to the session's link takes up to Zenoh's 5 s `wait_before_close` after it, so 15 s
+#: of stream take in the flood and all of that twice over.
+DURATION_S = 15
+#: The attacker stays connected (its subscriber stalled) this long: past the end of the
+#: stream and the rig's linger (both processes take a few seconds to start).
+HOLD_S = DURATION_S + 6
 TOKENS = "admin:flood-admin"
 AUTH = {"Authorization": "Bearer flood-admin"}
 
@@ -43,21 +51,24 @@ def test_a_stalled_subscriber_and_a_flood_leave_a_session_on_time_and_whole(tmp_
             attacker = subprocess.Popen(
                 [sys.executable, str(HERE / "attacker.py"), "--endpoint", endpoint,
                  "--session", session["id"], "--messages", "400", "--size", "262144",
-                 "--after", "3", "--hold", "30"], stdout=subprocess.PIPE, text=True)
+                 "--after", "3", "--hold", str(HOLD_S)], stdout=subprocess.PIPE, text=True)
             out = tmp_path / "rig.json"
             subprocess.run(
                 [sys.executable, str(HERE / "rig.py"), "--endpoint", endpoint,
                  "--session", session["id"], f"--token={session['token']}", "--tooth", "11",
-                 "--seed", "41", "--duration", "20", "--speed", "1", "--batch", "5",
+                 "--seed", "41", "--duration", str(DURATION_S), "--speed", "1", "--batch", "5",
                  "--linger", "2", "--out", str(out), "--bearer", "flood-admin",
                  "--end-url", f"{base}/v1/sessions/{session['id']}/end"],
                 check=True, timeout=200)
+            # The stalled subscriber was there for the whole of the stream and its labels.
+            stalled_throughout = attacker.poll() is None
             attack = json.loads(attacker.communicate(timeout=60)[0])
             state = api.get(f"/v1/sessions/{session['id']}").json()
             live = api.get("/v1/live").json()["stats"]
     finally:
         kill_all(service)
     result = json.loads(out.read_text())[session["id"]]
+    assert stalled_throughout, "the attacker left before the rig was done"
     assert attack["messages"] == 400
     t, sent = np.asarray(result["t"]), np.asarray(result["sent"])
     assert state["counts"]["stored"] == len(t) and state["counts"]["gaps"] == 0

@@ -8,6 +8,7 @@ import json
 import threading
 import time
 import uuid
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import httpx
@@ -72,11 +73,19 @@ def pair(tmp_path_factory):
         a = ServiceProcess(tmp_path_factory.mktemp("instance-a"), url)
         b = ServiceProcess(tmp_path_factory.mktemp("instance-b"), url, host="localhost")
         try:
-            a.start()
-            b.start()
+            # Both at once, as a deployment starts them: the first migrates the new
+            # database, the other waits for it (service.store.migrate).
+            with ThreadPoolExecutor(2) as pool:
+                for started in [pool.submit(a.start), pool.submit(b.start)]:
+                    started.result()
             p = Pair(url, a, b)
-            ids = [a.http.post("/v1/extractions", json=e.to_dict()).json()["id"]
-                   for e in synthetic.library(12, seed=5)]
+            # Through both at once, each an instance's share of the one database.
+            experts = synthetic.library(12, seed=5)
+            with ThreadPoolExecutor(2) as pool:
+                ids = list(pool.map(
+                    lambda k: (a, b)[k % 2].http.post(
+                        "/v1/extractions", json=experts[k].to_dict()).json()["id"],
+                    range(len(experts))))
             # Two jobs through each instance; each instance runs one job at a time.
             p.job_ids = [via.http.post("/v1/jobs", json={
                 "params": {"n_bootstrap": 0}, "filter": {"ids": ids}}).json()["id"]

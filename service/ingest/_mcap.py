@@ -7,9 +7,12 @@ reader takes 11 µs a message and rosbags' 4 µs, where a bag of ten minutes wit
 1 kHz wrench holds 660,000.
 
 An upload is a file someone sent, so nothing here trusts a length: a record that runs
-past its end, a chunk whose data is not the size its header says, or a file that
-decompresses to more than `MAX_BYTES` in all is refused with a ValueError before any
-more is read or allocated.
+past its end, a chunk whose data is not the size its header says, a file that
+decompresses to more than `MAX_BYTES` in all or to more than `MAX_RATIO` times its own
+size, a chunk holding records other than schemas, channels and messages, or more than
+`MAX_MESSAGES` messages are refused with a ValueError before any more is read or
+allocated. Only the messages of the topics whose type is asked for are kept; the others
+are counted.
 """
 
 from __future__ import annotations
@@ -28,6 +31,13 @@ MAGIC = b"\x89MCAP0\r\n"
 #: Bytes of records a bag may hold in all, decompressed: about two hours of a 100 Hz
 #: pose and a 1 kHz wrench (82 MB for ten minutes).
 MAX_BYTES = 1 << 30
+#: Decompressed records per byte of file at most: zstd makes real bags 2 to 4 times
+#: smaller; what expands a hundredfold is not a recording.
+MAX_RATIO = 64
+#: Message records at most: 2.5 hours of a 100 Hz pose and a 1 kHz wrench.
+MAX_MESSAGES = 10_000_000
+#: The records a chunk may hold (the MCAP specification's).
+_IN_CHUNKS = (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE)
 _RECORD = struct.Struct("<BQ")  # opcode, length: the head of every record
 _CHANNEL_ID = struct.Struct("<H")
 #: A message record's fields before its data: channel id, sequence, log and publish time.
@@ -40,26 +50,34 @@ class Content:
 
     #: Topic -> its message type (its schema's name).
     types: dict[str, str] = field(default_factory=dict)
-    #: Topic -> the data of its messages, in the order recorded.
+    #: Topic -> its number of messages.
+    counts: dict[str, int] = field(default_factory=dict)
+    #: Topic -> the data of its messages, in the order recorded (of the types kept).
     messages: dict[str, list[memoryview]] = field(default_factory=dict)
-    _by_channel: dict[int, list[memoryview]] = field(default_factory=dict)
+    #: The message types whose messages are kept.
+    keep: tuple[str, ...] = ()
+    _by_channel: dict[int, str] = field(default_factory=dict)
     _schemas: dict[int, str] = field(default_factory=dict)
     _left: int = MAX_BYTES
+    _messages_left: int = MAX_MESSAGES
 
 
-def read(files: list[bytes]) -> Content:
-    """The topics and messages of MCAP files (a split bag's, in order): the data section
-    of each, record by record, up to its end (the summary after it repeats what it
-    holds).
+def read(files: list[bytes], keep: tuple[str, ...]) -> Content:
+    """The topics of MCAP files (a split bag's, in order), and the messages of those
+    whose type is in ``keep``: the data section of each file, record by record, up to
+    its end (the summary after it repeats what it holds).
 
     Raises
     ------
     ValueError
         Not an MCAP file, a record cut short or running past its end, a chunk compressed
-        otherwise than with zstd or lz4, or not of the size it says, or more than
-        `MAX_BYTES` of records in all; mcap's own errors for a malformed record.
+        otherwise than with zstd or lz4, or not of the size it says, or holding another
+        record than a schema, a channel or a message, more than `MAX_BYTES` of records
+        or `MAX_RATIO` times the files' size, more than `MAX_MESSAGES` messages. mcap,
+        zstandard and lz4 raise errors of their own for what they cannot read.
     """
-    content = Content()
+    content = Content(keep=keep, _left=min(MAX_BYTES, MAX_RATIO * sum(map(len, files))),
+                      _messages_left=MAX_MESSAGES)
     for data in files:
         if not data.startswith(MAGIC):
             raise ValueError("it does not start with the MCAP magic")
@@ -70,7 +88,7 @@ def read(files: list[bytes]) -> Content:
 def _walk(data: bytes, at: int, end: int, content: Content, top: bool = False) -> None:
     view = memoryview(data)
     record, channel_id = _RECORD.unpack_from, _CHANNEL_ID.unpack_from
-    by_channel = content._by_channel
+    by_channel, counts, messages = content._by_channel, content.counts, content.messages
     while at < end:
         if at + _RECORD.size > end:
             raise ValueError("a record is cut short")
@@ -79,14 +97,28 @@ def _walk(data: bytes, at: int, end: int, content: Content, top: bool = False) -
         at = start + length
         if at > end:
             raise ValueError(f"a record of {length} bytes runs past the end")
+        if not top and opcode not in _IN_CHUNKS:
+            raise ValueError(f"a chunk holds a record of opcode {opcode:#04x}")
         if opcode == Opcode.MESSAGE:
-            target = by_channel.get(channel_id(data, start)[0])
-            if target is not None:
-                target.append(view[start + _MESSAGE_HEAD:at])
+            if length < _MESSAGE_HEAD:
+                raise ValueError("a message record is cut short")
+            topic = by_channel.get(channel_id(data, start)[0])
+            if topic is not None:
+                counts[topic] += 1
+                target = messages.get(topic)
+                if target is not None:
+                    target.append(view[start + _MESSAGE_HEAD:at])
+            content._messages_left -= 1
+            if content._messages_left < 0:
+                raise ValueError(f"more than {MAX_MESSAGES} messages")
         elif opcode == Opcode.CHANNEL:
             channel = Channel.read(_stream(view[start:at]))
-            content.types[channel.topic] = content._schemas.get(channel.schema_id, "")
-            by_channel[channel.id] = content.messages.setdefault(channel.topic, [])
+            msgtype = content._schemas.get(channel.schema_id, "")
+            content.types[channel.topic] = msgtype
+            counts.setdefault(channel.topic, 0)
+            by_channel[channel.id] = channel.topic
+            if msgtype in content.keep:
+                messages.setdefault(channel.topic, [])
         elif opcode == Opcode.SCHEMA:
             schema = Schema.read(_stream(view[start:at]))
             content._schemas[schema.id] = schema.name
@@ -102,7 +134,8 @@ def _inflate(chunk: Chunk, content: Content) -> bytes:
     what the files may still hold."""
     size = chunk.uncompressed_size
     if size > content._left:
-        raise ValueError(f"more than {MAX_BYTES} bytes of records once decompressed")
+        raise ValueError(f"more records once decompressed than a bag of its size holds "
+                         f"(at most {MAX_RATIO} times its size, {MAX_BYTES} bytes)")
     content._left -= size
     if chunk.compression == "":
         records = chunk.data

@@ -42,8 +42,11 @@ _LAYOUTS = {"geometry_msgs/msg/PoseStamped": (0, 7),
 _CDR_BE, _CDR_LE = 0, 1
 #: Bytes a writer may pad a message with past its last field (to a multiple of 4).
 _MAX_PADDING = 3
-#: Messages read per gathered block: bounds the index arrays of mixed-length streams.
+#: Messages of one length copied together when a stream mixes lengths.
 _BLOCK = 16_384
+#: Longer than any pose or wrench message (76 to 108 bytes with short frame ids): a
+#: longer one is refused unread. Also keeps every offset below 2**20 (`_read_rows`).
+MAX_MESSAGE_BYTES = 4096
 _NS = 1_000_000_000
 
 
@@ -105,23 +108,27 @@ def decode(payloads: Sequence[bytes], msgtype: str) -> Stream:
     """
     n_strings, width = _LAYOUTS[msgtype]
     lengths = np.fromiter(map(len, payloads), dtype=np.int64, count=len(payloads))
-    data = np.frombuffer(b"".join(payloads), dtype=np.uint8)
-    starts = np.zeros(len(payloads), np.int64)
-    np.cumsum(lengths[:-1], out=starts[1:])
     parts, problems = [], []
-    for length in np.unique(lengths).tolist():
+    for index in np.flatnonzero(lengths > MAX_MESSAGE_BYTES).tolist():
+        problems.append((index, f"{lengths[index]} bytes: more than any {msgtype} of a rig "
+                                f"({MAX_MESSAGE_BYTES} at most)"))
+    for length in np.unique(lengths[lengths <= MAX_MESSAGE_BYTES]).tolist():
         where = np.flatnonzero(lengths == length)
-        if len(where) == len(payloads):  # the rule: one length, so one view, no copy
-            parts.append(_read_rows(data.reshape(-1, length), where, n_strings, width,
-                                    problems))
-            break
-        for block in range(0, len(where), _BLOCK):
-            index = where[block:block + _BLOCK]
-            rows = data[starts[index, None] + np.arange(length)]
+        if length < _SHORTEST:
+            problems += [(int(i), f"{length} bytes: too short for a stamped message")
+                         for i in where]
+            continue
+        whole = len(where) == len(payloads)  # the rule: one length for all
+        for block in range(0, len(where), len(where) if whole else _BLOCK):
+            index = where if whole else where[block:block + _BLOCK]
+            joined = b"".join(payloads if whole else [payloads[i] for i in index.tolist()])
+            rows = np.frombuffer(joined, dtype=np.uint8).reshape(len(index), length)
             parts.append(_read_rows(rows, index, n_strings, width, problems))
     problems.sort()
     if not parts:
-        return empty_stream(msgtype)
+        stream = empty_stream(msgtype)
+        stream.problems = problems
+        return stream
     index = np.concatenate([p[0] for p in parts])
     order = np.argsort(index, kind="stable")
     # Each block numbered its own frame ids: one code per distinct name, then the codes
@@ -171,10 +178,6 @@ def _read_rows(rows: np.ndarray, index: np.ndarray, n_strings: int, width: int,
     n, length = rows.shape
     nothing = (index[:0], np.zeros(0, np.int64), np.zeros((0, width)), [],
                np.zeros(0, np.intp))
-    if length < _SHORTEST:
-        problems.extend((int(i), f"{length} bytes: too short for a stamped message")
-                        for i in index)
-        return nothing
     ok = np.ones(n, bool)
     reasons = np.full(n, "", dtype=object)
 

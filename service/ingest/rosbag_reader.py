@@ -39,9 +39,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from mcap.exceptions import McapError
 from rosbags.rosbag2 import Reader
-from rosbags.rosbag2.errors import ReaderError
 
 from service.ingest import _mcap, ros_messages
 from service.ingest.errors import Problems, UploadError
@@ -73,7 +71,7 @@ def _open(path: Path) -> Reader:
     try:
         reader = Reader(path)
         reader.open()
-    except (ReaderError, OSError, ValueError, KeyError) as e:
+    except Exception as e:  # whatever a damaged bag makes rosbags raise (TypeError, too)
         raise UploadError("body", f"{path.name}: not a rosbag2 recording ({e})") from None
     return reader
 
@@ -100,13 +98,13 @@ def topics(path: str | os.PathLike) -> list[Topic]:
 
 def _read_mcap(files: list[bytes], name: str) -> _mcap.Content:
     try:
-        return _mcap.read(files)
-    except (McapError, ValueError, EOFError, UnicodeDecodeError) as e:
+        return _mcap.read(files, keep=(*POSE_TYPES, *WRENCH_TYPES))
+    except Exception as e:  # what mcap, zstandard and lz4 raise on a bad file is theirs
         raise UploadError("body", f"{name}: not a readable MCAP file ({e})") from None
 
 
 def _mcap_topics(content: _mcap.Content) -> list[Topic]:
-    return [Topic(name, content.types[name], len(content.messages[name]))
+    return [Topic(name, content.types[name], content.counts[name])
             for name in sorted(content.types)]
 
 
@@ -176,7 +174,11 @@ def read_bag(path: str | os.PathLike, pose_topic: str | None = None,
     try:
         def fetch(topic: str) -> list:
             wanted = [c for c in reader.connections if c.topic == topic]
-            return [data for _, _, data in reader.messages(connections=wanted)]
+            try:
+                return [data for _, _, data in reader.messages(connections=wanted)]
+            except Exception as e:  # what rosbags raises on a damaged bag is its own
+                raise UploadError("body", f"{path.name}: a message of {topic} cannot be "
+                                          f"read ({e})") from None
 
         return _arrays(path.name, _topics(reader), fetch, pose_topic, wrench_topic,
                        frame_id)

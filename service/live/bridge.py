@@ -96,6 +96,7 @@ class LiveBridge:
         #: Set once work and store have stopped: the send thread empties its queue, ends.
         self._sent = threading.Event()
         self._ends_lock = threading.Lock()
+        self._listening = threading.Lock()
         #: Per session being ended: its lock and how many ends hold or wait for it.
         self._ending: dict[str, tuple[threading.Lock, int]] = {}
         self._threads: list[threading.Thread] = []
@@ -155,14 +156,17 @@ class LiveBridge:
         instance labels it (docs/ros2.md): messages that come here for a session whose
         owner is gone take it over, as sample rows do. Read at start, after every
         heartbeat, and when a session here starts or ends."""
-        with transaction(self.db, read_only=True) as db:
-            active = queries.active_ros_sessions(db)
-        routes = {ros[f"{kind}_key"]: (session_id, kind)
-                  for session_id, ros in active.items() for kind in ("pose", "wrench")}
-        for session_id in active:
-            self.owned.expect(session_id)
-        self.labelling.ros_routes = routes  # replaced whole: the work thread reads it
-        self.transport.listen_ros(set(routes))
+        # One reading applied at a time: an older one applied after a newer one would
+        # drop the keys of the session that started in between.
+        with self._listening:
+            with transaction(self.db, read_only=True) as db:
+                active = queries.active_ros_sessions(db)
+            routes = {ros[f"{kind}_key"]: (session_id, kind)
+                      for session_id, ros in active.items() for kind in ("pose", "wrench")}
+            for session_id in active:
+                self.owned.expect(session_id)
+            self.labelling.ros_routes = routes  # replaced whole: the work thread reads it
+            self.transport.listen_ros(set(routes))
 
     # -- state, for GET /v1/live ----------------------------------------------------------
 

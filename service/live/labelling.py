@@ -156,7 +156,11 @@ class LabellingLoop:
                 continue
             sessions[session_id] = core
             with self.busy.timed("decode_s"):
-                delivered.append((core, self._decode(core, payloads)))
+                try:
+                    delivered.append((core, self._decode(core, payloads)))
+                except Exception:  # a bug with one session's messages costs it alone
+                    log.exception("the messages of session %s could not be decoded",
+                                  session_id)
         if not delivered:
             return
         with self.busy.timed("decode_s"):

@@ -19,7 +19,10 @@ Rules:
   wrench is kept back to the last pose taken, at most `MAX_WRENCH` samples: either
   stream may run ahead of the other by a minute.
 - Every message must be in the session's frame: ``frame_id`` when the session names
-  one, else the frame of the first pose taken; a message in another is refused.
+  one, else the frame of the first message read, pose or wrench (a bag is refused
+  whole when its two topics differ; a session cannot wait for the whole, so it refuses
+  what does not match what came first, and says so in every refusal). After a restart
+  the first message read afterwards sets it again.
 - After a restart or a takeover the feed goes on from the stored rows: ``seq`` after
   the last stored one, poses after its ``t``.
 """
@@ -52,7 +55,7 @@ class RosFeed:
     pose_type : str
         ``geometry_msgs/msg/PoseStamped`` or ``geometry_msgs/msg/TransformStamped``.
     frame_id : str, optional
-        The frame every message must be in; by default the first pose's.
+        The frame every message must be in; by default the first message's.
     next_seq : int
         The ``seq`` of the next row made.
     after_t : float
@@ -100,13 +103,11 @@ class RosFeed:
         return self._ready(refused), refused
 
     def _in_frame(self, stream, kind: str, refused: list[str]) -> np.ndarray:
-        """Which messages are in the session's frame (the first pose's, if not named)."""
+        """Which messages are in the session's frame (if not named, the first message's)."""
         if not len(stream):
             return np.zeros(0, bool)
-        if self.frame_id is None and kind == "pose":
+        if self.frame_id is None:
             self.frame_id = stream.frame_ids[stream.frame_of[0]]
-        if self.frame_id is None:  # a wrench before any pose: its frame is checked later
-            return np.ones(len(stream), bool)
         names = np.array(stream.frame_ids, dtype=object)[stream.frame_of]
         keep = names == self.frame_id
         refused += [f"{kind} message in frame {name!r}, not the session's {self.frame_id!r}"

@@ -239,6 +239,17 @@ class LiveSession(Base):
     ended_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
 
 
+class LiveSessionRosKey(Base):
+    """A ROS 2 key an active session takes its samples from (docs/ros2.md): one session
+    at a time per key, held by the primary key, released when the session ends."""
+
+    __tablename__ = "live_session_ros_keys"
+
+    key: Mapped[str] = mapped_column(String(200), primary_key=True)
+    session_id: Mapped[str] = mapped_column(
+        ForeignKey("live_sessions.id", ondelete="CASCADE"), index=True)
+
+
 class LiveSessionChunk(Base):
     """Samples of a live session as stored in one batch: ``mdssb.sample.v1`` rows."""
 

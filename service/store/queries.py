@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 from sqlalchemy import delete, func, insert, or_, select, update
+from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, defer
 
 from mdssb import SAMPLE_ARRAYS
@@ -16,6 +17,7 @@ from service.store.models import (
     Library,
     LiveSession,
     LiveSessionChunk,
+    LiveSessionRosKey,
     ServiceInstance,
     Sweep,
 )
@@ -341,6 +343,19 @@ def active_ros_sessions(session: Session) -> dict[str, dict]:
     return {session_id: ros for session_id, ros in rows if ros}
 
 
+def claim_ros_keys(session: Session, session_id: str, keys: list[str]) -> bool:
+    """Hold ``keys`` for the session; False, holding none, when an active session holds
+    one of them already (the key's row is its primary key: a concurrent claim waits for
+    the first to commit, then fails)."""
+    try:
+        with session.begin_nested():
+            session.execute(insert(LiveSessionRosKey), [
+                {"key": key, "session_id": session_id} for key in keys])
+    except IntegrityError:
+        return False
+    return True
+
+
 def get_live_session(session: Session, session_id: str) -> LiveSession | None:
     return session.get(LiveSession, session_id)
 
@@ -398,10 +413,13 @@ def update_live_session_progress(session: Session,
 
 def end_live_session(session: Session, session_id: str, *, ended_at, last_seq: int | None,
                      counts: dict, events: list[dict], summary: dict) -> None:
-    """Mark a live session ended, with its final counts, event log and summary."""
+    """Mark a live session ended, with its final counts, event log and summary; the ROS
+    keys it held are free again."""
     session.execute(update(LiveSession).where(LiveSession.id == session_id).values(
         state=SessionState.ENDED, ended_at=ended_at, last_seq=last_seq, counts=counts,
         events=events, summary=summary))
+    session.execute(delete(LiveSessionRosKey).where(
+        LiveSessionRosKey.session_id == session_id))
 
 
 def library_prevalence(session: Session, library_id: str) -> dict | None:

@@ -60,7 +60,7 @@ _FDI_CODES = sorted(t.fdi for t in teeth.all_teeth())
 
 #: One Zenoh key without wildcards, for the OpenAPI document (`RosIn._one_key` checks it
 #: with messages that say what is wrong).
-_KEY = r"^[^/*$?# \t\n\r\f\v]+(/[^/*$?# \t\n\r\f\v]+)*$"
+_KEY = r"^(?!@)[^/*$?#\x00-\x20\x7f]+(/(?!@)[^/*$?#\x00-\x20\x7f]+)*$"
 
 
 class RosIn(BaseModel):
@@ -79,7 +79,7 @@ class RosIn(BaseModel):
         default=POSE_TYPES[0], description="the pose topic's message type")
     frame_id: str | None = Field(
         default=None, min_length=1, max_length=200,
-        description="the frame every message must be in (default: the first pose's)")
+        description="the frame every message must be in (default: the first message's)")
 
     @field_validator("pose_key", "wrench_key")
     @classmethod
@@ -90,9 +90,12 @@ class RosIn(BaseModel):
                              f"the key {key.strip('/')}")
         if "" in key.split("/"):
             raise ValueError("a key has no empty chunk ('//' or a trailing '/')")
+        if any(chunk.startswith("@") for chunk in key.split("/")):
+            raise ValueError("a chunk starting with @ is Zenoh's own (@/ is its admin "
+                             "space), never a topic's")
         if not re.fullmatch(_KEY, key):  # fullmatch: a "$" of Python's takes a last "\n"
             raise ValueError("one key, without the wildcards * and $* or the characters "
-                             "? #, spaces, tabs and line breaks")
+                             "? #, spaces and control characters")
         return key
 
 
@@ -275,6 +278,12 @@ def start_session(body: SessionIn, request: Request, session: DbSession, caller:
         token_hash=token_hash(token),
         owner_hash=caller.token_hash, counts={},
         instance=bridge.name, ros=ros)
+    if ros is not None and not queries.claim_ros_keys(session, row.id, [ros["pose_key"],
+                                                                       ros["wrench_key"]]):
+        # Another start named one of them at the same time, and came first.
+        raise field_problem("ros.pose_key", f"{ros['pose_key']} or {ros['wrench_key']} "
+                                            "feeds another active session; end it first",
+                            status=409)
     try:
         live = bridge.prepare(row)
     except InputError as e:  # the labeller refused the tooth frame

@@ -3,6 +3,7 @@ Zenoh's ROS 2 bridge forwards them (real Zenoh on loopback, in this process)."""
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from types import SimpleNamespace
 
 import numpy as np
@@ -79,6 +80,10 @@ def start(client, library_id, ros, **extra):
     ({"pose_key": "rig/p", "wrench_key": "rig/w", "pose_type": "geometry_msgs/msg/Pose"},
      "ros.pose_type"),
     ({"pose_key": "rig/p"}, "ros.wrench_key"),
+    ({"pose_key": "@/router", "wrench_key": "rig/w"}, "ros.pose_key"),
+    ({"pose_key": "rig/p", "wrench_key": "rig/@w"}, "ros.wrench_key"),
+    ({"pose_key": "rig/p\x00", "wrench_key": "rig/w"}, "ros.pose_key"),
+    ({"pose_key": "rig/p", "wrench_key": "rig/w\n"}, "ros.wrench_key"),
 ])
 def test_a_session_refuses_ros_keys_it_cannot_take_naming_the_field(client, library_id, ros,
                                                                      field):
@@ -131,3 +136,39 @@ def test_a_session_fed_by_ros_topics_labels_as_its_sample_rows_would(client, lib
     nxt = start(client, library_id, ROS)
     assert nxt.status_code == 201, nxt.text
     assert client.post(f"/v1/sessions/{nxt.json()['id']}/end").status_code == 200
+
+
+def test_empty_puts_on_a_ros_key_cost_no_other_session_a_sample(client, library_id, rig,
+                                                               recording):
+    """Anyone who may put on a ROS key may put nothing on it: refused, one by one."""
+    fed = start(client, library_id, {"pose_key": "rig9/p", "wrench_key": "rig9/w"}).json()
+    other = start(client, library_id, None).json()
+    publisher = rig.session.declare_publisher("rig9/p")
+    wait_until(lambda: publisher.matching_status.matching, "the service's subscriber",
+               timeout=10)
+    rows = rows_of(recording)[:600]
+    for lo in range(0, len(rows), 20):
+        for _ in range(10):
+            publisher.put(b"")
+        rig.stream(other["id"], rows[lo:lo + 20], batch=20, speed=0)
+    wait_until(lambda: client.get(f"/v1/sessions/{other['id']}").json()["counts"][
+        "stored"] == 600, "the other session's samples", timeout=30)
+    wait_until(lambda: client.get(f"/v1/sessions/{fed['id']}").json()["counts"][
+        "rejected"] == 300, "every empty put refused", timeout=30)
+    publisher.undeclare()
+    for s in (fed, other):
+        assert client.post(f"/v1/sessions/{s['id']}/end").status_code == 200
+
+
+def test_concurrent_starts_naming_one_key_give_it_to_one_session(client, library_id):
+    ros = {"pose_key": "rig10/p", "wrench_key": "rig10/w"}
+    with ThreadPoolExecutor(6) as pool:
+        answers = list(pool.map(lambda _: start(client, library_id, ros), range(6)))
+    assert sorted(r.status_code for r in answers) == [201, 409, 409, 409, 409, 409]
+    refused = [r.json() for r in answers if r.status_code == 409]
+    assert all(r["errors"][0]["field"] == "ros.pose_key" for r in refused)
+    won = next(r.json() for r in answers if r.status_code == 201)
+    assert client.post(f"/v1/sessions/{won['id']}/end").status_code == 200
+    again = start(client, library_id, ros)
+    assert again.status_code == 201, again.text
+    assert client.post(f"/v1/sessions/{again.json()['id']}/end").status_code == 200

@@ -25,7 +25,7 @@ from ros_bags import (
 )
 
 from mdssb import synthetic
-from service.ingest import UploadError, parse_bag, parse_mcap
+from service.ingest import UploadError, _mcap, parse_bag, parse_mcap
 from service.ingest import ros_messages as rm
 from service.ingest.rosbag_reader import read_bag, topics
 from service.live.ros_feed import RosFeed
@@ -431,7 +431,7 @@ def test_a_hostile_mcap_upload_is_refused_before_it_is_decompressed(tmp_path, co
     struct.pack_into("<Q", said, at + 16, 1 << 40)
     with pytest.raises(UploadError) as e:
         parse_mcap(bytes(said), META)
-    assert "more than 1073741824 bytes of records once decompressed" in str(e.value)
+    assert "more records once decompressed than a bag of its size holds" in str(e.value)
     with pytest.raises(UploadError) as e:
         parse_mcap(bytes(data[:at + 100]), META)
     assert e.value.field == "body" and "runs past the end" in str(e.value)
@@ -440,3 +440,65 @@ def test_a_hostile_mcap_upload_is_refused_before_it_is_decompressed(tmp_path, co
     with pytest.raises(UploadError) as e:
         parse_mcap(bytes(other), META)
     assert e.value.field == "body" and "runs past the end" in str(e.value)
+
+
+def test_damaged_and_strange_mcap_files_are_refused_naming_the_body(bags, tmp_path,
+                                                                   monkeypatch):
+    """What zstandard, lz4, mcap or a truncation raise is the body's problem (422), and a
+    chunk may hold schemas, channels and messages only, a bag a bounded number."""
+    good = (bags["mcap"] / "mcap.mcap").read_bytes()
+    at = chunk_at(good)
+    for data in (good[:8], good[:9], good[:at + 40]):
+        with pytest.raises(UploadError) as e:
+            parse_mcap(data, META)
+        assert e.value.field == "body", data[:20]
+    messages = ros_messages(synthetic.extraction(11, seed=3, duration_s=5.0))
+    for compression in ("zstd", "lz4"):
+        path = write_mcap(tmp_path / f"{compression}.mcap", {
+            "/p": (POSE, messages["pose"]), "/w": (WRENCH, messages["wrench"])},
+            compression=compression)
+        data = bytearray(path.read_bytes())
+        # The chunk's times, sizes, crc and compression name, then its compressed data,
+        # whose first bytes are the frame's magic.
+        start = chunk_at(data) + 8 + 8 + 8 + 4 + 4 + len(compression) + 8
+        data[start] ^= 0xFF
+        with pytest.raises(UploadError) as e:
+            parse_mcap(bytes(data), META)
+        assert e.value.field == "body" and "not a readable MCAP file" in e.value.detail
+    plain = write_mcap(tmp_path / "plain.mcap", {"/p": (POSE, messages["pose"]), "/w": (
+        WRENCH, messages["wrench"])}, compression="none")
+    data = bytearray(plain.read_bytes())
+    records = chunk_at(data) + 8 + 8 + 8 + 4 + 4 + 0 + 8  # no compression name
+    data[records] = 0x00  # its first record now has opcode 0
+    with pytest.raises(UploadError) as e:
+        parse_mcap(bytes(data), META)
+    assert "a chunk holds a record of opcode 0x00" in e.value.detail
+    monkeypatch.setattr(_mcap, "MAX_MESSAGES", 100)
+    with pytest.raises(UploadError) as e:
+        parse_mcap(plain.read_bytes(), META)
+    assert "more than 100 messages" in e.value.detail
+
+
+def test_empty_and_oversized_messages_are_refused_each_with_its_reason():
+    good = wrench_message(START, (1, 2, 3), (4, 5, 6))
+    huge = wrench_message(START + 1, (1, 2, 3), (4, 5, 6), frame_id="f" * 2_000_000)
+    stream = rm.decode([b"", good, b"", huge], WRENCH)
+    assert stream.index.tolist() == [1]
+    assert stream.problems == [
+        (0, "0 bytes: too short for a stamped message"),
+        (2, "0 bytes: too short for a stamped message"),
+        (3, f"{len(huge)} bytes: more than any {WRENCH} of a rig (4096 at most)")]
+    assert rm.decode([b"", b""], POSE).problems == [
+        (0, "0 bytes: too short for a stamped message"),
+        (1, "0 bytes: too short for a stamped message")]
+
+
+def test_a_wrench_before_any_pose_sets_the_frame_the_poses_are_held_to(recording):
+    messages = ros_messages(recording, wrench_hz=500.0, frame_id="base_link")
+    pose = ros_messages(recording, wrench_hz=500.0)["pose"]  # in ft_sensor
+    feed = RosFeed(POSE)
+    rows, why = feed.take("wrench", [p for _, p in messages["wrench"][:20]])
+    assert len(rows) == 0 and why == [] and feed.frame_id == "base_link"
+    rows, why = feed.take("pose", [p for _, p in pose[:3]])
+    assert len(rows) == 0
+    assert why == ["pose message in frame 'ft_sensor', not the session's 'base_link'"] * 3

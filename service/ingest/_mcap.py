@@ -56,7 +56,9 @@ class Content:
     messages: dict[str, list[memoryview]] = field(default_factory=dict)
     #: The message types whose messages are kept.
     keep: tuple[str, ...] = ()
-    _by_channel: dict[int, str] = field(default_factory=dict)
+    #: Channel id -> the list of its topic's messages (kept) or its topic (counted).
+    _by_channel: dict[int, list[memoryview]] = field(default_factory=dict)
+    _others: dict[int, str] = field(default_factory=dict)
     _schemas: dict[int, str] = field(default_factory=dict)
     _left: int = MAX_BYTES
     _messages_left: int = MAX_MESSAGES
@@ -82,13 +84,15 @@ def read(files: list[bytes], keep: tuple[str, ...]) -> Content:
         if not data.startswith(MAGIC):
             raise ValueError("it does not start with the MCAP magic")
         _walk(data, len(MAGIC), len(data), content, top=True)
+    content.counts.update({topic: len(kept) for topic, kept in content.messages.items()})
     return content
 
 
 def _walk(data: bytes, at: int, end: int, content: Content, top: bool = False) -> None:
     view = memoryview(data)
     record, channel_id = _RECORD.unpack_from, _CHANNEL_ID.unpack_from
-    by_channel, counts, messages = content._by_channel, content.counts, content.messages
+    by_channel, others = content._by_channel, content._others
+    counts, messages = content.counts, content.messages
     while at < end:
         if at + _RECORD.size > end:
             raise ValueError("a record is cut short")
@@ -102,12 +106,12 @@ def _walk(data: bytes, at: int, end: int, content: Content, top: bool = False) -
         if opcode == Opcode.MESSAGE:
             if length < _MESSAGE_HEAD:
                 raise ValueError("a message record is cut short")
-            topic = by_channel.get(channel_id(data, start)[0])
-            if topic is not None:
-                counts[topic] += 1
-                target = messages.get(topic)
-                if target is not None:
-                    target.append(view[start + _MESSAGE_HEAD:at])
+            channel = channel_id(data, start)[0]
+            target = by_channel.get(channel)
+            if target is not None:
+                target.append(view[start + _MESSAGE_HEAD:at])
+            elif channel in others:
+                counts[others[channel]] += 1
             content._messages_left -= 1
             if content._messages_left < 0:
                 raise ValueError(f"more than {MAX_MESSAGES} messages")
@@ -116,9 +120,10 @@ def _walk(data: bytes, at: int, end: int, content: Content, top: bool = False) -
             msgtype = content._schemas.get(channel.schema_id, "")
             content.types[channel.topic] = msgtype
             counts.setdefault(channel.topic, 0)
-            by_channel[channel.id] = channel.topic
             if msgtype in content.keep:
-                messages.setdefault(channel.topic, [])
+                by_channel[channel.id] = messages.setdefault(channel.topic, [])
+            else:
+                others[channel.id] = channel.topic
         elif opcode == Opcode.SCHEMA:
             schema = Schema.read(_stream(view[start:at]))
             content._schemas[schema.id] = schema.name

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import csv
 from pathlib import Path
-from types import SimpleNamespace
 
 import httpx
 import numpy as np
@@ -53,9 +52,10 @@ def write_metadata(folder: Path, rows: list[dict]) -> None:
 
 
 def args(folder, url, **options):
-    return SimpleNamespace(**{"folder": str(folder), "metadata": None, "url": url,
-                              "token": None, "list_topics": False, "pose_topic": None,
-                              "wrench_topic": None, "frame_id": None, **options})
+    """What `mdssb import FOLDER --url URL --option value ...` parses to."""
+    flags = [part for name, value in options.items()
+             for part in (f"--{name.replace('_', '-')}", value)]
+    return cli.build_parser().parse_args(["import", str(folder), "--url", url, *flags])
 
 
 ROWS = [{"file": "molar", "tooth": 36, "operator": "ros-rig", "operator_level": "expert",

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
+import argparse
 import csv
 import time
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 
@@ -28,6 +28,11 @@ def write_recording(path: Path, header=COLUMNS, bad_cell: int | None = None) -> 
         w = csv.writer(f)
         w.writerow(header)
         w.writerows(rows)
+
+
+def import_args(folder: Path, url: str) -> argparse.Namespace:
+    """What `mdssb import FOLDER --url URL` parses to."""
+    return cli.build_parser().parse_args(["import", str(folder), "--url", url])
 
 
 def write_metadata(folder: Path, rows: list[dict]) -> None:
@@ -69,8 +74,7 @@ def test_the_command_prints_every_problem_and_uploads_nothing(tmp_path, capsys):
     write_recording(tmp_path / "one.csv")
     write_metadata(tmp_path, [{"file": "one.csv", "tooth": 19, "operator_level": "guru",
                                "successful": "true"}])
-    args = SimpleNamespace(folder=str(tmp_path), metadata=None, url="http://127.0.0.1:9",
-                           token=None)
+    args = import_args(tmp_path, "http://127.0.0.1:9")
     assert importer.run(args) == 1
     err = capsys.readouterr().err
     assert "3 problem(s)" in err
@@ -105,8 +109,7 @@ def test_a_service_gone_during_the_import_stops_it_at_the_first_file(monkeypatch
     monkeypatch.setattr(importer, "unreachable", lambda *args, **kw: None)
     monkeypatch.setattr(mdssb_client, "Client", NoRetries)
     url = f"http://127.0.0.1:{free_port()}"
-    args = SimpleNamespace(folder=str(EXAMPLES / "recordings"), metadata=None, url=url,
-                           token=None)
+    args = import_args(EXAMPLES / "recordings", url)
     assert importer.run(args) == 1
     err = capsys.readouterr().err.splitlines()
     assert err == ["  incisor-11.csv: not stored",

@@ -36,8 +36,10 @@ MAX_BYTES = 1 << 30
 MAX_RATIO = 64
 #: Message records at most: 2.5 hours of a 100 Hz pose and a 1 kHz wrench.
 MAX_MESSAGES = 10_000_000
-#: The records a chunk may hold (the MCAP specification's).
-_IN_CHUNKS = (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE)
+#: The records a chunk may hold (the MCAP specification's); outside chunks, any.
+_IN_CHUNKS = frozenset(int(op) for op in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE))
+_ANYWHERE = None
+_MESSAGE = int(Opcode.MESSAGE)
 _RECORD = struct.Struct("<BQ")  # opcode, length: the head of every record
 _CHANNEL_ID = struct.Struct("<H")
 #: A message record's fields before its data: channel id, sequence, log and publish time.
@@ -89,21 +91,21 @@ def read(files: list[bytes], keep: tuple[str, ...]) -> Content:
 
 
 def _walk(data: bytes, at: int, end: int, content: Content, top: bool = False) -> None:
+    # Hundreds of thousands of passes: everything the message branch needs is local.
     view = memoryview(data)
-    record, channel_id = _RECORD.unpack_from, _CHANNEL_ID.unpack_from
+    record, channel_id, head = _RECORD.unpack_from, _CHANNEL_ID.unpack_from, _RECORD.size
     by_channel, others = content._by_channel, content._others
     counts, messages = content.counts, content.messages
+    message, allowed, left = _MESSAGE, _ANYWHERE if top else _IN_CHUNKS, content._messages_left
     while at < end:
-        if at + _RECORD.size > end:
+        if at + head > end:
             raise ValueError("a record is cut short")
         opcode, length = record(data, at)
-        start = at + _RECORD.size
+        start = at + head
         at = start + length
         if at > end:
             raise ValueError(f"a record of {length} bytes runs past the end")
-        if not top and opcode not in _IN_CHUNKS:
-            raise ValueError(f"a chunk holds a record of opcode {opcode:#04x}")
-        if opcode == Opcode.MESSAGE:
+        if opcode == message:
             if length < _MESSAGE_HEAD:
                 raise ValueError("a message record is cut short")
             channel = channel_id(data, start)[0]
@@ -112,10 +114,13 @@ def _walk(data: bytes, at: int, end: int, content: Content, top: bool = False) -
                 target.append(view[start + _MESSAGE_HEAD:at])
             elif channel in others:
                 counts[others[channel]] += 1
-            content._messages_left -= 1
-            if content._messages_left < 0:
+            left -= 1
+            if left < 0:
                 raise ValueError(f"more than {MAX_MESSAGES} messages")
-        elif opcode == Opcode.CHANNEL:
+            continue
+        if allowed is not None and opcode not in allowed:
+            raise ValueError(f"a chunk holds a record of opcode {opcode:#04x}")
+        if opcode == Opcode.CHANNEL:
             channel = Channel.read(_stream(view[start:at]))
             msgtype = content._schemas.get(channel.schema_id, "")
             content.types[channel.topic] = msgtype
@@ -129,9 +134,12 @@ def _walk(data: bytes, at: int, end: int, content: Content, top: bool = False) -
             content._schemas[schema.id] = schema.name
         elif top and opcode == Opcode.CHUNK:
             records = _inflate(Chunk.read(_stream(view[start:at])), content)
+            content._messages_left = left
             _walk(records, 0, len(records), content)
+            left = content._messages_left
         elif top and opcode == Opcode.DATA_END:
-            return
+            break
+    content._messages_left = left
 
 
 def _inflate(chunk: Chunk, content: Content) -> bytes:

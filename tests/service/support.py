@@ -56,14 +56,24 @@ def insert_library(client, fields: dict, params: JobParams, filter: dict) -> str
         return row.id
 
 
+#: The libraries built so far, by (n, seed, parameters): one of the same extractions and
+#: parameters is the same whatever the database (the fit is deterministic), but for the
+#: ids of the extractions it was fitted on.
+_BUILT: dict[tuple, dict] = {}
+
+
 def expert_library(client, n: int = 24, seed: int = 3, headers: dict | None = None,
                    **params) -> str:
-    """Upload ``n`` synthetic expert extractions and store a library of them."""
+    """Upload ``n`` synthetic expert extractions and store a library of them (fitted once
+    per test process for each ``n``, ``seed`` and ``params``)."""
     ids = [upload(client, json.dumps(e.to_dict()), headers)["id"]
            for e in synthetic.library(n, seed=seed)]
     params, filter = JobParams(n_bootstrap=0, **params), JobFilter(ids=ids).model_dump()
-    with transaction(client.app.state.sessions) as session:
-        fields = build_library(queries.recordings(session, ids), params)
+    key = (n, seed, params.model_dump_json())
+    if key not in _BUILT:
+        with transaction(client.app.state.sessions) as session:
+            _BUILT[key] = build_library(queries.recordings(session, ids), params)
+    fields = {**_BUILT[key], "extraction_ids": ids}
     return insert_library(client, fields, params, filter)
 
 

@@ -305,7 +305,8 @@ def test_a_ten_minute_bag_with_a_1khz_wrench_reads_whole(tmp_path):
         pose_message(0, (0, 0, 0), (0, 0, 0, 1)), pose_ns, ros_pose), strict=True))),
         "/ft/wrench": (WRENCH, list(zip(wrench_ns.tolist(), many_like(
             wrench_message(0, (0, 0, 0), (0, 0, 0)), wrench_ns, wrench), strict=True)))}
-    for storage in ("mcap", "sqlite3"):
+    # MCAP, whose reader is the service's own (SQLite's is a query, in the tests above).
+    for storage in ("mcap",):
         path = write_bag(tmp_path / storage, topics_, storage)
         arrays = read_bag(path)
         # The first pose precedes the first wrench sample: left out.

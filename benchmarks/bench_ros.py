@@ -8,7 +8,9 @@ messages serialised by rosbags from a synthetic extraction, written by rosbags' 
 in MCAP and in SQLite storage) is read as the service reads an upload
 (`service.ingest.rosbag_reader.read_bag`; best and median of three), and the MCAP file
 is sent to a real `mdssb serve` as ``application/x-mcap`` (request to 201 answer,
-stored). Target: under 2 s for ten minutes.
+stored), and each bag folder is imported with `mdssb import` (its run, in this
+process: read, checked, its samples uploaded and stored). Target: under 2 s for ten
+minutes.
 
 Live: for each N of ``--sessions``, N sessions are started with ROS keys (one namespace
 each) and N rig processes (tests/service/rig.py ``--ros``: plain eclipse-zenoh, one put
@@ -22,6 +24,8 @@ within the look-ahead + 100 ms.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
 import os
 import signal
@@ -41,8 +45,10 @@ from rosbags.rosbag2 import StoragePlugin, Writer  # noqa: E402
 from rosbags.typesys import Stores, get_typestore  # noqa: E402
 
 from mdssb import synthetic  # noqa: E402
+from service import cli  # noqa: E402
 from service.ingest.rosbag_reader import read_bag  # noqa: E402
 from service.live.transport import free_port  # noqa: E402
+from service.tools import importer  # noqa: E402
 from service.tools.rig import ros_messages  # noqa: E402
 
 RIG = Path(__file__).resolve().parents[1] / "tests" / "service" / "rig.py"
@@ -100,6 +106,23 @@ def bench_import(folder: Path, minutes: float, base: str) -> None:
     best, median = timed(upload)
     print(f"  POST /v1/extractions, application/x-mcap, {len(body) / 1e6:.0f} MB over "
           f"loopback, stored: best {best:.2f} s, median {median:.2f} s")
+    for name in ("mcap", "sqlite3"):
+        (folder / "metadata.csv").write_text(
+            "file,tooth,operator,operator_level,successful\n"
+            f"{name},36,bench-import-{name},expert,true\n")
+        args = cli.build_parser().parse_args(["import", str(folder), "--url", base])
+
+        def run_import(name=name, args=args):
+            with contextlib.redirect_stdout(io.StringIO()):
+                assert importer.run(args) == 0
+            # Deleted again, so that the next run stores it anew.
+            for e in httpx.get(f"{base}/v1/extractions",
+                               params={"operator": f"bench-import-{name}"}).json()["items"]:
+                httpx.delete(f"{base}/v1/extractions/{e['id']}")
+
+        best, median = timed(run_import)
+        print(f"  mdssb import of the bag folder, {name:<7}: read, checked, uploaded and "
+              f"stored: best {best:.2f} s, median {median:.2f} s")
 
 
 def label_delays(result: dict) -> list[float]:

@@ -177,20 +177,19 @@ def state(client, session_id) -> dict:
     return client.get(f"/v1/sessions/{session_id}").json()
 
 
-def test_a_sealed_session_is_labelled_and_answers_sealed(sealed_client, library_id, endpoint):
-    s = start(sealed_client, library_id)
-    assert s["sealing"] == "mdssb.sealed.v1"
-    assert state(sealed_client, s["id"])["sealing"] == "mdssb.sealed.v1"
-    rows = rows_of(synthetic.extraction(11, seed=5, duration_s=6))
+def labelled_and_sealed(client, endpoint: str, s: dict, n: int, send) -> dict:
+    """Stream a session with ``send(rig)``, wait for its ``n`` samples and end it: its
+    rig opens segment events and an ``ended``, a peer without the token hears only
+    ciphertext. The session's final state."""
     rig, spy = Rig(endpoint), Rig(endpoint)  # spy: a peer without the token
     try:
         rig.seal(s["id"], s["token"])
         rig.listen(s["id"])
         spy.listen(s["id"])
-        rig.stream(s["id"], rows, batch=50, speed=0)
-        wait_until(lambda: state(sealed_client, s["id"])["counts"]["stored"] == len(rows),
-                   "every sealed row stored", timeout=30)
-        sealed_client.post(f"/v1/sessions/{s['id']}/end")
+        send(rig)
+        wait_until(lambda: state(client, s["id"])["counts"]["stored"] == n,
+                   "every sample stored", timeout=30)
+        client.post(f"/v1/sessions/{s['id']}/end")
         assert rig.wait_for(s["id"], "ended", timeout=10)
         assert any(e["type"] == "segment" for _, e in rig.events(s["id"]))
         # What the spy got is ciphertext: no JSON, no event names.
@@ -199,7 +198,16 @@ def test_a_sealed_session_is_labelled_and_answers_sealed(sealed_client, library_
     finally:
         rig.close()
         spy.close()
-    final = state(sealed_client, s["id"])
+    return state(client, s["id"])
+
+
+def test_a_sealed_session_is_labelled_and_answers_sealed(sealed_client, library_id, endpoint):
+    s = start(sealed_client, library_id)
+    assert s["sealing"] == "mdssb.sealed.v1"
+    assert state(sealed_client, s["id"])["sealing"] == "mdssb.sealed.v1"
+    rows = rows_of(synthetic.extraction(11, seed=5, duration_s=6))
+    final = labelled_and_sealed(sealed_client, endpoint, s, len(rows), lambda rig: rig.stream(
+        s["id"], rows, batch=50, speed=0))
     assert final["counts"]["rejected"] == 0 and final["counts"]["stored"] == len(rows)
 
 
@@ -207,30 +215,16 @@ def test_a_session_fed_by_ros_topics_on_a_sealed_service_answers_sealed(
         sealed_client, library_id, endpoint):
     """CDR from Zenoh's ROS 2 bridge carries no seal (docs/ros2.md): the samples are
     taken as they come; the labels and feedback are sealed with the session's token."""
+    keys = {"pose": "sealed-rig/pose", "wrench": "sealed-rig/wrench"}
     r = sealed_client.post("/v1/sessions", json={
         "library_id": library_id, "tooth": 11, "student": "student-ros",
-        "ros": {"pose_key": "sealed-rig/pose", "wrench_key": "sealed-rig/wrench"}})
+        "ros": {"pose_key": keys["pose"], "wrench_key": keys["wrench"]}})
     assert r.status_code == 201, r.text
     s = r.json()
     e = synthetic.extraction(11, seed=7, duration_s=6)
-    rig, spy = Rig(endpoint), Rig(endpoint)
-    try:
-        rig.seal(s["id"], s["token"])
-        rig.listen(s["id"])
-        spy.listen(s["id"])
-        rig.stream_ros({"pose": "sealed-rig/pose", "wrench": "sealed-rig/wrench"},
-                       ros_messages(e, wrench_hz=500.0), speed=0)
-        wait_until(lambda: state(sealed_client, s["id"])["counts"]["stored"] == len(e.t),
-                   "every pose stored", timeout=30)
-        sealed_client.post(f"/v1/sessions/{s['id']}/end")
-        assert rig.wait_for(s["id"], "ended", timeout=10)
-        assert any(e["type"] == "segment" for _, e in rig.events(s["id"]))
-        heard = [p for key, got in spy.received.items() for _, p in got]
-        assert heard and all(p.startswith(b"MDS\x01") and b"segment" not in p for p in heard)
-    finally:
-        rig.close()
-        spy.close()
-    assert state(sealed_client, s["id"])["counts"]["rejected"] == 0
+    final = labelled_and_sealed(sealed_client, endpoint, s, len(e.t), lambda rig: rig.stream_ros(
+        keys, ros_messages(e, wrench_hz=500.0), speed=0))
+    assert final["counts"]["rejected"] == 0
 
 
 def test_unsealed_forged_and_replayed_samples_are_refused_and_never_stored(

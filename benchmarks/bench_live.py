@@ -3,6 +3,7 @@
     .venv/bin/python benchmarks/bench_live.py --sessions 200 --duration 60
     .venv/bin/python benchmarks/bench_live.py --sessions 50,100,200,300,400 --duration 60
     .venv/bin/python benchmarks/bench_live.py --sessions 1,50,100 --duration 30 --flood
+    .venv/bin/python benchmarks/bench_live.py --sessions 500 --duration 40 --max-sessions 250
 
 Starts `mdssb serve` (SQLite in a temporary folder, Zenoh router on a free loopback
 port), stores a library from 40 synthetic expert extractions through a real job, and
@@ -18,7 +19,8 @@ the run the sessions are ended and their stored counts compared with what was se
 that never reads, and 400 junk messages of 256 KiB, half on the first sessions' samples
 keys, half on keys of sessions that do not exist.
 
-Reported per N: samples sent and stored (lost = sent - stored), the label delay (from
+Sessions the service refuses (503, docs/live.md "Admission") are counted and not
+streamed. Reported per N: samples sent and stored (lost = sent - stored), the label delay (from
 the window's last sample leaving the rig to its segment event arriving; the
 look-ahead of 1 s is part of it by design) as p50/p99/max, the CPU seconds of the
 service process per second of wall time, and where the service's live threads spent
@@ -126,9 +128,12 @@ def rig_main(args) -> None:
 
 def run(client, service, endpoint, library_id, n: int, duration: float,
         flood: bool = False) -> dict:
-    started = [client.post("/v1/sessions", json={
+    answers = [client.post("/v1/sessions", json={
         "library_id": library_id, "tooth": TEETH[i % len(TEETH)], "student": f"bench-{i}",
-        "lookahead_s": LOOKAHEAD_S}).json() for i in range(n)]
+        "lookahead_s": LOOKAHEAD_S}) for i in range(n)]
+    refused = [r for r in answers if r.status_code == 503]  # admission (docs/live.md)
+    assert all(r.status_code in (201, 503) for r in answers), answers[0].text
+    started = [r.json() for r in answers if r.status_code == 201]
     sessions = [s["id"] for s in started]
     tokens = {s["id"]: s["token"] if s.get("sealing") else None for s in started}
     before = client.get("/v1/live").json()  # also resets lag_s
@@ -171,7 +176,8 @@ def run(client, service, endpoint, library_id, n: int, duration: float,
     delays = np.asarray(result["delays"])
     wall = wall1 - wall0
     return {
-        "sessions": n, "duration_s": duration, "sealed": any(tokens.values()),
+        "sessions": len(sessions), "sessions_refused": len(refused),
+        "duration_s": duration, "sealed": any(tokens.values()),
         "flood": attack and {**attack, **{k: after["stats"][k] - before["stats"][k] for k in (
             "unsealed_messages", "unknown_session_messages", "unsent_messages")}},
         "samples_sent": sent, "samples_stored": sum(stored.values()),
@@ -197,6 +203,9 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=60.0)
     parser.add_argument("--flood", action="store_true",
                         help="sealed sessions (tokens) and a hostile peer")
+    parser.add_argument("--max-sessions", type=int, default=100_000,
+                        help="MDSSB_LIVE_MAX_SESSIONS; the default measures the live path "
+                             "past the service's own cap, whose starts it refuses (503)")
     parser.add_argument("--rig", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--endpoint", help=argparse.SUPPRESS)
     parser.add_argument("--sessions-json", help=argparse.SUPPRESS)
@@ -211,7 +220,8 @@ def main() -> None:
         # Hundreds of sessions from one caller (docs/live.md).
         service = serve(folder, port, zenoh_port=zenoh_port,
                         tokens=BENCH_TOKENS if args.flood else "",
-                        env={"MDSSB_MAX_SESSIONS_PER_TEACHER": "100000"})
+                        env={"MDSSB_MAX_SESSIONS_PER_TEACHER": "100000",
+                             "MDSSB_LIVE_MAX_SESSIONS": str(args.max_sessions)})
         headers = {"Authorization": f"Bearer {BENCH_TOKENS.partition(':')[2]}"}
         try:
             with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=120,

@@ -103,6 +103,11 @@ class Settings(BaseSettings):
         default=250, ge=1,
         description="Active live sessions an admin or researcher token (without tokens: "
                     "everyone together) may have at once.")
+    live_max_sessions: int = Field(
+        default=250, ge=1,
+        description="Active live sessions one instance labels at most; a start past it, "
+                    "or while its live path is measured full, is answered 503 with "
+                    "Retry-After.")
     max_streams_per_student: int = Field(
         default=10, ge=1,
         description="Open event streams a student token, or a session token, may hold on "

@@ -4,6 +4,10 @@
   in the database when a session starts (`check_session_start`), so the limit holds
   across instances; a repeated start with the same ``Idempotency-Key`` is answered
   before it and counts nothing.
+- The sessions one instance labels (``MDSSB_LIVE_MAX_SESSIONS``, and its live path's
+  measured load: `LiveBridge.admit`) bound every caller's starts together: past them a
+  start is 503 with ``Retry-After`` (`check_capacity`), and the sessions already
+  labelled keep every sample.
 - Open event streams (``MDSSB_MAX_STREAMS_PER_STUDENT``, ``..._PER_TEACHER``) are
   counted in memory, per instance (`StreamSlots`): a slot is taken before the stream
   starts and given back when it ends, however it ends (the session ended, the client
@@ -26,20 +30,30 @@ from sqlalchemy.orm import Session
 
 from service.api.deps import SESSION, STUDENT, Caller
 from service.api.errors import PROBLEM, Problem, ProblemDetails
+from service.live.bridge import Admission
 from service.store import queries
 
 #: ``Retry-After`` of a refused event stream. A slot frees the moment one of the
 #: caller's streams closes, which the service cannot foresee; a retry is one request.
 STREAM_RETRY_AFTER_S = 5
 
+
+def _retry_later(status: int, description: str, retry_after: str) -> dict:
+    """OpenAPI description of a problem answer that carries ``Retry-After``."""
+    return {status: {
+        "model": ProblemDetails, "description": description,
+        "headers": {"Retry-After": {"description": retry_after,
+                                    "schema": {"type": "integer", "minimum": 1}}},
+        "content": {PROBLEM: {"schema": {"$ref": "#/components/schemas/ProblemDetails"}}}}}
+
+
 #: OpenAPI description of the answer of a route over a per-caller limit.
-TOO_MANY = {429: {
-    "model": ProblemDetails,
-    "description": "Over a per-caller limit (docs/live.md, Limits); the problem names the "
-                   "setting",
-    "headers": {"Retry-After": {"description": "seconds before a slot may be free",
-                                "schema": {"type": "integer", "minimum": 1}}},
-    "content": {PROBLEM: {"schema": {"$ref": "#/components/schemas/ProblemDetails"}}}}}
+TOO_MANY = _retry_later(429, "Over a per-caller limit (docs/live.md, Limits); the problem "
+                             "names the setting", "seconds before a slot may be free")
+#: OpenAPI description of a start refused because the instance is full.
+FULL = _retry_later(503, "This instance labels as many live sessions as it can "
+                         "(docs/live.md, Admission); retry after Retry-After, here or on "
+                         "another instance", "seconds before asking again")
 
 
 def _kind(caller: Caller) -> str:
@@ -75,6 +89,20 @@ def check_session_start(db: Session, settings, bridge, caller: Caller) -> None:
                         f"most it may have at once; end one, or one ends by itself after "
                         f"{settings.session_idle_s:g} s without a sample",
                         bridge.idle_left(active))
+
+
+def check_capacity(bridge) -> None:
+    """503 with ``Retry-After`` when the instance cannot label one more session
+    (`LiveBridge.admit`); the problem names the setting that bounds it, or ``live`` for
+    a measured load."""
+    try:
+        bridge.admit()
+    except Admission as full:
+        field = full.setting or "live"
+        raise Problem(503, "Service unavailable", full.reason,
+                      [{"field": field, "detail": full.reason}],
+                      headers={"Retry-After": str(max(1, math.ceil(full.retry_after)))}
+                      ) from None
 
 
 def _stream_key(caller: Caller) -> str:

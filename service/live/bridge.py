@@ -57,9 +57,35 @@ from service.store.engine import transaction
 from service.store.library_models import library_models
 from service.store.models import LiveSession
 
-__all__ = ["LiveBridge", "new_core"]
+__all__ = ["Admission", "LiveBridge", "new_core"]
 
 log = logging.getLogger("mdssb.live")
+
+#: Longest wait of an end for the samples that arrived before it (`LabellingLoop.catch_up`):
+#: longer than any backlog admission lets build up, shorter than a forwarded request's
+#: timeout.
+END_CATCH_UP_S = 10.0
+#: The live path is full when, over the last seconds (`timing.Load`), its work thread was
+#: busy this fraction of the time, or a message waited this long for it: past either,
+#: the label delay of the sessions it has grows beyond their look-ahead + 100 ms.
+FULL_DUTY = 0.85
+FULL_LAG_S = 0.1
+#: Below this many active sessions a busy or late loop is not a matter of sessions (a
+#: job, a pause of the host), and only ``MDSSB_LIVE_MAX_SESSIONS`` refuses a start.
+MEASURED_FROM = 10
+#: ``Retry-After`` of a start refused because the live path is full: the time over which
+#: its load is measured, so a retry sees a new measure.
+FULL_RETRY_AFTER_S = 5
+
+
+class Admission(Exception):
+    """A new session cannot be labelled here now: ``reason`` names what is full,
+    ``setting`` the setting that bounds it (None for a measured load), and
+    ``retry_after`` the seconds before asking again."""
+
+    def __init__(self, reason: str, setting: str | None, retry_after: float):
+        super().__init__(reason)
+        self.reason, self.setting, self.retry_after = reason, setting, retry_after
 
 
 class LiveBridge:
@@ -189,6 +215,38 @@ class LiveBridge:
         not sent because nothing was being sent (``unsent_messages``)."""
         return {**self.labelling.stats, "unsent_messages": self.transport.dropped}
 
+    @property
+    def load(self) -> dict[str, float | int | bool]:
+        """What admission reads (`admit`): active sessions and their cap, and how busy
+        the work thread is and how long messages waited for it over the last seconds."""
+        load = self.labelling.load
+        return {"active_sessions": self.active_count,
+                "max_sessions": self.settings.live_max_sessions,
+                "duty": round(load.duty, 3), "lag_s": round(load.lag_s, 4),
+                "full": self._full() is not None}
+
+    def admit(self) -> None:
+        """Raise `Admission` when this instance cannot take one more session: it labels
+        ``MDSSB_LIVE_MAX_SESSIONS``, or its live path is measured full (`FULL_DUTY`,
+        `FULL_LAG_S`), so that the sessions it has keep every sample and their delay."""
+        reason = self._full()
+        if reason is not None:
+            raise reason
+
+    def _full(self) -> Admission | None:
+        active, cap = self.active_count, self.settings.live_max_sessions
+        if active >= cap:
+            return Admission(f"this instance labels {active} live sessions, the most it "
+                             "takes (MDSSB_LIVE_MAX_SESSIONS); one frees when a session "
+                             "ends", "live_max_sessions", FULL_RETRY_AFTER_S * 2)
+        load = self.labelling.load
+        if active >= MEASURED_FROM and (load.duty >= FULL_DUTY or load.lag_s >= FULL_LAG_S):
+            return Admission(f"the live path of this instance is full with {active} "
+                             f"sessions (busy {load.duty:.0%} of the time, samples waited "
+                             f"up to {load.lag_s * 1000:.0f} ms); the sessions it labels "
+                             "keep every sample and their delay", None, FULL_RETRY_AFTER_S)
+        return None
+
     def take_lag(self) -> float:
         """The longest wait of a message between arrival and labelling since the last
         call."""
@@ -255,6 +313,11 @@ class LiveBridge:
         core = self.get(session_id)
         if core is None:
             return None
+        # The samples that arrived before the end are the session's, even if the work
+        # thread is behind: they are taken in before it is labelled to the end.
+        if not self.labelling.catch_up(END_CATCH_UP_S):
+            log.warning("session %s ends without the samples the work thread had not "
+                        "reached within %g s", session_id, END_CATCH_UP_S)
         with core.lock:
             events = core.end(time.monotonic())
             feedback = core.compute_feedback(force=True)

@@ -10,7 +10,10 @@ second it looks whether a session's feedback is due (docs/live.md: at least once
 second, at most twice).
 
 It runs on the bridge's *work* thread, the only thread that ever holds more than one
-session's lock.
+session's lock. `catch_up` lets another thread wait until everything that arrived before
+it has been handed to the sessions (an end takes in every sample that came before it),
+and `load` says how busy the loop is, which the admission of new sessions reads
+(`LiveBridge.admission`).
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ from mdssb.stream import StreamingLabeller
 from service.live.core import SessionCore
 from service.live.ownership import ELSEWHERE, OwnedElsewhere, OwnedSessions
 from service.live.sealing import Seal, SealError, WrongKey
-from service.live.timing import Busy
+from service.live.timing import Busy, Load
 from service.live.wire import ROW_WIDTH, all_usable, decode, session_of
 from service.store.states import SessionState
 
@@ -42,6 +45,8 @@ _FEEDBACK_PASS_S = 0.1
 _TICK_MESSAGES = 20_000
 #: One "ended"/unknown notice per session id and second at most.
 _NOTICE_S = 1.0
+#: The key of a `catch_up` mark in the inbox: no Zenoh key is empty.
+_MARK = ""
 
 
 class LabellingLoop:
@@ -82,9 +87,20 @@ class LabellingLoop:
         self._last_token_check: dict[str, float] = {}
         self._last_feedback: dict[str, float] = {}
         self._next_feedback_pass = 0.0
+        #: How busy the loop is and how long messages wait for it.
+        self.load = Load()
+        self._running = threading.Event()
 
     def run(self, stop: threading.Event) -> None:
         """Tick until ``stop`` is set (the work thread)."""
+        self._running.set()
+        try:
+            self._run(stop)
+        finally:
+            self._running.clear()
+            self._release_marks()
+
+    def _run(self, stop: threading.Event) -> None:
         while not stop.is_set():
             started = time.monotonic()
             try:
@@ -96,6 +112,26 @@ class LabellingLoop:
             rest = TICK_S - (time.monotonic() - started)
             if rest > 0:
                 stop.wait(rest)
+
+    def catch_up(self, timeout: float) -> bool:
+        """Wait until every message that arrived before this call has been handed to its
+        session (received, decoded and advanced); False if that took over ``timeout``
+        seconds or the loop is not running."""
+        if not self._running.is_set():
+            return False
+        done = threading.Event()
+        self.inbox.put((_MARK, done, time.monotonic()))
+        return done.wait(timeout)  # a mark left as the loop stops is set on its way out
+
+    def _release_marks(self) -> None:
+        """Set the marks left in the inbox once the loop has stopped (their waits end)."""
+        while True:
+            try:
+                key, payload, _ = self.inbox.get_nowait()
+            except queue.Empty:
+                return
+            if key == _MARK:
+                payload.set()
 
     def take_lag(self) -> float:
         """The longest message wait since the last call (see `lag_s`)."""
@@ -111,18 +147,31 @@ class LabellingLoop:
         """Deliver what arrived, advance every session, publish events and feedback."""
         messages = self._collect(timeout)
         now = time.monotonic()
-        if messages:
-            self.lag_s = max(self.lag_s, now - messages[0][2])
+        lag = now - messages[0][2] if messages else 0.0
+        self.lag_s = max(self.lag_s, lag)
+        self.load.waited(lag, now)
+        marks = [payload for key, payload, _ in messages if key == _MARK]
+        try:
+            self._tick(messages, now)
+        finally:
+            for done in marks:  # set even if the tick failed: its messages were taken
+                done.set()
+            done_at = time.monotonic()
+            self.load.add(done_at - now, done_at)
+
+    def _tick(self, messages: list[tuple[str, bytes, float]], now: float) -> None:
         by_session: dict[str, list[tuple[str, bytes]]] = defaultdict(list)
         routes = self.ros_routes
         for key, payload, _ in messages:
+            if key == _MARK:
+                continue
             session_id = session_of(key)
             kind = "samples"
             if session_id is None and key in routes:
                 session_id, kind = routes[key]
                 self.stats["ros_messages"] += 1
             by_session[session_id or ""].append((kind, payload))
-        self.stats["messages"] += len(messages)
+        self.stats["messages"] += sum(len(batch) for batch in by_session.values())
         sessions = self.owned.snapshot()
         self._receive(by_session, sessions, now)
         for session_id, batch in self._advance(by_session, sessions, now).items():

@@ -24,6 +24,11 @@ class LiveOut(BaseModel):
     busy: dict[str, float] = Field(description="seconds spent per stage since start")
     lag_s: float = Field(description="longest wait of a sample message between its arrival "
                                      "and its processing since the last call")
+    load: dict[str, float | int | bool] = Field(
+        description="what the admission of new sessions reads (docs/live.md, Admission): "
+                    "active_sessions and max_sessions, duty (the work thread's busy "
+                    "fraction) and lag_s (the longest wait of a message) over the last "
+                    "5 s, and full: whether a start would be refused now")
 
 
 @router.get("", response_model=LiveOut)
@@ -33,4 +38,4 @@ def live_status(request: Request, _: Writer):
             "endpoints": bridge.endpoints,
             "active_sessions": bridge.active_count, "stats": dict(bridge.stats),
             "busy": {k: round(v, 3) for k, v in bridge.busy.items()},
-            "lag_s": round(bridge.take_lag(), 4)}
+            "lag_s": round(bridge.take_lag(), 4), "load": bridge.load}

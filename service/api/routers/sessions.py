@@ -249,7 +249,8 @@ def _here_or_forwarded(request: Request, answer: Callable[[], dict]):
         return request.app.state.forwarder.send(request, moved)
 
 
-@router.post("", status_code=201, response_model=SessionCreated, responses=limits.TOO_MANY)
+@router.post("", status_code=201, response_model=SessionCreated,
+             responses={**limits.TOO_MANY, **limits.FULL})
 def start_session(body: SessionIn, request: Request, session: DbSession, caller: AnyCaller,
                   idempotency_key: Annotated[str | None, Header(max_length=200)] = None):
     if caller.role == SESSION:
@@ -270,6 +271,7 @@ def start_session(body: SessionIn, request: Request, session: DbSession, caller:
     student = _student(body, caller)
     ros = _ros_keys(session, body.ros)
     limits.check_session_start(session, request.app.state.settings, bridge, caller)
+    limits.check_capacity(bridge)
     token = secrets.token_urlsafe(32)
     row = queries.add_live_session(
         session, library_id=body.library_id, tooth=tooth.fdi, group=tooth.group,

@@ -7,9 +7,12 @@ children of the benchmark and share the machine as they would in use.
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import httpx
 
@@ -39,6 +42,49 @@ def serve(folder: str, port: int, *, zenoh_port: int = 0, tokens: str = "",
         time.sleep(0.1)
     process.kill()
     raise SystemExit("the service did not start")
+
+
+class Served:
+    """A running `mdssb serve` (see `served`); `kill_and_restart` replaces its process."""
+
+    def __init__(self, folder: str, port: int, **options):
+        self.folder, self.port, self.options = folder, port, options
+        self.process = serve(folder, port, **options)
+
+    def kill_and_restart(self) -> None:
+        """SIGKILL to the service and its job processes, then a new one on the same
+        folder and ports, once it answers."""
+        os.killpg(self.process.pid, signal.SIGKILL)
+        self.process.wait(timeout=30)
+        self.process = serve(self.folder, self.port, **self.options)
+
+
+@contextmanager
+def served(folder: str, port: int, **options) -> Iterator[Served]:
+    """`serve` for the length of the block, then SIGTERM to its process group."""
+    service = Served(folder, port, **options)
+    try:
+        yield service
+    finally:
+        os.killpg(service.process.pid, signal.SIGTERM)
+        service.process.wait(timeout=60)
+
+
+@contextmanager
+def postgres_database(name: str) -> Iterator[str]:
+    """A new database ``name`` on the machine's PostgreSQL, its SQLAlchemy URL; dropped
+    after the block."""
+    import psycopg
+
+    admin = "host=127.0.0.1 port=5432 user=postgres dbname=postgres"
+    with psycopg.connect(admin, autocommit=True) as conn:
+        conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+        conn.execute(f'CREATE DATABASE "{name}"')
+    try:
+        yield f"postgresql+psycopg://postgres@127.0.0.1:5432/{name}"
+    finally:
+        with psycopg.connect(admin, autocommit=True) as conn:
+            conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
 
 
 def build_library(client: httpx.Client, n: int, seed: int = 0) -> str:

@@ -35,30 +35,18 @@ from pathlib import Path
 import httpx
 import numpy as np
 import psutil
-import psycopg
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+
+from _service import postgres_database  # noqa: E402
 
 from mdssb import synthetic  # noqa: E402
 from service.jobs.compute import FITTED, PREPROCESSED  # noqa: E402
 from service.live.transport import free_port  # noqa: E402
 
 PAPER_EXTRACTIONS = 110
-PG_ADMIN = "host=127.0.0.1 port=5432 user=postgres dbname=postgres"
 BIN = Path(sys.executable).parent
 PARAMS = {"n_bootstrap": 0}
-
-
-@contextmanager
-def database(name: str):
-    with psycopg.connect(PG_ADMIN, autocommit=True) as conn:
-        conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
-        conn.execute(f'CREATE DATABASE "{name}"')
-    try:
-        yield f"postgresql+psycopg://postgres@127.0.0.1:5432/{name}"
-    finally:
-        with psycopg.connect(PG_ADMIN, autocommit=True) as conn:
-            conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
 
 
 def spawn(*command: str, env: dict | None = None) -> subprocess.Popen:
@@ -206,7 +194,8 @@ def main():
     rows = []
     for scale in [int(s) for s in args.scales.split(",")]:
         n = PAPER_EXTRACTIONS * scale
-        with tempfile.TemporaryDirectory() as folder, database(f"mdssb_bench_{scale}x") as url:
+        with tempfile.TemporaryDirectory() as folder, \
+                postgres_database(f"mdssb_bench_{scale}x") as url:
             with service(url, folder, "--workers", "0") as (client, _):
                 upload_s = upload(client, n)
             with service(url, folder, "--workers", "1") as (client, process):

@@ -14,6 +14,10 @@ Rules (documented in docs/live.md):
   signal after it); then the missing ones are reported as a
   ``gap`` and labelling goes on. A missing row that turns up later is stored (the
   recording stays complete) but not labelled: its window has been labelled.
+- After a rebuild (`restore`: a restart, a takeover), a hole before the rows that come
+  waits `RESUME_GRACE_S` instead: the rows of the downtime are in the rig's buffer, and a
+  rig that resumes sends them again from `resume_from`. Labelled in order, the session
+  stores the labels it would have stored without the restart.
 - A row whose ``t`` does not follow the last labelled sample's is refused for
   labelling (and reported); it stays stored, since it is what the rig sent.
 - A session holds at most ``max_samples`` samples: a row whose ``seq`` is
@@ -46,6 +50,9 @@ _QUOTED_REASONS = 5
 #: Samples a session holds at most unless told otherwise: 2 h at 100 Hz (the service's
 #: default of ``MDSSB_SESSION_MAX_SAMPLES``).
 MAX_SAMPLES = 720_000
+#: How long, after a rebuild, a hole waits for the rig to resend it (wall time): a
+#: restart's downtime, the rig noticing it and reading `SessionCore.resume_from`.
+RESUME_GRACE_S = 15.0
 #: Rate of the motion each segment event carries (`StreamingLabeller`'s ``motion_hz``):
 #: enough for a scrolling plot of a hand's motion, 30 numbers a second with 3 channels.
 MOTION_HZ = 10.0
@@ -127,6 +134,8 @@ class SessionCore:
         self._refused = 0
         self._duplicates: list[int] = []
         self._labelled_since_feedback = True
+        #: Until when a hole waits for a resend rather than the look-ahead (`restore`).
+        self._grace_until = -np.inf
 
     def reseal(self, token_digest: bytes | None) -> None:
         """Seal with the keys of another token (a new one given for the session), or
@@ -249,7 +258,7 @@ class SessionCore:
             self._next_seq = first
         if released:
             self._check_order(np.concatenate(released))
-        self._push_ready(final)
+        events.extend(self._push_ready(final))
         if final:
             events.extend(self.labeller.end())
             self.label_due = False
@@ -272,6 +281,8 @@ class SessionCore:
         self.events.extend(events)
 
     def _waited_enough(self, first: int, now: float) -> bool:
+        if now < self._grace_until:
+            return False
         row, arrived = self._waiting[first]
         if now - arrived >= self.setup.lookahead_s:
             return True
@@ -307,22 +318,46 @@ class SessionCore:
             self._last_t = float(rows[-1, 1])
             self._unlabelled.append(rows)
 
-    def _push_ready(self, final: bool) -> None:
+    def _push_ready(self, final: bool) -> list[dict]:
+        """Push the rows waiting for a window once one is ready; the events of windows
+        labelled on the way.
+
+        Each push readies one window at most, as a rig's messages do: a push that
+        readied several would filter them in one chunk and move labels near a
+        threshold. Only a burst (a rig resending after a restart or a reconnection)
+        brings several windows at once; those are labelled here, one by one, and the
+        last one left for the caller (`label_due`).
+        """
         # Rows wait until a window can be labelled: one push per window instead of one
         # per message, with the same events at the same moment.
         ready_at = self.labeller.ready_at
         if not self._unlabelled or not (final or ready_at is None or self._last_t >= ready_at):
-            return
+            return []
         rows = np.concatenate(self._unlabelled)
         self._unlabelled = []
-        try:
-            self.labeller.push(rows[:, 1], rows[:, 2:5], rows[:, 5:9], rows[:, 9:12],
-                               rows[:, 12:15], label=False)
-        except ValueError as e:  # rows are checked first; this is a last line of defence
-            self.refuse(len(rows), [str(e)])
-            return
-        self.label_due = True
-
+        events = []
+        while len(rows):
+            ready_at = self.labeller.ready_at
+            if final:
+                cut = len(rows)
+            elif ready_at is None:  # the first row sets the windows' times
+                cut = 1
+            else:  # the rows before the one that readies the window after the next
+                cut = int(np.searchsorted(rows[:, 1], ready_at + self.labeller.l_seg
+                                          / self.labeller.fs, side="left"))
+                cut = max(cut, 1)
+            piece, rows = rows[:cut], rows[cut:]
+            try:
+                self.labeller.push(piece[:, 1], piece[:, 2:5], piece[:, 5:9],
+                                   piece[:, 9:12], piece[:, 12:15], label=False)
+            except ValueError as e:  # rows are checked first; a last line of defence
+                self.refuse(len(piece), [str(e)])
+                continue
+            self.label_due = True
+            if len(rows):
+                events.extend(self.labeller.label())
+                self.label_due = False
+        return events
     def _notices(self) -> list[dict]:
         events = []
         if self._duplicates:
@@ -418,12 +453,21 @@ class SessionCore:
                 "assessment": feedback.get("assessment"),
                 "summary": feedback.get("summary")}
 
+    @property
+    def resume_from(self) -> int:
+        """The ``seq`` a rig that resumes sends from: every row before it was taken in
+        order (or reported missing). ``last_seq + 1`` unless rows wait for a hole before
+        them, as after a restart whose downtime the rig's rows did not reach."""
+        return self._next_seq
+
     def snapshot(self) -> dict:
-        """State, counts, ``last_seq``, labels and feedback (GET /v1/sessions/{id})."""
+        """State, counts, ``last_seq``, ``resume_from``, labels and feedback
+        (GET /v1/sessions/{id})."""
         counts = {**self.counts, "segments": self.labeller.n_segments,
                   "primitives": len(self.labeller.primitives)}
-        return {"state": self.state, "last_seq": self.last_seq, "counts": counts,
-                "labels": self.labels(), "feedback": self.feedback}
+        return {"state": self.state, "last_seq": self.last_seq,
+                "resume_from": self.resume_from if self.state == SessionState.ACTIVE else None,
+                "counts": counts, "labels": self.labels(), "feedback": self.feedback}
 
     # -- restart ----------------------------------------------------------------------
 
@@ -451,3 +495,4 @@ class SessionCore:
         self.counts.update({k: v for k, v in (counts or {}).items() if k in self.counts})
         self.events = [e for e in self.events if e["type"] in ("segment", "primitive", "gap")]
         self.idle_since = now
+        self._grace_until = now + RESUME_GRACE_S

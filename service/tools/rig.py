@@ -178,6 +178,15 @@ class Rig:
             self._publishers[key] = publisher
         return self._publishers[key]
 
+    def drop(self, session_id: str) -> None:
+        """Undeclare the session's publisher and forget its seal (a rig that streams
+        session after session keeps only those it streams)."""
+        publisher = self._publishers.pop(session_key(session_id, "samples"), None)
+        if publisher is not None:
+            publisher.undeclare()
+        self._sealers.pop(session_id, None)
+        self._digests.pop(session_id, None)
+
     def send(self, session_id: str, payload: bytes) -> None:
         """Put one payload on the session's samples key, sealed if `seal` was called."""
         sealer = self._sealers.get(session_id)

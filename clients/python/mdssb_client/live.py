@@ -366,8 +366,9 @@ class StudentSession:
         Waits for the service to be ready, asks it where the session is labelled now (the
         ``endpoints`` of its state: after the instance that labelled it is gone, the
         instance that took it over), opens a new Zenoh session there, reads ``last_seq``
-        over REST and resends the rows after it (what it has received but not stored yet
-        comes twice, and is dropped there as duplicates).
+        over REST and resends the rows from its ``resume_from`` (``last_seq + 1``, or the
+        first row a restart's downtime kept from it; rows it has received but not stored
+        or taken in order yet come twice, and are dropped there as duplicates).
 
         Returns
         -------
@@ -389,7 +390,8 @@ class StudentSession:
             self._connect(deadline)
             # Read after connecting: rows that reach the service from now on are not lost.
             state = self.client.session(self.created.id)
-            first = 0 if state.last_seq is None else state.last_seq + 1
+            first = (state.resume_from if state.resume_from is not None
+                     else 0 if state.last_seq is None else state.last_seq + 1)
             missing = bytes(self._sent[first * wire.ROW_BYTES:])
             self._link.put(missing, self._seal())
             self._resent += len(missing) // wire.ROW_BYTES

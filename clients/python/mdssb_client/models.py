@@ -392,6 +392,10 @@ class SessionState(SessionSummary):
     does not name them)."""
 
     endpoints: list[str] = Field(default_factory=list)
+    resume_from: int | None = Field(
+        default=None, description="an active session's first seq a resumed rig sends "
+                                  "from; None from a service that does not say (then "
+                                  "last_seq + 1) and once ended")
     counts: Counts = Field(default_factory=Counts)
     labels: dict[str, Any] = Field(default_factory=dict)
     feedback: dict[str, Any] | None = None

@@ -163,6 +163,11 @@ class SessionCreated(SessionSummary):
 
 
 class SessionOut(SessionSummary):
+    resume_from: int | None = Field(
+        default=None, description="an active session's first seq a rig that resumes "
+                                  "sends from (every row before it was taken): last_seq + 1 "
+                                  "unless rows wait for a hole before them, as after a "
+                                  "restart; null once ended")
     endpoints: list[str] = Field(
         description="where the rig of an active session connects: the Zenoh endpoints of "
                     "the instance that labels it (after a takeover, the new one's); empty "

@@ -5,7 +5,7 @@ import pytest
 
 from mdssb import analysis, synthetic, teeth
 from mdssb.stream import StreamingLabeller
-from service.live.core import SessionCore, SessionSetup
+from service.live.core import RESUME_GRACE_S, SessionCore, SessionSetup
 from service.store.states import SessionState
 from service.tools.rig import rows_of
 
@@ -196,6 +196,62 @@ def test_restore_from_stored_rows_continues_where_the_session_was(fitted, preval
         (ev["segment"], ev["cluster"]) for ev in segments(b)]
     assert again.labels() == first.labels()
     assert again.counts["duplicates"] == 10
+
+
+@pytest.mark.parametrize("seed", [301, 307])
+def test_a_burst_of_many_windows_is_labelled_as_a_rigs_messages_are(fitted, prevalence,
+                                                                   seed):
+    # A rig resending after a restart sends seconds of rows at once. (Seeds where
+    # filtering the burst's windows in one chunk moved a label.)
+    e = synthetic.extraction(16, seed=seed, duration_s=20.0)
+    rows = rows_of(e)
+    live = session(fitted, prevalence, e)
+    feed(live, [rows[i:i + 5] for i in range(0, len(rows), 5)])
+    live.end(now=1e9)
+    burst = session(fitted, prevalence, e)
+    feed(burst, [rows[:600], rows[600:1050], rows[1050:]])
+    burst.end(now=1e9)
+    assert burst.labels() == live.labels()
+
+
+def test_after_a_rebuild_a_hole_waits_for_the_rig_to_resend_it(fitted, prevalence,
+                                                               recording):
+    # A restart: rows 0-999 were stored, 1000-1299 reached nobody, and the rig goes on
+    # from 1300 before it notices and resends from resume_from.
+    rows = rows_of(recording)[:1600]
+    first = session(fitted, prevalence, recording)
+    feed(first, [rows[i:i + 5] for i in range(0, 1000, 5)])
+    stored, counts = first.take_unstored(), dict(first.counts)
+    again = session(fitted, prevalence, recording)
+    again.restore(stored, counts, now=100.0)
+    events = []
+    for i in range(1300, 1600, 5):  # three seconds of rows past the hole, in real time
+        now = 100.0 + (i - 1300) / 100
+        again.receive(rows[i:i + 5], now)
+        events += again.advance(now)
+    assert again.last_seq == 1599 and again.resume_from == 1000
+    assert again.snapshot()["resume_from"] == 1000
+    for i in range(1000, 1600, 5):  # the rig resumes
+        again.receive(rows[i:i + 5], 103.5)
+        events += again.advance(103.5)
+    events += again.end(now=200.0)
+    assert not [e for e in events if e["type"] == "gap"]
+    assert again.counts["gaps"] == again.counts["missing"] == 0
+    assert again.counts["duplicates"] == 300  # 1300-1599 came twice
+    reference = session(fitted, prevalence, recording)  # every row in order, no restart
+    feed(reference, [rows[i:i + 5] for i in range(0, 1600, 5)])
+    reference.end(now=1e9)
+    assert again.labels() == reference.labels()
+    assert again.snapshot()["resume_from"] is None  # ended
+
+    # A rig that never resends: the hole is reported once the grace is over.
+    later = session(fitted, prevalence, recording)
+    later.restore(stored, counts, now=100.0)
+    later.receive(rows[1300:1305], 101.0)
+    assert later.advance(101.0) == []
+    gap = later.advance(100.0 + RESUME_GRACE_S + 0.01)
+    assert {"type": "gap", "from_seq": 1000, "to_seq": 1299} in gap
+    assert later.resume_from == 1305
 
 
 @pytest.mark.parametrize("code, seed", [(11, 61), (16, 62), (23, 63), (36, 64), (44, 65),

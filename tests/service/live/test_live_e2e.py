@@ -204,12 +204,19 @@ def test_a_restart_mid_session_then_a_resend_gives_a_complete_recording(service)
         service.start()
         state = service.get(f"/v1/sessions/{session['id']}").json()
         assert state["state"] == "active" and 699 <= state["last_seq"] < 750
-        # The rig's client session reconnects by itself; it resends from last_seq.
+        # The rig's client session reconnects by itself, and the rig goes on where it
+        # was before it notices the restart: those rows wait for the hole before them.
         deadline = time.monotonic() + 30
         while not rig.publisher(session["id"]).matching_status.matching:
             assert time.monotonic() < deadline
             time.sleep(0.05)
-        resend = rows[state["last_seq"] + 1:]
+        rig.stream(session["id"], rows[800:900], batch=10, speed=0)
+        deadline = time.monotonic() + 30
+        while (state := service.get(f"/v1/sessions/{session['id']}").json())["last_seq"] != 899:
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        assert 699 < state["resume_from"] <= 750  # the first row it has not got in order
+        resend = rows[state["resume_from"]:]
         rig.stream(session["id"], resend, batch=10, speed=0)
         deadline = time.monotonic() + 30
         while service.get(f"/v1/sessions/{session['id']}").json()["counts"]["stored"] < len(rows):
@@ -220,6 +227,7 @@ def test_a_restart_mid_session_then_a_resend_gives_a_complete_recording(service)
         rig.close()
     assert out["counts"]["stored"] == len(rows) and out["last_seq"] == len(rows) - 1
     assert out["counts"]["segments"] == windows_of(e.t)
+    assert out["counts"]["gaps"] == 0 and out["counts"]["missing"] == 0
     promoted = service.post(f"/v1/sessions/{session['id']}/promote", json={"successful": True})
     extraction = promoted.json()
     assert extraction["n_samples"] == len(rows)

@@ -9,8 +9,8 @@ loopback port) and stores a library through a real job. Then, for ``--minutes``:
 - a rig process (``--rig``, plain eclipse-zenoh) keeps ``--seats`` students busy: each
   starts a session over REST (a 503 of admission is waited out for its ``Retry-After``),
   streams a synthetic recording of 20 to 60 s in real time, 5 samples a message, ends
-  the session over REST, checks that it stored every sample sent, pauses 1 to 5 s and
-  starts again;
+  the session over REST once its ``last_seq`` is the last sent (as `StudentSession.end`
+  does), checks that it stored every sample sent, pauses 1 to 5 s and starts again;
 - every 20 s an extraction is uploaded, and every 3 minutes a job fits a library of 12;
 - 5 event-stream clients each open the events of a random active session for 5 to 20 s,
   then drop the connection;
@@ -78,7 +78,7 @@ def rig_main(args) -> None:
     recordings = [rows_of(synthetic.extraction(tooth, seed=200 + i, duration_s=60.0))
                   for i, tooth in enumerate(TEETH)]
     api = httpx.Client(base_url=args.api, timeout=60)
-    pool = ThreadPoolExecutor(8)
+    pool = ThreadPoolExecutor(16)
     rig = Rig(args.endpoint)
     report = {"sessions": 0, "samples_sent": 0, "samples_stored": 0, "refused": 0,
               "errors": [], "incomplete": []}
@@ -88,7 +88,13 @@ def rig_main(args) -> None:
                                            TEETH[i % len(TEETH)], "student": f"soak-{i}"})
         return r.status_code, r.json(), r.headers.get("Retry-After")
 
-    def end(session_id: str):
+    def end(session_id: str, n: int):
+        # As StudentSession.end does: the last rows may still be on their way; an end
+        # takes in what has arrived, not what is in flight.
+        deadline = time.monotonic() + 10
+        while (api.get(f"/v1/sessions/{session_id}").json().get("last_seq") != n - 1
+               and time.monotonic() < deadline):
+            time.sleep(0.05)
         r = api.post(f"/v1/sessions/{session_id}/end")
         return r.status_code, r.json()
 
@@ -124,7 +130,7 @@ def rig_main(args) -> None:
                         rig.send(seat.session, encode_rows(part))
                         seat.position += len(part)
                     if seat.position == n:
-                        seat.state, seat.future = "ending", pool.submit(end, seat.session)
+                        seat.state, seat.future = "ending", pool.submit(end, seat.session, n)
                 elif seat.state == "ending" and seat.future.done():
                     status, body = seat.future.result()
                     stored = body.get("counts", {}).get("stored", 0) if status == 200 else 0

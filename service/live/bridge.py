@@ -66,8 +66,8 @@ log = logging.getLogger("mdssb.live")
 #: timeout.
 END_CATCH_UP_S = 10.0
 #: The live path is full when, over the last seconds (`timing.Load`), its work thread was
-#: busy this fraction of the time, or a message waited this long for it: past either,
-#: the label delay of the sessions it has grows beyond their look-ahead + 100 ms.
+#: busy this fraction of the time, or 1% of the messages waited this long for it: past
+#: either, the label delay of the sessions it has grows beyond their look-ahead + 100 ms.
 FULL_DUTY = 0.85
 FULL_LAG_S = 0.1
 #: Below this many active sessions a busy or late loop is not a matter of sessions (a
@@ -242,9 +242,9 @@ class LiveBridge:
         load = self.labelling.load
         if active >= MEASURED_FROM and (load.duty >= FULL_DUTY or load.lag_s >= FULL_LAG_S):
             return Admission(f"the live path of this instance is full with {active} "
-                             f"sessions (busy {load.duty:.0%} of the time, samples waited "
-                             f"up to {load.lag_s * 1000:.0f} ms); the sessions it labels "
-                             "keep every sample and their delay", None, FULL_RETRY_AFTER_S)
+                             f"sessions (busy {load.duty:.0%} of the time, 1% of the samples "
+                             f"waited {load.lag_s * 1000:.0f} ms or more); the sessions it "
+                             "labels keep every sample and their delay", None, FULL_RETRY_AFTER_S)
         return None
 
     def take_lag(self) -> float:

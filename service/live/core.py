@@ -258,12 +258,15 @@ class SessionCore:
             self._next_seq = first
         if released:
             self._check_order(np.concatenate(released))
-        events.extend(self._push_ready(final))
+        self._push_ready(final=False)
+        if label or final:
+            while self.label_due:  # window by window through a burst
+                events.extend(self.labeller.label())
+                self.label_due = False
+                self._push_ready(final=False)
         if final:
+            self._push_ready(final=True)
             events.extend(self.labeller.end())
-            self.label_due = False
-        elif label and self.label_due:
-            events.extend(self.labeller.label())
             self.label_due = False
         events.extend(self._notices())
         self.record(events)
@@ -318,46 +321,47 @@ class SessionCore:
             self._last_t = float(rows[-1, 1])
             self._unlabelled.append(rows)
 
-    def _push_ready(self, final: bool) -> list[dict]:
-        """Push the rows waiting for a window once one is ready; the events of windows
-        labelled on the way.
+    def _push_ready(self, final: bool) -> None:
+        """Push the rows waiting for a window once one is ready (`label_due`).
 
-        Each push readies one window at most, as a rig's messages do: a push that
+        One window at most each time, as a rig's messages ready them: a push that
         readied several would filter them in one chunk and move labels near a
         threshold. Only a burst (a rig resending after a restart or a reconnection)
-        brings several windows at once; those are labelled here, one by one, and the
-        last one left for the caller (`label_due`).
+        brings several windows at once; the rows past the first stay for `push_next`.
         """
         # Rows wait until a window can be labelled: one push per window instead of one
         # per message, with the same events at the same moment.
         ready_at = self.labeller.ready_at
         if not self._unlabelled or not (final or ready_at is None or self._last_t >= ready_at):
-            return []
+            return
         rows = np.concatenate(self._unlabelled)
-        self._unlabelled = []
-        events = []
-        while len(rows):
-            ready_at = self.labeller.ready_at
-            if final:
-                cut = len(rows)
-            elif ready_at is None:  # the first row sets the windows' times
-                cut = 1
-            else:  # the rows before the one that readies the window after the next
-                cut = int(np.searchsorted(rows[:, 1], ready_at + self.labeller.l_seg
-                                          / self.labeller.fs, side="left"))
-                cut = max(cut, 1)
-            piece, rows = rows[:cut], rows[cut:]
-            try:
-                self.labeller.push(piece[:, 1], piece[:, 2:5], piece[:, 5:9],
-                                   piece[:, 9:12], piece[:, 12:15], label=False)
-            except ValueError as e:  # rows are checked first; a last line of defence
-                self.refuse(len(piece), [str(e)])
-                continue
-            self.label_due = True
-            if len(rows):
-                events.extend(self.labeller.label())
-                self.label_due = False
-        return events
+        if ready_at is None:  # the first row sets the windows' times
+            self._push(rows[:1])
+            rows, ready_at = rows[1:], self.labeller.ready_at
+        cut = len(rows)
+        if not final:  # up to the row that readies the window after the next one
+            cut = int(np.searchsorted(rows[:, 1], ready_at + self.labeller.l_seg
+                                      / self.labeller.fs, side="left"))
+        self._unlabelled = [rows[cut:]] if cut < len(rows) else []
+        self._push(rows[:cut])
+
+    def _push(self, rows: np.ndarray) -> None:
+        if not len(rows):
+            return
+        try:
+            self.labeller.push(rows[:, 1], rows[:, 2:5], rows[:, 5:9], rows[:, 9:12],
+                               rows[:, 12:15], label=False)
+        except ValueError as e:  # rows are checked first; this is a last line of defence
+            self.refuse(len(rows), [str(e)])
+            return
+        self.label_due = True
+
+    def push_next(self) -> bool:
+        """After the caller labelled this session (`record_labels`), push the next
+        window of a burst; whether it is due for labelling again."""
+        self._push_ready(final=False)
+        return self.label_due
+
     def _notices(self) -> list[dict]:
         events = []
         if self._duplicates:

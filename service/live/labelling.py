@@ -149,7 +149,7 @@ class LabellingLoop:
         now = time.monotonic()
         lag = now - messages[0][2] if messages else 0.0
         self.lag_s = max(self.lag_s, lag)
-        self.load.waited(lag, now)
+        self.load.waited(lag, now, len(messages))
         marks = [payload for key, payload, _ in messages if key == _MARK]
         try:
             self._tick(messages, now)
@@ -178,6 +178,7 @@ class LabellingLoop:
             self.publish(session_id, "labels", batch, sessions[session_id].seal_of("labels"))
         if now >= self._next_feedback_pass:  # a look at every session ten times a second
             self._next_feedback_pass = now + _FEEDBACK_PASS_S
+            self._forget_old_notices(now)
             for session_id, core in sessions.items():
                 self._maybe_feedback(session_id, core, now)
 
@@ -338,6 +339,14 @@ class LabellingLoop:
                 core.reseal(bytes.fromhex(hashed))
             return core.seal_of("samples").open(payload)
 
+    def _forget_old_notices(self, now: float) -> None:
+        """Drop the pacing of notices and owner checks older than their second: one
+        entry per session ever seen would grow for as long as the service runs."""
+        for paced in (self._last_notice, self._last_owner_check):
+            if len(paced) > 1000:
+                for session_id in [k for k, at in paced.items() if now - at >= _NOTICE_S]:
+                    del paced[session_id]
+
     def _maybe_feedback(self, session_id: str, core: SessionCore, now: float) -> None:
         last = self._last_feedback.get(session_id, -np.inf)
         if now - last < _FEEDBACK_S or core.state != SessionState.ACTIVE:
@@ -350,14 +359,17 @@ class LabellingLoop:
 
 
 def _label(due: list[tuple[str, SessionCore]], events: dict[str, list[dict]]) -> None:
-    """Label every ready session in one batch (see StreamingLabeller.label_many)."""
+    """Label every ready session in one batch (see StreamingLabeller.label_many), and
+    again for the sessions whose burst readies another window, one window a round."""
     locks = [core.lock for _, core in due]
     for lock in locks:  # only the work thread ever holds more than one session lock
         lock.acquire()
     try:
-        labelled = StreamingLabeller.label_many([core.labeller for _, core in due])
-        for (session_id, core), batch in zip(due, labelled, strict=True):
-            events[session_id] = events.get(session_id, []) + core.record_labels(batch)
+        while due:
+            labelled = StreamingLabeller.label_many([core.labeller for _, core in due])
+            for (session_id, core), batch in zip(due, labelled, strict=True):
+                events[session_id] = events.get(session_id, []) + core.record_labels(batch)
+            due = [(session_id, core) for session_id, core in due if core.push_next()]
     finally:
         for lock in locks:
             lock.release()

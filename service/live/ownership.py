@@ -26,6 +26,7 @@ import socket
 import threading
 import time
 import uuid
+from collections import deque
 from collections.abc import Callable
 from datetime import datetime, timedelta
 
@@ -46,6 +47,10 @@ LEASE_S = 10.0
 HEARTBEAT_S = 2.0
 #: What `OwnedSessions.known` records for an active session another live instance owns.
 ELSEWHERE = "elsewhere"
+#: Ended sessions `OwnedSessions.known` remembers, the latest; an older one is read from
+#: the database again when its id comes up, so a service running for months holds a
+#: bounded set (a class day is a few thousand sessions).
+KNOWN_ENDED = 20_000
 
 
 def new_name() -> str:
@@ -180,6 +185,7 @@ class OwnedSessions:
         self.live: dict[str, SessionCore] = {}
         self.known: dict[str, str] = {}
         self.lock = threading.RLock()
+        self._ended: deque[str] = deque()  # ids this instance ended, oldest first
 
     def load(self) -> None:
         """Learn the state of every stored session, and which are owned by live others."""
@@ -238,6 +244,11 @@ class OwnedSessions:
         with self.lock:
             self.known[session_id] = SessionState.ENDED
             self.live.pop(session_id, None)
+            self._ended.append(session_id)
+            while len(self._ended) > KNOWN_ENDED:
+                forgotten = self._ended.popleft()
+                if self.known.get(forgotten) == SessionState.ENDED:
+                    del self.known[forgotten]
         self.on_drop(session_id)
 
     def mine(self, db: Session, ids: list[str], lock: bool = False) -> set[str]:

@@ -95,11 +95,13 @@ def test_load_is_the_busy_fraction_and_the_longest_wait_of_the_window():
         load.add(0.008, now=i * 0.01)
     assert load.duty == pytest.approx(0.8, rel=0.01)
     assert load.lag_s == pytest.approx(0.002)
-    load.waited(0.3, now=30.0)  # one long pass, whose messages waited 0.3 s
+    load.waited(0.3, now=30.0)  # one late message in 500 is not a late loop
+    assert load.lag_s < 0.01
+    load.waited(0.3, now=30.0, inputs=20)  # but 21 in 520 are
     load.add(0.5, now=30.5)
     assert load.lag_s == pytest.approx(0.3)
     assert load.duty > 0.8
-    for i in range(1, 501):  # 5 s of idle passes: the wait leaves the window
+    for i in range(1, 501):  # 5 s of idle passes: the waits leave the window
         load.waited(0.0, now=30.5 + i * 0.01)
         load.add(0.0, now=30.5 + i * 0.01)
     assert load.lag_s == 0.0

@@ -70,3 +70,19 @@ def test_two_ends_of_one_session_at_once_end_it_once(client):
     assert events["state"] == "ended"
     stream = client.get(f"/v1/sessions/{session['id']}/events").text
     assert stream.count("event: ended") == 1
+
+
+def test_what_the_bridge_remembers_of_ended_sessions_is_bounded(monkeypatch):
+    # A service that runs for months must not keep an entry for every session ever.
+    from service.live import ownership
+    from service.live.ownership import OwnedSessions
+    from service.store.states import SessionState
+
+    monkeypatch.setattr(ownership, "KNOWN_ENDED", 3)
+    dropped = []
+    owned = OwnedSessions(None, "me", build=None, on_drop=dropped.append)
+    for i in range(5):
+        owned.register(f"s{i}", object())
+        owned.ended(f"s{i}")
+    assert owned.known == dict.fromkeys(["s2", "s3", "s4"], SessionState.ENDED)
+    assert dropped == [f"s{i}" for i in range(5)] and len(owned) == 0

@@ -254,10 +254,14 @@ class LiveBridge:
 
     # -- sessions, for the REST routes ----------------------------------------------------
 
-    def prepare(self, row: LiveSession) -> SessionCore:
-        """The core of a new session (raises mdssb.InputError for a bad tooth frame)."""
-        with transaction(self.db, read_only=True) as db:
-            return self._build(db, row)
+    def prepare(self, db: Session, row: LiveSession) -> SessionCore:
+        """The core of a new session, its library read in the caller's transaction
+        ``db`` (raises mdssb.InputError for a bad tooth frame).
+
+        Never in a transaction of its own: a request that holds SQLite's write lock and
+        waits for a second pooled connection deadlocks with the writers that hold the
+        others and wait for that lock, until the busy timeout (30 s)."""
+        return self._build(db, row)
 
     def register(self, session_id: str, core: SessionCore) -> None:
         """Start labelling a session whose row is committed."""

@@ -13,7 +13,7 @@ It runs on the bridge's *work* thread, the only thread that ever holds more than
 session's lock. `catch_up` lets another thread wait until everything that arrived before
 it has been handed to the sessions (an end takes in every sample that came before it),
 and `load` says how busy the loop is, which the admission of new sessions reads
-(`LiveBridge.admission`).
+(`LiveBridge.admit`).
 """
 
 from __future__ import annotations

@@ -292,7 +292,7 @@ def start_session(body: SessionIn, request: Request, session: DbSession, caller:
                                             "feeds another active session; end it first",
                             status=409)
     try:
-        live = bridge.prepare(row)
+        live = bridge.prepare(session, row)
     except InputError as e:  # the labeller refused the tooth frame
         raise field_problem("tooth_frame", str(e)) from None
     # Stored without its token: the service keeps only the token's hash.

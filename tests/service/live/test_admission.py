@@ -106,3 +106,28 @@ def test_load_is_the_busy_fraction_and_the_longest_wait_of_the_window():
         load.add(0.0, now=30.5 + i * 0.01)
     assert load.lag_s == 0.0
     assert load.duty < 0.8 * 0.5
+
+
+def test_a_start_needs_one_database_connection(client):
+    # A start holds SQLite's write lock; had it waited for a second pooled connection,
+    # the writers holding the others (waiting for that lock) would deadlock with it
+    # until the busy timeout (seen as minutes of stalled storage under a class's load).
+    from sqlalchemy import create_engine
+    from sqlalchemy.pool import QueuePool
+
+    library_id = expert_library(client, n=8, seed=23)
+    sessions = client.app.state.sessions
+    engine = sessions.kw["bind"]
+    extra = {"connect_args": {"check_same_thread": False}} if engine.url.get_backend_name(
+        ) == "sqlite" else {}
+    narrow = create_engine(engine.url, poolclass=QueuePool, pool_size=1, max_overflow=0,
+                           pool_timeout=10, **extra)
+    sessions.configure(bind=narrow)
+    try:
+        started = time.monotonic()
+        session_id = _start(client, library_id, "student-one-connection")
+        assert time.monotonic() - started < 5
+    finally:
+        sessions.configure(bind=engine)
+        narrow.dispose()
+    assert client.post(f"/v1/sessions/{session_id}/end").status_code == 200

@@ -32,7 +32,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
 import subprocess
 import sys
 import tempfile
@@ -44,7 +43,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
-from _service import build_library, serve  # noqa: E402
+from _service import build_library, served  # noqa: E402
 
 from mdssb import synthetic  # noqa: E402
 from service.live.transport import free_port  # noqa: E402
@@ -218,23 +217,18 @@ def main() -> None:
     endpoint = f"tcp/127.0.0.1:{zenoh_port}"
     with tempfile.TemporaryDirectory() as folder:
         # Hundreds of sessions from one caller (docs/live.md).
-        service = serve(folder, port, zenoh_port=zenoh_port,
-                        tokens=BENCH_TOKENS if args.flood else "",
-                        env={"MDSSB_MAX_SESSIONS_PER_TEACHER": "100000",
-                             "MDSSB_LIVE_MAX_SESSIONS": str(args.max_sessions)})
         headers = {"Authorization": f"Bearer {BENCH_TOKENS.partition(':')[2]}"}
-        try:
-            with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=120,
-                              headers=headers if args.flood else None) as client:
-                library_id = build_library(client, 40)
-                for n in (int(x) for x in args.sessions.split(",")):
-                    for flood in (False, True) if args.flood else (False,):
-                        print(json.dumps(run(client, service, endpoint, library_id, n,
-                                             args.duration, flood)), flush=True)
-        finally:
-            os.killpg(service.pid, signal.SIGTERM)
-            service.wait(timeout=30)
-
+        with served(folder, port, zenoh_port=zenoh_port,
+                    tokens=BENCH_TOKENS if args.flood else "",
+                    env={"MDSSB_MAX_SESSIONS_PER_TEACHER": "100000",
+                         "MDSSB_LIVE_MAX_SESSIONS": str(args.max_sessions)}) as service, \
+                httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=120,
+                             headers=headers if args.flood else None) as client:
+            library_id = build_library(client, 40)
+            for n in (int(x) for x in args.sessions.split(",")):
+                for flood in (False, True) if args.flood else (False,):
+                    print(json.dumps(run(client, service.process, endpoint, library_id, n,
+                                         args.duration, flood)), flush=True)
 
 if __name__ == "__main__":
     main()

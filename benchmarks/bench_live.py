@@ -4,14 +4,17 @@
     .venv/bin/python benchmarks/bench_live.py --sessions 50,100,200,300,400 --duration 60
     .venv/bin/python benchmarks/bench_live.py --sessions 1,50,100 --duration 30 --flood
     .venv/bin/python benchmarks/bench_live.py --sessions 500 --duration 40 --max-sessions 250
+    .venv/bin/python benchmarks/bench_live.py --sessions 500 --duration 40 --processes 1
 
 Starts `mdssb serve` (SQLite in a temporary folder, Zenoh router on a free loopback
 port), stores a library from 40 synthetic expert extractions through a real job, and
 for each N starts N sessions over REST. One rig process (`--rig`, plain eclipse-zenoh
-in client mode) then streams a synthetic recording into every session in real time,
-5 samples a message (every 50 ms, each sent once its last sample is due), the
-sessions' starts spread over one second, and records when each label event arrives. After
-the run the sessions are ended and their stored counts compared with what was sent.
+in client mode, one Zenoh session per labelling process, as rigs connect to the
+endpoints their session's start answered) then streams a synthetic recording into
+every session in real time, 5 samples a message (every 50 ms, each sent once its last
+sample is due), the sessions' starts spread over one second, and records when each label
+event arrives. After the run the sessions are ended and their stored counts compared
+with what was sent.
 
 ``--flood`` runs the service with tokens, so every session is sealed
 (docs/live.md), and runs each N twice, in turn: as above, then with a hostile peer
@@ -23,8 +26,10 @@ Sessions the service refuses (503, docs/live.md "Admission") are counted and not
 streamed. Reported per N: samples sent and stored (lost = sent - stored), the label delay (from
 the window's last sample leaving the rig to its segment event arriving; the
 look-ahead of 1 s is part of it by design) as p50/p99/max, the CPU seconds of the
-service process per second of wall time, and where the service's live threads spent
-their time (GET /v1/live).
+service's processes (the instance and the labelling processes it started,
+``--processes``; docs/live.md) per second of wall time, together and each, how many
+sessions each process labelled, and where the instance's own live threads spent their
+time (GET /v1/live).
 """
 
 from __future__ import annotations
@@ -37,6 +42,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections import Counter
 
 import httpx
 import numpy as np
@@ -67,18 +73,21 @@ def cpu_seconds(pid: int) -> float:
 
 def rig_main(args) -> None:
     """Stream every session in real time from one process; write what arrived."""
-    tokens = json.loads(args.sessions_json)  # session id -> token, or None: plain
-    sessions = list(tokens)
+    # session id -> [its endpoint (the labelling process's), its token or None: plain]
+    given = json.loads(args.sessions_json)
+    sessions = list(given)
     recordings = [rows_of(synthetic.extraction(tooth, seed=100 + i, duration_s=args.duration))
                   for i, tooth in enumerate(TEETH)]
-    rig = Rig(args.endpoint)
+    # One Zenoh client session per labelling process, as each rig connects to its own.
+    rigs = {endpoint: Rig(endpoint) for endpoint, _ in given.values()}
+    rig = {s: rigs[given[s][0]] for s in sessions}
     try:
         rows = {}
         for i, s in enumerate(sessions):
-            if tokens[s]:
-                rig.seal(s, tokens[s])
-            rig.listen(s)
-            rig.publisher(s)
+            if given[s][1]:
+                rig[s].seal(s, given[s][1])
+            rig[s].listen(s)
+            rig[s].publisher(s)
             rows[s] = recordings[i % len(recordings)]
         n = len(next(iter(rows.values())))
         sent_at = {s: np.zeros(n) for s in sessions}
@@ -93,7 +102,7 @@ def rig_main(args) -> None:
                 # A message leaves once its last sample has been measured, as on a rig.
                 while i < n and start[s] + (min(i + BATCH, n) - 1) / 100.0 <= now:
                     part = rows[s][i:i + BATCH]
-                    rig.send(s, np.ascontiguousarray(part, dtype="<f8").tobytes())
+                    rig[s].send(s, np.ascontiguousarray(part, dtype="<f8").tobytes())
                     sent_at[s][i:i + BATCH] = time.time()
                     sent[s] += len(part)
                     i += len(part)
@@ -105,7 +114,7 @@ def rig_main(args) -> None:
         delays, segments = [], 0
         for s in sessions:
             t = rows[s][:, 1]
-            for arrived, e in rig.events(s):
+            for arrived, e in rig[s].events(s):
                 if e["type"] != "segment":
                     continue
                 segments += 1
@@ -113,11 +122,12 @@ def rig_main(args) -> None:
                 delays.append(arrived - sent_at[s][last])
         result = {"sent": sent, "delays": delays, "segments": segments,
                   "rig_behind_s": behind,
-                  "feedback_per_session_s": sum(len(rig.events(s, "feedback"))
+                  "feedback_per_session_s": sum(len(rig[s].events(s, "feedback"))
                                                 for s in sessions) / len(sessions)
                   / args.duration}
     finally:
-        rig.close()
+        for one in rigs.values():
+            one.close()
     with open(args.out, "w") as f:
         json.dump(result, f)
 
@@ -135,7 +145,10 @@ def run(client, service, endpoint, library_id, n: int, duration: float,
     started = [r.json() for r in answers if r.status_code == 201]
     sessions = [s["id"] for s in started]
     tokens = {s["id"]: s["token"] if s.get("sealing") else None for s in started}
+    given = {s["id"]: [s["endpoints"][0], tokens[s["id"]]] for s in started}
     before = client.get("/v1/live").json()  # also resets lag_s
+    # The service's processes: the instance and the labelling processes it started.
+    pids = [service.pid, *(p["pid"] for p in before["processes"] if p["running"])]
     busy_before = before["busy"]
     attacker = None
     if flood:
@@ -145,24 +158,24 @@ def run(client, service, endpoint, library_id, n: int, duration: float,
              *(f"--session={s}" for s in sessions[:8])], stdout=subprocess.PIPE, text=True)
     with tempfile.NamedTemporaryFile(suffix=".json") as out:
         rig = subprocess.Popen([sys.executable, __file__, "--rig", "--endpoint", endpoint,
-                                "--sessions-json", json.dumps(tokens), "--duration",
+                                "--sessions-json", json.dumps(given), "--duration",
                                 str(duration), "--out", out.name])
         # The service's CPU while the rig streams (its start-up, generating the
         # recordings, is not the service's).
         time.sleep(2.0)
-        cpu0, wall0 = cpu_seconds(service.pid), time.time()
+        cpu0, wall0 = [cpu_seconds(p) for p in pids], time.time()
         samples = []
         stop = threading.Event()
 
         def sample_cpu():
             while not stop.wait(5.0):
-                samples.append(cpu_seconds(service.pid))
+                samples.append(sum(cpu_seconds(p) for p in pids))
 
         sampler = threading.Thread(target=sample_cpu, daemon=True)
         sampler.start()
         rig.wait(timeout=duration + 300)
         stop.set()
-        cpu1, wall1 = cpu_seconds(service.pid), time.time()
+        cpu1, wall1 = [cpu_seconds(p) for p in pids], time.time()
         result = json.load(open(out.name))
     attack = json.loads(attacker.communicate(timeout=120)[0]) if attacker else None
     after = client.get("/v1/live").json()
@@ -188,7 +201,11 @@ def run(client, service, endpoint, library_id, n: int, duration: float,
         "target_p99_s": LOOKAHEAD_S + 0.1,
         "rig_behind_s": round(result["rig_behind_s"], 3),
         "feedback_per_session_s": round(result["feedback_per_session_s"], 2),
-        "service_cpu_per_s": round((cpu1 - cpu0) / wall, 2),
+        "processes": len(pids),
+        "sessions_per_process": sorted(
+            Counter(s["endpoints"][0] for s in started).values(), reverse=True),
+        "service_cpu_per_s": round((sum(cpu1) - sum(cpu0)) / wall, 2),
+        "process_cpu_per_s": [round((b - a) / wall, 2) for a, b in zip(cpu0, cpu1, strict=True)],
         "service_cpu_per_5s": np.round(np.diff(samples), 2).tolist(),
         "service_max_queue_lag_s": after["lag_s"],
         "service_busy_s_per_s": {k: round((busy_after[k] - busy_before[k]) / wall, 3)
@@ -205,6 +222,8 @@ def main() -> None:
     parser.add_argument("--max-sessions", type=int, default=100_000,
                         help="MDSSB_LIVE_MAX_SESSIONS; the default measures the live path "
                              "past the service's own cap, whose starts it refuses (503)")
+    parser.add_argument("--processes", type=int, default=0,
+                        help="MDSSB_LIVE_PROCESSES (0, the service's default: one per core)")
     parser.add_argument("--rig", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--endpoint", help=argparse.SUPPRESS)
     parser.add_argument("--sessions-json", help=argparse.SUPPRESS)
@@ -221,7 +240,8 @@ def main() -> None:
         with served(folder, port, zenoh_port=zenoh_port,
                     tokens=BENCH_TOKENS if args.flood else "",
                     env={"MDSSB_MAX_SESSIONS_PER_TEACHER": "100000",
-                         "MDSSB_LIVE_MAX_SESSIONS": str(args.max_sessions)}) as service, \
+                         "MDSSB_LIVE_MAX_SESSIONS": str(args.max_sessions),
+                         "MDSSB_LIVE_PROCESSES": str(args.processes)}) as service, \
                 httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=120,
                              headers=headers if args.flood else None) as client:
             library_id = build_library(client, 40)

@@ -27,6 +27,7 @@ from service.api.routers import (
 )
 from service.jobs import make_dispatcher
 from service.live.bridge import LiveBridge
+from service.live.processes import LabellingProcesses
 from service.settings import Settings
 from service.store import migrate
 from service.store.engine import make_engine, make_sessionmaker
@@ -53,10 +54,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         bridge = LiveBridge(settings, app.state.sessions)
         await run_in_threadpool(bridge.start)
         app.state.live = bridge
-        app.state.forwarder = Forwarder(bridge.name)
+        labellers = None
+        if settings.labelling_processes > 1 and settings.instance_name is None:
+            labellers = LabellingProcesses(settings, app.state.sessions, bridge.name)
+        app.state.labellers = labellers
+        app.state.forwarder = Forwarder(bridge.name, labellers)
         dispatcher = None
         try:  # from here on, a failure must still close the Zenoh session
             app.state.readiness["zenoh"] = True
+            if labellers is not None:
+                labellers.start()
             if settings.workers:
                 dispatcher = make_dispatcher(settings)
                 dispatcher.start()
@@ -67,6 +74,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             yield
         finally:
             app.state.readiness["zenoh"] = False
+            if labellers is not None:  # first: their sessions' rows are stored then
+                await run_in_threadpool(labellers.stop)
             await run_in_threadpool(bridge.stop)
             await app.state.forwarder.aclose()
             if dispatcher is not None:
@@ -87,6 +96,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.sessions = make_sessionmaker(app.state.engine)
     app.state.readiness = {"migrations": False, "zenoh": False}
     app.state.live = None
+    app.state.labellers = None
     app.state.streams = StreamSlots()  # event streams open here, per caller
     errors.install(app)
     for module in (health, me, teeth, extractions, jobs, libraries, sweeps, sessions, live):

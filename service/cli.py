@@ -24,7 +24,7 @@ _INSTALL_SERVICE = "pip install 'mdssb[service]'"
 _INSTALL_SDK = "pip install -e 'clients/python[live]'"
 
 _FLAGS = ("host", "port", "database_url", "data_dir", "workers", "zenoh_mode", "zenoh_listen",
-          "zenoh_connect", "zenoh_config", "executor", "advertise_url")
+          "zenoh_connect", "zenoh_config", "executor", "advertise_url", "live_processes")
 
 
 def _installed(name: str) -> bool:
@@ -70,6 +70,10 @@ def serve(args) -> int:
     warning = settings.check_bind()
     if warning:
         print(f"mdssb: {warning}", file=sys.stderr, flush=True)
+    if settings.instance_name:  # a labelling process of another `mdssb serve`
+        from service.live.processes import end_with_parent
+
+        end_with_parent()
     uvicorn.run(create_app(settings), host=settings.host, port=settings.port,
                 log_level=args.log_level, timeout_graceful_shutdown=10)
     return 0
@@ -144,7 +148,8 @@ _FALLBACK_HELP = {"host": "address of the HTTP API", "port": "port of the HTTP A
                   "zenoh_connect": "comma-separated Zenoh endpoints to connect to",
                   "zenoh_config": "a Zenoh JSON5 configuration file",
                   "executor": "process or a Dask scheduler, tcp://host:port",
-                  "advertise_url": "the URL other instances reach this one at"}
+                  "advertise_url": "the URL other instances reach this one at",
+                  "live_processes": "processes labelling live sessions; 0: one per core"}
 _LOG_LEVELS = ("critical", "error", "warning", "info", "debug", "trace")
 
 _IMPORT_EPILOG = """\
@@ -252,6 +257,7 @@ def build_parser() -> argparse.ArgumentParser:
     setting(p, "zenoh_connect")
     setting(p, "zenoh_config")
     setting(p, "advertise_url")
+    setting(p, "live_processes", type=int)
     p.set_defaults(run=_requires(serve))
     p = sub.add_parser("worker", parents=[common], help="run jobs from the database",
                        description="Run the job loop alone, for more job slots on one "

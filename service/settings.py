@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import ipaddress
+import os
 import socket
 from functools import cached_property
 from pathlib import Path
@@ -105,9 +106,17 @@ class Settings(BaseSettings):
                     "everyone together) may have at once.")
     live_max_sessions: int = Field(
         default=250, ge=1,
-        description="Active live sessions one instance labels at most; a start past it, "
-                    "or while its live path is measured full, is answered 503 with "
-                    "Retry-After.")
+        description="Active live sessions one labelling process labels at most; a start "
+                    "past it in every process, or while their live paths are measured "
+                    "full, is answered 503 with Retry-After.")
+    live_processes: int = Field(
+        default=0, ge=0, le=64,
+        description="Processes that label this instance's live sessions, each on a core "
+                    "of its own (docs/live.md, Labelling processes); 0: one per core.")
+    instance_name: str | None = Field(
+        default=None, max_length=200,
+        description="Set by `mdssb serve` for the labelling processes it starts (their "
+                    "instance names); leave it unset.")
     max_streams_per_student: int = Field(
         default=10, ge=1,
         description="Open event streams a student token, or a session token, may hold on "
@@ -218,6 +227,16 @@ class Settings(BaseSettings):
         # Nobody can connect to a wildcard address; the host's name is the best guess.
         host = socket.gethostname() if self.host in ("0.0.0.0", "::", "") else self.host
         return f"http://{f'[{host}]' if ':' in host else host}:{self.port}"
+
+    @property
+    def labelling_processes(self) -> int:
+        """`live_processes`, with 0 resolved to the cores this process may run on."""
+        if self.live_processes:
+            return self.live_processes
+        try:
+            return len(os.sched_getaffinity(0))
+        except AttributeError:  # not on Linux
+            return os.cpu_count() or 1
 
     @property
     def loopback_only(self) -> bool:

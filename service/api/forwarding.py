@@ -29,8 +29,10 @@ log = logging.getLogger("mdssb.instances")
 FORWARDED_BY = "X-MDSSB-Forwarded-By"
 #: The request headers a forwarded request keeps (the routes forwarded take no body).
 _PASSED_ON = ("authorization", "last-event-id", "accept")
+#: And a session start placed on another process (its body is JSON).
+_PASSED_ON_START = ("idempotency-key",)
 #: The answer's headers passed back besides its content type.
-_PASSED_BACK = ("retry-after", "www-authenticate")
+_PASSED_BACK = ("retry-after", "www-authenticate", "idempotent-replayed")
 # Connecting is quick or the owner is gone; ending a session labels what is left.
 _TIMEOUT = httpx.Timeout(15.0, connect=2.0)
 # An event stream is quiet between events, but FastAPI sends a ping every 15 s.
@@ -44,10 +46,13 @@ class Forwarder:
     ----------
     name : str
         This instance's name, sent along so that a request is forwarded once at most.
+    processes : LabellingProcesses, optional
+        This instance's labelling processes: one that does not answer is dead or
+        starting, which its instance sees within a second (not a lease).
     """
 
-    def __init__(self, name: str):
-        self.name = name
+    def __init__(self, name: str, processes=None):
+        self.name, self.processes = name, processes
         self._client = httpx.Client(timeout=_TIMEOUT, follow_redirects=False)
         self._async = httpx.AsyncClient(timeout=_STREAM_TIMEOUT, follow_redirects=False)
 
@@ -62,10 +67,18 @@ class Forwarder:
         try:
             answer = self._client.request(request.method, url, headers=headers)
         except httpx.HTTPError as e:
-            raise _unreachable(owner, e) from None
-        headers = {k: answer.headers[k] for k in _PASSED_BACK if k in answer.headers}
-        return Response(answer.content, status_code=answer.status_code, headers=headers,
-                        media_type=answer.headers.get("content-type"))
+            raise self._unreachable(owner, e) from None
+        return _passed_back(answer)
+
+    def start(self, request: Request, instance: ServiceInstance, body: bytes) -> Response:
+        """The answer of ``instance`` to the session start ``request``, whose JSON body
+        is ``body`` (`service.api.placement`); raises httpx.HTTPError if it does not
+        answer."""
+        url, headers = self._target(request, instance)
+        headers.update({k: request.headers[k] for k in _PASSED_ON_START
+                        if k in request.headers})
+        headers["content-type"] = "application/json"
+        return _passed_back(self._client.post(url, headers=headers, content=body))
 
     @asynccontextmanager
     async def events(self, request: Request, moved: OwnedElsewhere
@@ -79,10 +92,14 @@ class Forwarder:
                 answer = await stack.enter_async_context(
                     self._async.stream("GET", url, headers=headers))
             except httpx.HTTPError as e:
-                raise _unreachable(owner, e) from None
+                raise self._unreachable(owner, e) from None
             if answer.status_code != 200:
                 raise _as_problem(owner, answer.status_code, await answer.aread())
             yield _relay_events(owner, answer)
+
+    def _unreachable(self, owner: ServiceInstance, error: Exception) -> Problem:
+        mine = self.processes is not None and owner.name in self.processes.names
+        return _unreachable(owner, error, soon=mine)
 
     def _owner(self, request: Request, moved: OwnedElsewhere) -> ServiceInstance:
         if moved.owner is None:
@@ -110,15 +127,29 @@ class Forwarder:
         return url, {**headers, FORWARDED_BY: self.name}
 
 
-def _unreachable(owner: ServiceInstance, error: Exception) -> Problem:
-    age = (clock.now() - owner.heartbeat_at).total_seconds()
+def _passed_back(answer: httpx.Response) -> Response:
+    headers = {k: answer.headers[k] for k in _PASSED_BACK if k in answer.headers}
+    return Response(answer.content, status_code=answer.status_code, headers=headers,
+                    media_type=answer.headers.get("content-type"))
+
+
+def _unreachable(owner: ServiceInstance, error: Exception, soon: bool) -> Problem:
+    """503: the owner does not answer. ``soon``: it is a labelling process of this
+    instance, which deletes the row of a dead one within a second; else the session
+    can be taken once the owner's lease has run out."""
+    if soon:
+        when, retry_after = "once this instance has replaced it (a second)", 1
+    else:
+        age = (clock.now() - owner.heartbeat_at).total_seconds()
+        when = f"once its heartbeat is {LEASE_S:g} s old"
+        retry_after = max(1, math.ceil(LEASE_S - age))
     return Problem(
         503, "Service unavailable",
         f"instance {owner.name} labels this session but does not answer at "
-        f"{owner.api_url} ({type(error).__name__}: {error}); once its heartbeat is "
-        f"{LEASE_S:g} s old another instance takes the session over. If it stays "
-        "unanswered, check that instance's MDSSB_ADVERTISE_URL.",
-        headers={"Retry-After": str(max(1, math.ceil(LEASE_S - age)))})
+        f"{owner.api_url} ({type(error).__name__}: {error}); {when} another instance "
+        "takes the session over. If it stays unanswered, check that instance's "
+        "MDSSB_ADVERTISE_URL.",
+        headers={"Retry-After": str(retry_after)})
 
 
 def _as_problem(owner: ServiceInstance, status: int, body: bytes) -> Problem:

@@ -102,7 +102,7 @@ class LiveBridge:
         self.settings = settings
         self.db = sessions
         #: This instance's name, the owner recorded with the sessions it labels.
-        self.name = ownership.new_name()
+        self.name = settings.instance_name or ownership.new_name()
         #: Seconds spent per stage since start, to say where the time goes.
         self.busy = Busy()
         self.transport = Transport(settings, self.busy)

@@ -76,6 +76,11 @@ def live_instance_names(db) -> set[str]:
     return queries.live_instance_names(db, clock.now() - timedelta(seconds=LEASE_S))
 
 
+def live_instances(db, names: list[str]) -> list[ServiceInstance]:
+    """The rows of those of the instances ``names`` that are alive."""
+    return queries.live_instances(db, names, clock.now() - timedelta(seconds=LEASE_S))
+
+
 class OwnedElsewhere(Exception):
     """The session is labelled by another live instance, ``owner``.
 

@@ -456,6 +456,15 @@ def active_live_sessions_of(session: Session, owner_hash: str | None) -> list[st
         LiveSession.owner_hash.is_not_distinct_from(owner_hash))))
 
 
+def active_sessions_per_instance(session: Session, names: list[str]) -> dict[str, int]:
+    """How many active live sessions each of the instances ``names`` labels (an
+    instance without any is left out)."""
+    return dict(session.execute(
+        select(LiveSession.instance, func.count()).where(
+            LiveSession.state == SessionState.ACTIVE, LiveSession.instance.in_(names))
+        .group_by(LiveSession.instance)).all())
+
+
 def lock_session_starts(session: Session, owner_hash: str | None) -> None:
     """Hold, until the transaction ends, the right to start a session with the token of
     hash ``owner_hash``, so that of two starts at once only one counts the caller's
@@ -510,6 +519,12 @@ def live_instance_names(session: Session, since) -> set[str]:
     """Names of the instances that heartbeated after ``since``."""
     return set(session.scalars(select(ServiceInstance.name)
                                .where(ServiceInstance.heartbeat_at > since)))
+
+
+def live_instances(session: Session, names: list[str], since) -> list[ServiceInstance]:
+    """The rows of the instances ``names`` that heartbeated after ``since``."""
+    return list(session.scalars(select(ServiceInstance).where(
+        ServiceInstance.name.in_(names), ServiceInstance.heartbeat_at > since)))
 
 
 def heartbeat_instance(session: Session, name: str, now) -> bool:

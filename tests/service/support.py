@@ -143,6 +143,16 @@ def start_service(data_dir, port: int, *, workers: int = 2, zenoh_port: int | No
     raise AssertionError("the service did not become ready")
 
 
+def send_rows(live, e, lo: int, hi: int) -> None:
+    """Rows ``lo`` to ``hi`` of extraction ``e`` through the SDK's ``live`` session, ten
+    a message, unpaced."""
+    from service.tools.rig import paced
+
+    for a, b in paced(e.t[lo:hi], 10, 0.0):
+        a, b = lo + a, lo + b
+        live.send(e.t[a:b], e.position[a:b], e.quaternion[a:b], e.force[a:b], e.torque[a:b])
+
+
 def kill_all(process: subprocess.Popen) -> None:
     """SIGKILL the service and everything it started."""
     os.killpg(process.pid, signal.SIGKILL)

@@ -29,6 +29,10 @@ class LiveOut(BaseModel):
                     "active_sessions and max_sessions, duty (the work thread's busy "
                     "fraction) and lag_s (the longest wait of a message) over the last "
                     "5 s, and full: whether a start would be refused now")
+    processes: list[dict[str, str | int | bool | None]] = Field(
+        description="the labelling processes this one started (docs/live.md, Labelling "
+                    "processes): each one's instance name, pid, whether it runs, and how "
+                    "often it was started again; empty in a labelling process")
 
 
 @router.get("", response_model=LiveOut)
@@ -38,4 +42,6 @@ def live_status(request: Request, _: Writer):
             "endpoints": bridge.endpoints,
             "active_sessions": bridge.active_count, "stats": dict(bridge.stats),
             "busy": {k: round(v, 3) for k, v in bridge.busy.items()},
-            "lag_s": round(bridge.take_lag(), 4), "load": bridge.load}
+            "lag_s": round(bridge.take_lag(), 4), "load": bridge.load,
+            "processes": labellers.state() if (labellers := request.app.state.labellers)
+            else []}

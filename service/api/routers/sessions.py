@@ -21,7 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from starlette.concurrency import run_in_threadpool
 
 from mdssb import InputError, teeth
-from service.api import idempotency, limits
+from service.api import idempotency, limits, placement
 from service.api.deps import (
     SESSION,
     STUDENT,
@@ -256,11 +256,17 @@ def _here_or_forwarded(request: Request, answer: Callable[[], dict]):
 
 @router.post("", status_code=201, response_model=SessionCreated,
              responses={**limits.TOO_MANY, **limits.FULL})
-def start_session(body: SessionIn, request: Request, session: DbSession, caller: AnyCaller,
+def start_session(body: SessionIn, request: Request, session: DbSession, read: ShortReads,
+                  caller: AnyCaller,
                   idempotency_key: Annotated[str | None, Header(max_length=200)] = None):
     if caller.role == SESSION:
         raise Problem(403, "Forbidden", "a session token cannot start another session")
     bridge = bridge_of(request)
+    # Before the unit of work begins: on SQLite it holds the write lock, which the
+    # process that takes the start needs.
+    elsewhere = placement.start_elsewhere(request, read, body)
+    if elsewhere is not None:
+        return elsewhere
     # The caller is part of the request: another caller reusing a key must not be handed
     # this caller's session.
     print_ = idempotency.fingerprint(json.dumps(body.model_dump(), sort_keys=True).encode(),

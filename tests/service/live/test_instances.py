@@ -18,7 +18,7 @@ import pytest
 from mdssb_client import Client, StudentSession
 from pydantic import ValidationError
 from sqlalchemy import func, select
-from support import fresh_postgres_database, kill_all, start_service, wait_until
+from support import fresh_postgres_database, kill_all, send_rows, start_service, wait_until
 
 from mdssb import synthetic
 from service.api import forwarding
@@ -29,7 +29,7 @@ from service.store import queries
 from service.store.engine import make_engine, make_sessionmaker, transaction
 from service.store.models import Job, Library
 from service.store.states import SessionState
-from service.tools.rig import Rig, paced, rows_of
+from service.tools.rig import Rig, rows_of
 
 
 class ServiceProcess:
@@ -223,12 +223,6 @@ def test_a_session_from_before_instances_is_taken_over_by_the_first_to_need_it(p
     assert owner_of(pair, sid) == pair.b.name
 
 
-def _send(live: StudentSession, e, lo: int, hi: int) -> None:
-    for a, b in paced(e.t[lo:hi], 10, 0.0):
-        a, b = lo + a, lo + b
-        live.send(e.t[a:b], e.position[a:b], e.quaternion[a:b], e.force[a:b], e.torque[a:b])
-
-
 def _waiting_for_a_lock(url: str) -> bool:
     name = url.rsplit("/", 1)[1]
     with psycopg.connect(f"host=127.0.0.1 port=5432 user=postgres dbname={name}") as conn:
@@ -298,13 +292,13 @@ def test_after_its_instance_is_killed_a_session_moves_on_and_loses_nothing(pair)
         live.start()
         try:
             assert live.endpoint == a.endpoint
-            _send(live, e, 0, 600)
+            send_rows(live, e, 0, 600)
             wait_until(lambda: live.state().last_seq == 599, "A stored 600 rows", timeout=30)
             time.sleep(1.2)  # a storage pass (once a second) has run since
-            _send(live, e, 600, 650)  # stored by A or not
+            send_rows(live, e, 600, 650)  # stored by A or not
             a.kill()
             killed = time.monotonic()
-            _send(live, e, 650, 700)  # lost: nobody listens
+            send_rows(live, e, 650, 700)  # lost: nobody listens
 
             # Within the lease B cannot tell a dead A from a slow one, and says when to ask.
             r = b.http.get(f"/v1/sessions/{live.id}")
@@ -318,7 +312,7 @@ def test_after_its_instance_is_killed_a_session_moves_on_and_loses_nothing(pair)
             assert live.endpoint == b.endpoint
             assert owner_of(pair, live.id) == b.name
             assert 50 < resent <= 100, resent  # from last_seq + 1 (599..649) up to 699
-            _send(live, e, 700, n)
+            send_rows(live, e, 700, n)
             wait_until(lambda: live.state().counts.stored == n, "every row stored by B",
                        timeout=30)
             final = live.end()

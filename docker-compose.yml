@@ -65,9 +65,13 @@ services:
       # Beyond loopback the service refuses to start without tokens; so does this file.
       MDSSB_TOKENS: ${MDSSB_TOKENS:?set MDSSB_TOKENS to role:token pairs (admin, researcher, student)}
       MDSSB_ZENOH_MODE: router
+      # Two processes label the live sessions (docs/live.md, Labelling processes): this
+      # one on 7447, the one it starts on 7448. More need one more published port each.
+      MDSSB_LIVE_PROCESSES: "2"
     ports:
       - "${MDSSB_PUBLISHED_PORT:-8000}:8000"
       - "${MDSSB_PUBLISHED_ZENOH_PORT:-7447}:7447"
+      - "7448:7448"
     depends_on:
       postgres:
         condition: service_healthy

@@ -170,7 +170,9 @@ def test_health_checks(services):
 def test_ports_and_listen_addresses(services):
     service = services["service"]
     published = {int(p["target"]): int(p["published"]) for p in service["ports"]}
-    assert published == {8000: 8000, 7447: 7447}
+    assert published == {8000: 8000, 7447: 7447, 7448: 7448}
+    # The labelling process the service starts listens on its port + 1 (published above).
+    assert service["environment"]["MDSSB_LIVE_PROCESSES"] == "2"
     serve = command(service)
     assert serve[serve.index("--host") + 1] == "0.0.0.0"
     assert serve[serve.index("--zenoh-listen") + 1] == "tcp/0.0.0.0:7447"

@@ -35,6 +35,8 @@ _PASSED_ON_START = ("idempotency-key",)
 _PASSED_BACK = ("retry-after", "www-authenticate", "idempotent-replayed")
 # Connecting is quick or the owner is gone; ending a session labels what is left.
 _TIMEOUT = httpx.Timeout(15.0, connect=2.0)
+# A listing waits this long for another instance's glances, then answers without them.
+_GLANCE_TIMEOUT = httpx.Timeout(2.0)
 # An event stream is quiet between events, but FastAPI sends a ping every 15 s.
 _STREAM_TIMEOUT = httpx.Timeout(15.0, connect=2.0, read=60.0)
 
@@ -69,6 +71,24 @@ class Forwarder:
         except httpx.HTTPError as e:
             raise self._unreachable(owner, e) from None
         return _passed_back(answer)
+
+    def glances(self, request: Request, owners: list[ServiceInstance]) -> dict[str, dict]:
+        """Session id -> glance of the active sessions that ``owners`` label, from each
+        one's answer to the listing ``request`` (one database: the same page). An owner
+        that does not answer within `_GLANCE_TIMEOUT` leaves its sessions without."""
+        out = {}
+        for owner in owners:
+            url, headers = self._target(request, owner)
+            try:
+                answer = self._client.get(url, headers=headers, timeout=_GLANCE_TIMEOUT)
+                answer.raise_for_status()
+                items = answer.json()["items"]
+            except (httpx.HTTPError, ValueError, KeyError, TypeError) as e:
+                log.warning("no glance from instance %s: %s", owner.name, e)
+                continue
+            out.update({item["id"]: item["glance"] for item in items
+                        if isinstance(item, dict) and item.get("glance") is not None})
+        return out
 
     def start(self, request: Request, instance: ServiceInstance, body: bytes) -> Response:
         """The answer of ``instance`` to the session start ``request``, whose JSON body

@@ -38,6 +38,7 @@ from service.api.deps import (
     token_hash,
 )
 from service.api.errors import ERROR_RESPONSES, Problem, field_problem, found
+from service.api.forwarding import FORWARDED_BY
 from service.api.schemas import ExtractionOut, SessionStateName, ToothFrameIn
 from service.ingest import UploadError, metadata_fields, upload_from_arrays
 from service.ingest.ros_messages import POSE_TYPES
@@ -386,17 +387,23 @@ def list_sessions(request: Request, session: DbSession, caller: AnyCaller, pagin
     elif caller.role == SESSION:
         raise Problem(403, "Forbidden", "a session token reads its own session only")
     rows, total = queries.list_live_sessions(session, filters, paging.limit, paging.offset)
-    # Only the sessions labelled here, from memory: a listing neither forwards nor takes
-    # a session over, and answers while the live bridge is down.
+    # The sessions labelled here from memory, those of other live instances asked of
+    # them: a listing takes no session over, and answers while the live bridge is down.
     bridge = request.app.state.live
     here = bridge.owned.snapshot() if bridge is not None and bridge.is_open else {}
-    return {"items": [{**_summary(r), "glance": _glance(here.get(r.id), r)} for r in rows],
+    glances = {r.id: _glance(here[r.id]) for r in rows
+               if r.state == SessionState.ACTIVE and r.id in here}
+    elsewhere = {r.instance for r in rows if r.state == SessionState.ACTIVE
+                 and r.id not in here and r.instance is not None}
+    if elsewhere and bridge is not None and not request.headers.get(FORWARDED_BY):
+        elsewhere.discard(bridge.name)
+        owners = ownership.live_instances(session, sorted(elsewhere))
+        glances.update(request.app.state.forwarder.glances(request, owners))
+    return {"items": [{**_summary(r), "glance": glances.get(r.id)} for r in rows],
             "total": total}
 
 
-def _glance(live, row) -> dict | None:
-    if live is None or row.state != SessionState.ACTIVE:
-        return None
+def _glance(live) -> dict:
     with live.lock:
         return live.glance()
 

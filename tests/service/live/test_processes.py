@@ -142,6 +142,12 @@ def test_sessions_are_spread_over_the_processes_and_answered_through_the_instanc
         rig.stream(there["id"], rows, batch=10, speed=0)
         wait_until(lambda: served.http.get(f"/v1/sessions/{there['id']}").json()
                    ["counts"]["stored"] == len(rows), "every row stored", timeout=30)
+        # The class at a glance, through the instance: the other process's sessions too.
+        listed = served.http.get("/v1/sessions", params={"state": "active"}).json()["items"]
+        glances = {item["id"]: item["glance"] for item in listed}
+        assert all(glances[s["id"]] is not None for s in [*starts, ros]), glances
+        state = served.http.get(f"/v1/sessions/{there['id']}").json()
+        assert glances[there["id"]]["segments"] == state["counts"]["segments"] > 0
         ended = served.http.post(f"/v1/sessions/{there['id']}/end")
         assert ended.status_code == 200, ended.text
         assert rig.wait_for(there["id"], "ended")

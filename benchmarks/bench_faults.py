@@ -1,20 +1,26 @@
 """Faults during a class: the service killed, or its database stalled, under live sessions.
 
     .venv/bin/python benchmarks/bench_faults.py --fault kill --sessions 100 --duration 40
+    .venv/bin/python benchmarks/bench_faults.py --fault kill-labeller --sessions 100
     .venv/bin/python benchmarks/bench_faults.py --fault stall --sessions 100 --duration 40
     .venv/bin/python benchmarks/bench_faults.py --fault stall --database postgresql
 
-Starts `mdssb serve` (SQLite in a temporary folder, or a new database on the machine's
-PostgreSQL) and a library through a real job, starts ``--sessions`` sessions, and a
-rig process (``--rig``, plain eclipse-zenoh) streams a synthetic recording into each in
-real time, 5 samples a message, the starts spread over one second. ``--fault-at`` seconds
-into the stream:
+Starts `mdssb serve` with two labelling processes (SQLite in a temporary folder, or a
+new database on the machine's PostgreSQL) and a library through a real job, starts
+``--sessions`` sessions (half on each process), and a rig process (``--rig``, plain
+eclipse-zenoh, one client session per endpoint the starts named) streams a synthetic
+recording into each in real time, 5 samples a message, the starts spread over one
+second. ``--fault-at`` seconds into the stream:
 
 - ``kill``: SIGKILL to the service and its job processes, and a new `mdssb serve` on the
   same folder and ports; once it answers, the rig resumes every session as the SDK's
   `StudentSession.resume` does: it reads the session's ``resume_from`` over REST (the
   first row it has not taken in order) and sends again from there. The rig keeps
   sending in real time while the service is down, so what it sends then reaches nobody.
+- ``kill-labeller``: SIGKILL to the labelling process the service started (docs/live.md,
+  "Labelling processes"); the rig resumes the sessions it streamed there at once, as
+  the SDK does when its link breaks: each one's state, read through the service, names
+  its ``resume_from`` and where it is labelled now.
 - ``stall``: the database answers nobody for ``--stall-s`` seconds: SQLite's write lock
   held by another process (readers go on, as in WAL mode they do), or, on PostgreSQL, an
   ACCESS EXCLUSIVE lock on the live tables and the instances (reads and writes wait).
@@ -34,6 +40,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sqlite3
 import subprocess
 import sys
@@ -52,6 +59,7 @@ from _service import build_library, postgres_database, served  # noqa: E402
 
 from mdssb import synthetic  # noqa: E402
 from service.live.bridge import new_core  # noqa: E402
+from service.live.processes import shifted_endpoints  # noqa: E402
 from service.live.transport import free_port  # noqa: E402
 from service.live.wire import ROW_WIDTH, encode_rows  # noqa: E402
 from service.store import queries  # noqa: E402
@@ -67,62 +75,72 @@ LIVE_TABLES = ("live_sessions", "live_session_chunks", "instances")
 
 
 def rig_main(args) -> None:
-    """Stream every session in real time; on "resume" from stdin, resend every session
-    from its ``resume_from``, as `StudentSession.resume` does."""
-    sessions = json.loads(args.sessions_json)
+    """Stream every session in real time; on "resume" from stdin (or "resume ENDPOINT":
+    the sessions streamed there), resend each from its ``resume_from``, to where it is
+    labelled now, as `StudentSession.resume` does."""
+    where = json.loads(args.sessions_json)  # session id -> the endpoint its start named
+    sessions = list(where)
     recordings = [rows_of(synthetic.extraction(tooth, seed=300 + i, duration_s=args.duration))
                   for i, tooth in enumerate(TEETH)]
     rows = {s: recordings[i % len(recordings)] for i, s in enumerate(sessions)}
     n = len(recordings[0])
-    resume = threading.Event()
-    threading.Thread(target=lambda: [resume.set() for line in sys.stdin if "resume" in line],
-                     daemon=True).start()
+    asked: list[str] = []
+    threading.Thread(target=lambda: [asked.append(line.strip()) for line in sys.stdin
+                                     if line.startswith("resume")], daemon=True).start()
     api = httpx.Client(base_url=args.api, timeout=30)
-    rig = Rig(args.endpoint)
-    resent, resumed_in = 0, None
+    rigs = {endpoint: Rig(endpoint) for endpoint in set(where.values())}
+    resent, resumed, resumed_in = 0, 0, None
     try:
         for s in sessions:
-            rig.publisher(s)
+            rigs[where[s]].publisher(s)
         start = {s: time.time() + 0.5 + k / len(sessions) for k, s in enumerate(sessions)}
         position = dict.fromkeys(sessions, 0)
         while any(position[s] < n for s in sessions):
-            if resume.is_set():
-                resume.clear()
+            if asked:
+                _, _, endpoint = asked.pop(0).partition(" ")
                 began = time.time()
+                moved = [s for s in sessions if not endpoint or where[s] == endpoint]
                 with ThreadPoolExecutor(8) as pool:
-                    first = dict(zip(sessions, pool.map(lambda s: resume_from(api, s),
-                                                        sessions), strict=True))
-                for s in sessions:
-                    # The client session reconnects by itself; wait until it has.
+                    states = dict(zip(moved, pool.map(lambda s: state_of(api, s), moved),
+                                      strict=True))
+                for s in moved:
+                    first, where[s] = states[s]
+                    if where[s] not in rigs:
+                        rigs[where[s]] = Rig(where[s])
+                    # A client session reconnects by itself; wait until it has.
                     deadline = time.monotonic() + 30
-                    while (not rig.publisher(s).matching_status.matching
+                    while (not rigs[where[s]].publisher(s).matching_status.matching
                            and time.monotonic() < deadline):
                         time.sleep(0.01)
-                    resent += max(position[s] - first[s], 0)
-                    position[s] = min(position[s], first[s])
+                    resent += max(position[s] - first, 0)
+                    position[s] = min(position[s], first)
+                resumed += len(moved)
                 resumed_in = time.time() - began
             now = time.time()
             for s in sessions:
                 i = position[s]
                 while i < n and start[s] + (min(i + BATCH, n) - 1) / 100.0 <= now:
-                    rig.send(s, encode_rows(rows[s][i:i + BATCH]))
+                    rigs[where[s]].send(s, encode_rows(rows[s][i:i + BATCH]))
                     i = min(i + BATCH, n)
                 position[s] = i
             time.sleep(max(0.0, 0.005 - (time.time() - now)))
     finally:
-        rig.close()
+        for rig in rigs.values():
+            rig.close()
         api.close()
     print(json.dumps({"sent": n * len(sessions), "resent": resent,
+                      "sessions_resumed": resumed,
                       "resume_s": resumed_in and round(resumed_in, 2)}), flush=True)
 
 
-def resume_from(api: httpx.Client, session_id: str) -> int:
-    """Where the session's rig resends from, waiting out 503s (the service taking the
-    session over)."""
+def state_of(api: httpx.Client, session_id: str) -> tuple[int, str]:
+    """The session's ``resume_from`` and the endpoint it is labelled at now, waiting out
+    503s (the service taking the session over)."""
     for _ in range(120):
         r = api.get(f"/v1/sessions/{session_id}")
         if r.status_code == 200:
-            return r.json()["resume_from"]
+            state = r.json()
+            return state["resume_from"], state["endpoints"][0]
         time.sleep(float(r.headers.get("Retry-After", 0.5)))
     raise SystemExit(f"session {session_id}: no answer ({r.status_code} {r.text})")
 
@@ -186,34 +204,36 @@ def agreement(database_url: str, sessions: list[str]) -> list[float]:
 
 def main() -> None:
     parser = argparse.ArgumentParser()
-    parser.add_argument("--fault", choices=("kill", "stall"), default="kill")
+    parser.add_argument("--fault", choices=("kill", "kill-labeller", "stall"), default="kill")
     parser.add_argument("--sessions", type=int, default=100)
     parser.add_argument("--duration", type=float, default=40.0)
     parser.add_argument("--fault-at", type=float, default=15.0)
     parser.add_argument("--stall-s", type=float, default=5.0)
     parser.add_argument("--database", choices=("sqlite", "postgresql"), default="sqlite")
     parser.add_argument("--rig", action="store_true", help=argparse.SUPPRESS)
-    for hidden in ("--endpoint", "--api", "--sessions-json"):
+    for hidden in ("--api", "--sessions-json"):
         parser.add_argument(hidden, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.rig:
         rig_main(args)
         return
     port, zenoh_port = free_port(), free_port()
-    base_url = f"http://127.0.0.1:{port}"
+    base_url, front = f"http://127.0.0.1:{port}", f"tcp/127.0.0.1:{zenoh_port}"
     with tempfile.TemporaryDirectory() as folder, database(args.database) as url:
-        env = {"MDSSB_MAX_SESSIONS_PER_TEACHER": "100000",
+        # Two labelling processes (the default on this machine), whatever the machine.
+        env = {"MDSSB_MAX_SESSIONS_PER_TEACHER": "100000", "MDSSB_LIVE_PROCESSES": "2",
                **({"MDSSB_DATABASE_URL": url} if url else {})}
         with served(folder, port, zenoh_port=zenoh_port, env=env) as service, \
                 httpx.Client(base_url=base_url, timeout=120) as client:
             library_id = build_library(client, 40)
-            sessions = [client.post("/v1/sessions", json={
+            started = [client.post("/v1/sessions", json={
                 "library_id": library_id, "tooth": TEETH[i % len(TEETH)],
-                "student": f"fault-{i}"}).json()["id"] for i in range(args.sessions)]
+                "student": f"fault-{i}"}).json() for i in range(args.sessions)]
+            sessions = [s["id"] for s in started]
             rig = subprocess.Popen(
-                [sys.executable, __file__, "--rig", "--endpoint",
-                 f"tcp/127.0.0.1:{zenoh_port}", "--api", base_url, "--sessions-json",
-                 json.dumps(sessions), "--duration", str(args.duration)],
+                [sys.executable, __file__, "--rig", "--api", base_url, "--sessions-json",
+                 json.dumps({s["id"]: s["endpoints"][0] for s in started}), "--duration",
+                 str(args.duration)],
                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
             time.sleep(args.fault_at)
             began = time.monotonic()
@@ -222,6 +242,13 @@ def main() -> None:
                 downtime = time.monotonic() - began
                 rig.stdin.write("resume\n")
                 rig.stdin.flush()
+            elif args.fault == "kill-labeller":
+                # Its rigs' links break: they resume as the SDK does, at once.
+                (labeller,) = client.get("/v1/live").json()["processes"]
+                os.kill(labeller["pid"], signal.SIGKILL)
+                rig.stdin.write(f"resume {shifted_endpoints(front, 1)}\n")
+                rig.stdin.flush()
+                downtime = time.monotonic() - began
             else:
                 with stalled(url, folder):
                     time.sleep(args.stall_s)

@@ -90,6 +90,7 @@ def rig_main(args) -> None:
             rig[s].publisher(s)
             rows[s] = recordings[i % len(recordings)]
         n = len(next(iter(rows.values())))
+        cpu0, wall0 = time.process_time(), time.time()
         sent_at = {s: np.zeros(n) for s in sessions}
         sent = {s: 0 for s in sessions}
         # Students do not start within the same millisecond: starts spread over 1 s.
@@ -108,6 +109,7 @@ def rig_main(args) -> None:
                     i += len(part)
                 position[s] = i
             time.sleep(max(0.0, 0.005 - (time.time() - now)))
+        rig_cpu = (time.process_time() - cpu0) / (time.time() - wall0)
         end_due = max(start.values()) + n / 100.0
         behind = time.time() - end_due
         time.sleep(LOOKAHEAD_S + 1.0)
@@ -121,7 +123,7 @@ def rig_main(args) -> None:
                 last = int(np.searchsorted(t, e["t_end"] - 1e-9)) - 1
                 delays.append(arrived - sent_at[s][last])
         result = {"sent": sent, "delays": delays, "segments": segments,
-                  "rig_behind_s": behind,
+                  "rig_behind_s": behind, "rig_cpu_per_s": rig_cpu,
                   "feedback_per_session_s": sum(len(rig[s].events(s, "feedback"))
                                                 for s in sessions) / len(sessions)
                   / args.duration}
@@ -200,6 +202,7 @@ def run(client, service, endpoint, library_id, n: int, duration: float,
         "label_delay_max_s": round(float(delays.max()), 3),
         "target_p99_s": LOOKAHEAD_S + 0.1,
         "rig_behind_s": round(result["rig_behind_s"], 3),
+        "rig_cpu_per_s": round(result["rig_cpu_per_s"], 2),
         "feedback_per_session_s": round(result["feedback_per_session_s"], 2),
         "processes": len(pids),
         "sessions_per_process": sorted(

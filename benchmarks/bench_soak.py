@@ -15,14 +15,15 @@ loopback port) and stores a library through a real job. Then, for ``--minutes``:
 - 5 event-stream clients each open the events of a random active session for 5 to 20 s,
   then drop the connection;
 
-and every minute the service process's resident memory (RSS), threads, open files,
+and every minute the resident memory (RSS), threads and open files of the service's
+processes (the instance and its labelling processes, together and each one's RSS), its
 child processes and the database's size on disk are recorded. When the time is up the
 sessions under way finish, the load stops, and one more record is taken 15 s later.
 
-Reported: the records; RSS growth from the fifth minute to the last under load (target
-under 5%); threads and open files at the fifth minute, the last minute and after the
-load (none left behind); and every session whose stored samples differ from those sent
-(target: none).
+Reported: the records; RSS growth from the fifth minute (``--warm-up``) to the last
+under load (target under 5%); threads and open files at the fifth minute, the last
+minute and after the load (none left behind); and every session whose stored samples
+differ from those sent (target: none).
 """
 
 from __future__ import annotations
@@ -53,7 +54,6 @@ from service.tools.rig import Rig, rows_of  # noqa: E402
 
 TEETH = (11, 21, 13, 33, 24, 45, 16, 36)
 BATCH = 5
-WARM_UP_MIN = 5
 
 
 # -- the rig process ----------------------------------------------------------------------
@@ -67,6 +67,7 @@ class Seat:
     due: float = 0.0
     future: object = None
     session: str | None = None
+    rig: object = None
     rows: np.ndarray | None = None
     started: float = 0.0
     position: int = 0
@@ -79,7 +80,7 @@ def rig_main(args) -> None:
                   for i, tooth in enumerate(TEETH)]
     api = httpx.Client(base_url=args.api, timeout=60)
     pool = ThreadPoolExecutor(16)
-    rig = Rig(args.endpoint)
+    rigs: dict[str, Rig] = {}  # one Zenoh client session per labelling process
     report = {"sessions": 0, "samples_sent": 0, "samples_stored": 0, "refused": 0,
               "errors": [], "incomplete": []}
 
@@ -114,7 +115,10 @@ def rig_main(args) -> None:
                         seat.rows = recording[:int(random.uniform(20, 60) * 100)]
                         seat.session, seat.position = body["id"], 0
                         seat.started, seat.state = time.time(), "streaming"
-                        rig.publisher(seat.session)
+                        endpoint = body["endpoints"][0]  # its labelling process's
+                        seat.rig = rigs.get(endpoint) or rigs.setdefault(endpoint,
+                                                                         Rig(endpoint))
+                        seat.rig.publisher(seat.session)
                     else:
                         if status == 503:  # admission: the instance is full
                             report["refused"] += 1
@@ -127,7 +131,7 @@ def rig_main(args) -> None:
                     while (seat.position < n and seat.started
                            + (min(seat.position + BATCH, n) - 1) / 100.0 <= now):
                         part = seat.rows[seat.position:seat.position + BATCH]
-                        rig.send(seat.session, encode_rows(part))
+                        seat.rig.send(seat.session, encode_rows(part))
                         seat.position += len(part)
                     if seat.position == n:
                         seat.state, seat.future = "ending", pool.submit(end, seat.session, n)
@@ -140,11 +144,12 @@ def rig_main(args) -> None:
                     if stored != len(seat.rows):
                         report["incomplete"].append([seat.session, len(seat.rows), stored,
                                                      status])
-                    rig.drop(seat.session)
+                    seat.rig.drop(seat.session)
                     seat.state, seat.due = "wait", now + random.uniform(1, 5)
             time.sleep(max(0.0, 0.005 - (time.time() - now)))
     finally:
-        rig.close()
+        for rig in rigs.values():
+            rig.close()
         pool.shutdown()
         api.close()
     with open(args.out, "w") as f:
@@ -154,22 +159,25 @@ def rig_main(args) -> None:
 # -- what the service holds ---------------------------------------------------------------
 
 
-def holdings(pid: int, folder: str) -> dict:
-    """RSS (MB), threads, open files and child processes of ``pid``, and the size of
-    the files in the data folder (MB)."""
-    status = dict(line.split(":", 1) for line in open(f"/proc/{pid}/status"))
+def holdings(pids: list[int], folder: str) -> dict:
+    """RSS (MB), threads and open files of the service's processes ``pids`` (the
+    instance and its labelling processes) together, each one's RSS, the instance's
+    child processes, and the size of the files in the data folder (MB)."""
+    each = [dict(line.split(":", 1) for line in open(f"/proc/{pid}/status")) for pid in pids]
     children = 0
     for entry in os.listdir("/proc"):
         if entry.isdigit():
             try:
                 with open(f"/proc/{entry}/stat") as f:
-                    children += int(f.read().rsplit(")", 1)[1].split()[1]) == pid
+                    children += int(f.read().rsplit(")", 1)[1].split()[1]) == pids[0]
             except OSError:
                 pass
     size = sum(os.path.getsize(os.path.join(folder, name)) for name in os.listdir(folder)
                if os.path.isfile(os.path.join(folder, name)))
-    return {"rss_mb": round(int(status["VmRSS"].split()[0]) / 1024, 1),
-            "threads": int(status["Threads"]), "open_files": len(os.listdir(f"/proc/{pid}/fd")),
+    rss = [round(int(status["VmRSS"].split()[0]) / 1024, 1) for status in each]
+    return {"rss_mb": round(sum(rss), 1), "rss_mb_each": rss,
+            "threads": sum(int(status["Threads"]) for status in each),
+            "open_files": sum(len(os.listdir(f"/proc/{pid}/fd")) for pid in pids),
             "children": children, "data_mb": round(size / 2**20, 1)}
 
 
@@ -217,9 +225,9 @@ def watcher(base_url: str, stop: threading.Event, counts: dict, seed: int) -> No
                 pass
 
 
-def growth(records: list[dict]) -> dict:
+def growth(records: list[dict], warm_up: float) -> dict:
     under_load = [r for r in records if not r.get("after_load")]
-    warm = next((r for r in under_load if r["minute"] >= WARM_UP_MIN), under_load[0])
+    warm = next((r for r in under_load if r["minute"] >= warm_up), under_load[0])
     last, after = under_load[-1], records[-1]
     return {"rss_growth_after_warm_up_pct": round(100 * (last["rss_mb"] - warm["rss_mb"])
                                                   / warm["rss_mb"], 2),
@@ -236,8 +244,12 @@ def main() -> None:
     parser.add_argument("--seats", type=int, default=200,
                         help="students at rigs at once: 80% of MDSSB_LIVE_MAX_SESSIONS")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--warm-up", type=float, default=5.0,
+                        help="minutes after which RSS growth is measured")
+    parser.add_argument("--processes", type=int, default=0,
+                        help="MDSSB_LIVE_PROCESSES (0, the service's default: one per core)")
     parser.add_argument("--rig", action="store_true", help=argparse.SUPPRESS)
-    for hidden in ("--endpoint", "--api", "--library", "--out"):
+    for hidden in ("--api", "--library", "--out"):
         parser.add_argument(hidden, help=argparse.SUPPRESS)
     parser.add_argument("--until", type=float, help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -248,12 +260,14 @@ def main() -> None:
     base_url = f"http://127.0.0.1:{port}"
     with tempfile.TemporaryDirectory() as folder:
         with served(folder, port, zenoh_port=zenoh_port,
-                    env={"MDSSB_MAX_SESSIONS_PER_TEACHER": "100000"}) as service, \
+                    env={"MDSSB_MAX_SESSIONS_PER_TEACHER": "100000",
+                         "MDSSB_LIVE_PROCESSES": str(args.processes)}) as service, \
                 httpx.Client(base_url=base_url, timeout=120) as client:
-            pid = service.process.pid
             library_id = build_library(client, 40)
+            processes = client.get("/v1/live").json()["processes"]
+            pids = [service.process.pid, *(p["pid"] for p in processes)]
             started = time.time()
-            records = [{"minute": 0, **holdings(pid, folder)}]
+            records = [{"minute": 0, **holdings(pids, folder)}]
             stop, counts = threading.Event(), {"uploads": 0, "streams": 0}
             threads = [threading.Thread(target=uploads_and_jobs, args=(client, stop, counts))]
             threads += [threading.Thread(target=watcher, args=(base_url, stop, counts, k))
@@ -262,28 +276,31 @@ def main() -> None:
                 thread.start()
             with tempfile.NamedTemporaryFile(suffix=".json") as out:
                 rig = subprocess.Popen([
-                    sys.executable, __file__, "--rig", "--endpoint",
-                    f"tcp/127.0.0.1:{zenoh_port}", "--api", base_url, "--library",
+                    sys.executable, __file__, "--rig", "--api", base_url, "--library",
                     library_id, "--seats", str(args.seats), "--seed", str(args.seed),
                     "--until", str(started + args.minutes * 60), "--out", out.name])
                 while rig.poll() is None:
                     time.sleep(1)
                     minute = int((time.time() - started) // 60)
                     if minute > records[-1]["minute"]:
-                        records.append({"minute": minute, **holdings(pid, folder)})
+                        records.append({"minute": minute, **holdings(pids, folder)})
                         print(json.dumps(records[-1]), file=sys.stderr, flush=True)
                 stop.set()
                 for thread in threads:
                     thread.join(timeout=60)
                 report = json.load(open(out.name))
             time.sleep(15)
+            # A request after the load: the request threads idle for 10 s are let go
+            # when the next one comes (anyio's pool), not by themselves.
+            active = client.get("/v1/sessions", params={"state": "active"}).json()["total"]
+            for process in processes:
+                httpx.get(f"{process['url']}/v1/live", timeout=30)
             records.append({"minute": round((time.time() - started) / 60, 1),
-                            "after_load": True, **holdings(pid, folder)})
-            live = client.get("/v1/live").json()
+                            "after_load": True, **holdings(pids, folder)})
     print(json.dumps({"minutes": args.minutes, "seats": args.seats, **report,
                       "incomplete_sessions": len(report["incomplete"]), **counts,
-                      "active_sessions_after": live["active_sessions"],
-                      **growth(records), "records": records}))
+                      "active_sessions_after": active,
+                      **growth(records, args.warm_up), "records": records}))
 
 
 if __name__ == "__main__":

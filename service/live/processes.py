@@ -127,12 +127,13 @@ class LabellingProcesses:
             return [s.name for s in self._slots if s.process is not None and s.ready]
 
     def state(self) -> list[dict]:
-        """Each process: its name, pid, whether it runs and answers, how often it was
-        started again."""
+        """Each process: its name, pid, where this host reaches its HTTP API, whether it
+        runs and answers, how often it was started again."""
         with self._lock:
             return [{"instance": s.name, "pid": s.process.pid if s.process else None,
-                     "running": s.process is not None and s.process.poll() is None,
-                     "ready": s.ready, "restarts": s.restarts} for s in self._slots]
+                     "url": s.url, "running": s.process is not None
+                     and s.process.poll() is None, "ready": s.ready,
+                     "restarts": s.restarts} for s in self._slots]
 
     def start(self) -> None:
         for slot in self._slots:

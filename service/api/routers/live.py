@@ -31,8 +31,9 @@ class LiveOut(BaseModel):
                     "5 s, and full: whether a start would be refused now")
     processes: list[dict[str, str | int | bool | None]] = Field(
         description="the labelling processes this one started (docs/live.md, Labelling "
-                    "processes): each one's instance name, pid, whether it runs, and how "
-                    "often it was started again; empty in a labelling process")
+                    "processes): each one's instance name, pid, the URL of its own API "
+                    "on this host, whether it runs and answers, and how often it was "
+                    "started again; empty in a labelling process")
 
 
 @router.get("", response_model=LiveOut)

@@ -22,8 +22,12 @@ $(STAMP): pyproject.toml clients/python/pyproject.toml
 lint: $(STAMP)
 	$(BIN)/ruff check .
 
+# Two tests at a time (most wait on processes, sockets and the clock), a file's tests in
+# one worker (they share its fixtures); then the tests marked alone, by themselves:
+# they time labels against real time or load the machine on purpose.
 test: lint
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n 2 --dist loadfile -m "not alone"
+	$(BIN)/python -m pytest -m alone
 
 # The web view's pictures in docs/screenshots/, taken by its browser tests (docs/web.md).
 screenshots: $(STAMP)

@@ -51,6 +51,7 @@ def test_a_start_past_the_instances_cap_is_503_and_stores_nothing(client, monkey
         assert client.post(f"/v1/sessions/{session_id}/end").status_code == 200
 
 
+@pytest.mark.alone  # it loads the machine on purpose: alone, after the others
 def test_an_overloaded_instance_refuses_starts_and_ends_keep_every_sample(client):
     # The samples of MEASURED_FROM sessions reach the service at once, far faster than
     # real time: the work thread is behind by seconds. A start is refused meanwhile, and

@@ -16,6 +16,9 @@ from support import expert_library_over_http, kill_all, start_service
 
 from service.live.transport import free_port
 
+# Labels timed against real time: run alone, after the others (Makefile, test).
+pytestmark = pytest.mark.alone
+
 HERE = Path(__file__).parents[1]
 LOOKAHEAD_S = 1.0
 #: As in test_live_e2e: allowed on top of the look-ahead on this shared 2-core machine.

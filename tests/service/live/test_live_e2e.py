@@ -22,6 +22,9 @@ from service.ingest.rosbag_reader import read_bag
 from service.live.transport import free_port
 from service.tools.rig import Rig, rows_of
 
+# Labels timed against real time: run alone, after the others (Makefile, test).
+pytestmark = pytest.mark.alone
+
 RIG = Path(__file__).parents[1] / "rig.py"
 LOOKAHEAD_S = 1.0
 #: Allowed on top of the look-ahead on this shared 2-core machine (the benchmark

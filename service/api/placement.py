@@ -9,6 +9,7 @@ start forwarded here by another instance is answered here.
 
 from __future__ import annotations
 
+import json
 import logging
 
 import httpx
@@ -50,6 +51,8 @@ def start_elsewhere(request: Request, read: Reads, body) -> Response | None:
         except httpx.HTTPError as e:  # just died: the next one
             log.warning("labelling process %s did not take a start: %s", name, e)
             continue
+        if answer.status_code == 201:
+            bridge.owned.expect_elsewhere(json.loads(answer.body)["id"])
         if answer.status_code != 503:
             return answer
     return None

@@ -253,8 +253,9 @@ class LabellingLoop:
         if state in (SessionState.ACTIVE, ELSEWHERE):
             try:
                 return self.owned.get(session_id)
-            except OwnedElsewhere:
+            except OwnedElsewhere as moved:
                 self.stats["other_instance_messages"] += n_messages
+                self._tell_where(session_id, moved.owner, n_messages)
                 return None
             except Exception:
                 log.exception("session %s could not be rebuilt", session_id)
@@ -270,6 +271,17 @@ class LabellingLoop:
                 "type": "rejected", "count": n_messages,
                 "reasons": ["the session has ended"]}], None)
         return None
+
+    def _tell_where(self, session_id: str, owner, n_messages: int) -> None:
+        """Say where the session is labelled to a rig that streams it here (a fixed
+        endpoint, not the one its start answered), once a second at most (the owner is
+        looked up no more often); unsealed only, as for an ended session."""
+        if self.sealed or owner is None or not owner.endpoints:
+            return
+        self.publish(session_id, "labels", [{
+            "type": "rejected", "count": n_messages,
+            "reasons": [f"the session is labelled by instance {owner.name}: connect to "
+                        f"{owner.endpoints[0]}, the endpoint of its state"]}], None)
 
     def _decode(self, core: SessionCore, messages: list[tuple[str, bytes]]) -> np.ndarray:
         """The readable rows of one session's messages; the unreadable ones refused."""

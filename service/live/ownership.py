@@ -227,6 +227,12 @@ class OwnedSessions:
         with self.lock:
             self.known.setdefault(session_id, SessionState.ACTIVE)
 
+    def expect_elsewhere(self, session_id: str) -> None:
+        """Know a session another instance started (a start placed on a labelling
+        process): samples for it that come here are answered with where it is."""
+        with self.lock:
+            self.known.setdefault(session_id, ELSEWHERE)
+
     def get(self, session_id: str) -> SessionCore | None:
         """The core of an active session this instance owns, rebuilt from storage after a
         restart or when its owner is gone.

@@ -9,7 +9,7 @@ import json
 import pytest
 import zenoh
 from mdssb_client import StudentSession
-from mdssb_client.live import MAX_MESSAGE_BYTES, client_config
+from mdssb_client.live import MAX_MESSAGE_BYTES, client_config, reachable
 
 ENDPOINT = "tls/127.0.0.1:7447"
 RIG = """{
@@ -52,3 +52,16 @@ def test_a_zenoh_config_that_cannot_be_read_is_refused_when_the_session_is_made(
         with pytest.raises(ValueError, match=f"zenoh_config: {path} is not a Zenoh "
                                              "configuration"):
             StudentSession(None, library_id="lib", tooth=11, student="s", zenoh_config=path)
+
+
+@pytest.mark.parametrize(("endpoint", "base_url", "expected"), [
+    # A service listening on every interface: the host its API was reached at.
+    ("tcp/0.0.0.0:7448", "http://10.0.0.5:8000", "tcp/10.0.0.5:7448"),
+    ("tls/[::]:7447", "https://mdssb.lab.example", "tls/mdssb.lab.example:7447"),
+    ("tcp/0.0.0.0:7447#iface=eth0", "http://[fd00::5]:8000", "tcp/[fd00::5]:7447#iface=eth0"),
+    # An address it named is kept, whatever the API's host.
+    ("tcp/10.0.0.5:7448", "http://127.0.0.1:8000", "tcp/10.0.0.5:7448"),
+    ("tcp/127.0.0.1:7447", "http://localhost:8000", "tcp/127.0.0.1:7447"),
+])
+def test_a_wildcard_endpoint_is_reached_at_the_host_of_the_api(endpoint, base_url, expected):
+    assert reachable(endpoint, base_url) == expected

@@ -18,6 +18,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Iterator
 from typing import Any
+from urllib.parse import urlsplit
 
 from . import wire
 from .errors import Conflict, ConnectionFailed, MDSSBError, ServerError, WaitTimeout
@@ -44,6 +45,23 @@ def _zenoh():
 #: default): a 4 MiB payload and room for a seal and framing. Zenoh's own default, 1 GiB,
 #: would let any peer on the link make this process buffer that much.
 MAX_MESSAGE_BYTES = 4 * 1024 * 1024 + 64 * 1024
+
+
+def reachable(endpoint: str, base_url: str) -> str:
+    """``endpoint`` as a rig can connect to it: a wildcard address (``0.0.0.0``,
+    ``[::]``) replaced by the host of ``base_url``, the service's API.
+
+    A service listening on every interface (in a container, say) reports that as its
+    endpoint; the host its API is reached at is one the rig reaches. The port is the
+    reported one: each labelling process of a service has its own.
+    """
+    protocol, slash, address = endpoint.partition("/")
+    host, colon, port = address.rpartition(":")
+    if slash and colon and host in ("0.0.0.0", "[::]", "::"):
+        api_host = urlsplit(base_url).hostname
+        if api_host:
+            return f"{protocol}/{f'[{api_host}]' if ':' in api_host else api_host}:{port}"
+    return endpoint
 
 
 def client_config(zenoh, endpoint: str, base=None):
@@ -286,7 +304,7 @@ class StudentSession:
         if self.endpoint is None:
             if not self.created.endpoints:
                 raise MDSSBError("the service named no Zenoh endpoint; pass endpoint=")
-            self.endpoint = self.created.endpoints[0]
+            self.endpoint = reachable(self.created.endpoints[0], self.client.base_url)
         self._dispatcher = threading.Thread(target=self._dispatch, daemon=True,
                                             name=f"mdssb-session-{self.created.id[:8]}")
         self._dispatcher.start()
@@ -412,7 +430,7 @@ class StudentSession:
             endpoints = state.endpoints
         else:  # a state without endpoints: the answering service labels every session
             endpoints = self.client.live().endpoints
-        return endpoints[0] if endpoints else self.endpoint
+        return reachable(endpoints[0], self.client.base_url) if endpoints else self.endpoint
 
     def state(self) -> SessionState:
         """The session's state over REST (counts, ``last_seq``, labels, feedback)."""

@@ -136,6 +136,16 @@ def test_sessions_are_spread_over_the_processes_and_answered_through_the_instanc
 
     e = synthetic.extraction(21, seed=61, duration_s=8.0)
     rows = rows_of(e)
+    # A rig that streams to a fixed endpoint, the instance's, is told where to go.
+    astray = Rig(served.endpoint)
+    try:
+        astray.listen(there["id"])
+        astray.stream(there["id"], rows[:50], batch=10, speed=0)
+        assert astray.wait_for(there["id"], "rejected")
+        (_, told), *_ = [(at, ev) for at, ev in astray.events(there["id"])]
+        assert there["endpoints"][0] in told["reasons"][0], told
+    finally:
+        astray.close()
     rig = Rig(there["endpoints"][0])  # the labelling process's own router
     try:
         rig.listen(there["id"])

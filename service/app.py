@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import gc
 import logging
 from contextlib import asynccontextmanager
@@ -74,9 +75,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             yield
         finally:
             app.state.readiness["zenoh"] = False
-            if labellers is not None:  # first: their sessions' rows are stored then
-                await run_in_threadpool(labellers.stop)
-            await run_in_threadpool(bridge.stop)
+            # Each process stores its own sessions: all of them stop at once.
+            await asyncio.gather(run_in_threadpool(bridge.stop), *(
+                [run_in_threadpool(labellers.stop)] if labellers is not None else []))
             await app.state.forwarder.aclose()
             if dispatcher is not None:
                 await run_in_threadpool(dispatcher.stop)

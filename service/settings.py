@@ -234,9 +234,10 @@ class Settings(BaseSettings):
         if self.live_processes:
             return self.live_processes
         try:
-            return len(os.sched_getaffinity(0))
+            cores = len(os.sched_getaffinity(0))
         except AttributeError:  # not on Linux
-            return os.cpu_count() or 1
+            cores = os.cpu_count() or 1
+        return min(cores, 64)  # as many as the setting may ask for
 
     @property
     def loopback_only(self) -> bool:

@@ -9,8 +9,9 @@ from mdssb import MDSSB, preprocess_many, synthetic
 os.environ["MDSSB_ZENOH_LISTEN"] = "tcp/127.0.0.1:0"
 os.environ["MDSSB_ZENOH_CONNECT"] = ""
 os.environ["MDSSB_ZENOH_MULTICAST"] = "false"
-# One labelling process each (two cores here would make every service two processes);
-# tests/service/live/test_processes.py runs several.
+# One labelling process each (the default, one per core, would make every service as
+# many processes as the machine has cores); tests/service/live/test_processes.py runs
+# several.
 os.environ["MDSSB_LIVE_PROCESSES"] = "1"
 
 

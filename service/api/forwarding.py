@@ -27,9 +27,9 @@ log = logging.getLogger("mdssb.instances")
 
 #: Set on a forwarded request: the instance it reaches must answer it itself.
 FORWARDED_BY = "X-MDSSB-Forwarded-By"
-#: The request headers a forwarded request keeps (the routes forwarded take no body).
+#: The request headers a forwarded request keeps (its body, if any, is JSON: `start`).
 _PASSED_ON = ("authorization", "last-event-id", "accept")
-#: And a session start placed on another process (its body is JSON).
+#: And those of a session start placed on a labelling process.
 _PASSED_ON_START = ("idempotency-key",)
 #: The answer's headers passed back besides its content type.
 _PASSED_BACK = ("retry-after", "www-authenticate", "idempotent-replayed")

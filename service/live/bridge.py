@@ -114,8 +114,10 @@ class LiveBridge:
         self.owned = OwnedSessions(sessions, self.name, build=self._build, on_drop=self._drop)
         self.presence = Presence(sessions, self.name, settings.api_url,
                                  on_beat=self._on_beat)
-        self.labelling = LabellingLoop(self.transport.inbox, self.owned,
-                                       self.transport.publish, self.busy, sealed=self.sealed)
+        self.labelling = LabellingLoop(
+            self.transport.inbox, self.owned, self.transport.publish, self.busy,
+            sealed=self.sealed,
+            alone=settings.zenoh_mode == "router" and not settings.zenoh_connect.strip())
         self.storage = Storage(sessions, self.owned, self.busy)
         self.idle = IdleSessions(sessions, self.owned, settings.session_idle_s, self.end)
         self._stop = threading.Event()

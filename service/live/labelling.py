@@ -68,13 +68,18 @@ class LabellingLoop:
     ros_routes : dict, optional
         ``key -> (session id, "pose" or "wrench")`` of the ROS 2 keys sessions take their
         samples from; replaced whole, never changed in place, by its owner.
+    alone : bool
+        Whether this instance's Zenoh network is its own (a router connected to nothing):
+        then samples for a session another instance labels came from a rig that
+        connected here by mistake, and it is told where to go. On a shared network every
+        instance sees every sample, and they are only counted.
     """
 
     def __init__(self, inbox: queue.SimpleQueue, owned: OwnedSessions,
                  publish: Callable[[str, str, object, Seal | None], None], busy: Busy,
-                 sealed: bool = False, ros_routes: dict | None = None):
+                 sealed: bool = False, ros_routes: dict | None = None, alone: bool = False):
         self.inbox, self.owned, self.publish, self.busy = inbox, owned, publish, busy
-        self.sealed = sealed
+        self.sealed, self.alone = sealed, alone
         self.ros_routes: dict[str, tuple[str, str]] = ros_routes or {}
         self.stats = {"messages": 0, "samples": 0, "unknown_session_messages": 0,
                       "ended_session_messages": 0, "unreadable_messages": 0,
@@ -276,7 +281,7 @@ class LabellingLoop:
         """Say where the session is labelled to a rig that streams it here (a fixed
         endpoint, not the one its start answered), once a second at most (the owner is
         looked up no more often); unsealed only, as for an ended session."""
-        if self.sealed or owner is None or not owner.endpoints:
+        if self.sealed or not self.alone or owner is None or not owner.endpoints:
             return
         self.publish(session_id, "labels", [{
             "type": "rejected", "count": n_messages,

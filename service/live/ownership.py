@@ -169,8 +169,9 @@ class OwnedSessions:
     `live` holds the cores of the sessions this instance owns and labels; `known` maps
     every session id it has heard of to `SessionState.ACTIVE` (labelled here, or to be
     taken over when asked for), `ELSEWHERE` (another live instance owns it) or
-    `SessionState.ENDED`. `lock` guards both; no session's lock is waited for while it
-    is held.
+    `SessionState.ENDED`. `lock` guards both; neither a session's lock nor the database
+    is waited for while it is held (a request holding SQLite's write lock may wait for
+    it). Rebuilding a session reads the database under `_loading` instead.
 
     Parameters
     ----------
@@ -190,6 +191,7 @@ class OwnedSessions:
         self.live: dict[str, SessionCore] = {}
         self.known: dict[str, str] = {}
         self.lock = threading.RLock()
+        self._loading = threading.Lock()  # one rebuild or takeover at a time
         self._ended: deque[str] = deque()  # ids this instance ended, oldest first
 
     def load(self) -> None:
@@ -248,7 +250,10 @@ class OwnedSessions:
                 return core
             if self.known.get(session_id) == SessionState.ENDED:
                 return None
-            return self._load(session_id)
+        with self._loading:
+            with self.lock:
+                core = self.live.get(session_id)  # rebuilt while this call waited
+            return core if core is not None else self._load(session_id)
 
     def ended(self, session_id: str) -> None:
         """Stop labelling a session that has ended."""
@@ -300,8 +305,9 @@ class OwnedSessions:
             core = self.build(db, row)
             counts = dict(row.counts or {})
         core.restore(rows, counts, time.monotonic())
-        self.live[session_id] = core
-        self.known[session_id] = SessionState.ACTIVE
+        with self.lock:
+            self.live[session_id] = core
+            self.known[session_id] = SessionState.ACTIVE
         log.info("session %s rebuilt from %d stored samples", session_id, len(rows))
         return core
 
@@ -319,11 +325,13 @@ class OwnedSessions:
                 row = queries.get_live_session(db, session_id)
                 if row is None or row.state != SessionState.ACTIVE:
                     if row is not None:
-                        self.known[session_id] = row.state
+                        with self.lock:
+                            self.known[session_id] = row.state
                     return False
                 owner = live_owner(db, row.instance, self.name)
             if owner is not None:
-                self.known[session_id] = ELSEWHERE
+                with self.lock:
+                    self.known[session_id] = ELSEWHERE
                 raise OwnedElsewhere(session_id, owner)
             if row.instance == self.name:
                 return True

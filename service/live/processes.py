@@ -26,13 +26,15 @@ from __future__ import annotations
 import logging
 import os
 import signal
+import stat
 import subprocess
 import sys
 import threading
 import time
 import uuid
+from collections import Counter, deque
 from dataclasses import dataclass
-from urllib.parse import urlsplit, urlunsplit
+from urllib.parse import urlsplit
 
 import httpx
 
@@ -48,8 +50,12 @@ WATCH_S = 0.5
 #: sooner waits twice as long as the last time, up to `MAX_PAUSE_S`.
 STEADY_S = 30.0
 MAX_PAUSE_S = 30.0
-#: How long the processes have to stop cleanly at shutdown before they are killed.
-STOP_S = 20.0
+#: How long the processes have to stop cleanly at shutdown before they are killed
+#: (the instance stops its own live bridge meanwhile).
+STOP_S = 15.0
+#: How long a start placed on a process counts for it: until its session is committed
+#: (and counted in the database), about.
+PLACED_S = 1.0
 
 
 def shifted_endpoints(endpoints: str, by: int) -> str:
@@ -77,9 +83,9 @@ def process_environment(settings, k: int, name: str, port: int) -> dict[str, str
            # Every process writes the same database: its migrations have run.
            "database_url": settings.url}
     if settings.advertise_url:
-        parts = urlsplit(settings.advertise_url)
-        host = parts.hostname if ":" not in parts.hostname else f"[{parts.hostname}]"
-        own["advertise_url"] = urlunsplit(parts._replace(netloc=f"{host}:{port}"))
+        # The instance's host; its scheme and path may be a proxy's, the process's are not.
+        host = urlsplit(settings.advertise_url).hostname
+        own["advertise_url"] = f"http://{f'[{host}]' if ':' in host else host}:{port}"
     env.update({f"MDSSB_{setting.upper()}": str(value) for setting, value in own.items()})
     return env
 
@@ -119,12 +125,32 @@ class LabellingProcesses:
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
+        self._placed: deque[tuple[float, str]] = deque()
 
     @property
     def names(self) -> list[str]:
         """The instance names of the processes that run and answer now."""
         with self._lock:
             return [s.name for s in self._slots if s.process is not None and s.ready]
+
+    def rank(self, active: dict[str, int], names: list[str]) -> list[str]:
+        """``names`` (the instance first), those with the fewest sessions first: their
+        ``active`` sessions and the starts placed on them in the last `PLACED_S`
+        seconds; the first is counted as placed. One ranking at a time, so that starts
+        at the same moment are spread."""
+        with self._lock:
+            now = time.monotonic()
+            while self._placed and self._placed[0][0] < now - PLACED_S:
+                self._placed.popleft()
+            recent = Counter(name for _, name in self._placed)
+            order = sorted(names, key=lambda name: active.get(name, 0) + recent[name])
+            self._placed.append((now, order[0]))
+            return order
+
+    def placed(self, name: str) -> None:
+        """Count a start placed on ``name`` after the first of its `rank` refused it."""
+        with self._lock:
+            self._placed.append((time.monotonic(), name))
 
     def state(self) -> list[dict]:
         """Each process: its name, pid, where this host reaches its HTTP API, whether it
@@ -166,9 +192,12 @@ class LabellingProcesses:
         name = f"{self.parent}/{slot.k}-{uuid.uuid4().hex[:6]}"
         port = free_port(self.settings.host.strip("[]") or "0.0.0.0")
         env = process_environment(self.settings, slot.k, name, port)
+        # A session of its own: a terminal's Ctrl-C or a group's signal reaches the
+        # instance, which stops its processes itself (a process ended behind its back
+        # would be started again).
         process = subprocess.Popen(
             [sys.executable, "-m", "service.cli", "serve", "--log-level", "warning"],
-            env=env, stdin=subprocess.PIPE)
+            env=env, stdin=subprocess.PIPE, start_new_session=True)
         with self._lock:
             slot.process, slot.name, slot.started = process, name, time.monotonic()
             slot.url, slot.ready = _local_url(self.settings.host, port), False
@@ -188,6 +217,8 @@ class LabellingProcesses:
         if slot.process is None:
             if now >= slot.next_start and not self._stop.is_set():
                 slot.restarts += 1
+                slot.pause_s = min(MAX_PAUSE_S, max(1.0, 2 * slot.pause_s))
+                slot.next_start = now + slot.pause_s  # should the start itself fail
                 self._spawn(slot)
             return
         code = slot.process.poll()
@@ -196,15 +227,21 @@ class LabellingProcesses:
         if code is None or self._stop.is_set():
             return
         ran = now - slot.started
-        slot.pause_s = 0.0 if ran >= STEADY_S else min(MAX_PAUSE_S, max(1.0, 2 * slot.pause_s))
+        if ran >= STEADY_S:
+            slot.pause_s = 0.0
+        wait = 0.0 if ran >= STEADY_S else min(MAX_PAUSE_S, max(1.0, 2 * slot.pause_s))
         log.warning("labelling process %d (%s) ended with code %s after %.0f s; its "
                     "sessions go to the instances their rigs ask next; starting it again "
-                    "in %g s", slot.k, slot.name, code, ran, slot.pause_s)
-        # Gone now, not once its lease has run out: its rigs resume at once.
-        with transaction(self.db) as db:
-            queries.delete_instance(db, slot.name)
+                    "in %g s", slot.k, slot.name, code, ran, wait)
         with self._lock:
-            slot.process, slot.ready, slot.next_start = None, False, now + slot.pause_s
+            slot.process, slot.ready, slot.next_start = None, False, now + wait
+        # Gone now, not once its lease has run out: its rigs resume at once. Should the
+        # database be away, the lease ends it instead.
+        try:
+            with transaction(self.db) as db:
+                queries.delete_instance(db, slot.name)
+        except Exception:
+            log.exception("could not delete the row of labelling process %s", slot.name)
 
 
 def _local_url(host: str, port: int) -> str:
@@ -234,6 +271,14 @@ def _close(process: subprocess.Popen) -> None:
 def end_with_parent() -> None:
     """Stop this process cleanly (SIGTERM to itself) once the pipe from the instance that
     started it closes: it ended, cleanly or not."""
+    try:
+        piped = stat.S_ISFIFO(os.fstat(sys.stdin.fileno()).st_mode)
+    except (OSError, ValueError):
+        piped = False
+    if not piped:  # not started by an instance: nothing to watch
+        log.warning("MDSSB_INSTANCE_NAME is set but no instance started this process")
+        return
+
     def wait() -> None:
         try:
             while sys.stdin.buffer.read(4096):

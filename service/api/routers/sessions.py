@@ -265,7 +265,7 @@ def start_session(body: SessionIn, request: Request, session: DbSession, read: S
     bridge = bridge_of(request)
     # Before the unit of work begins: on SQLite it holds the write lock, which the
     # process that takes the start needs.
-    elsewhere = placement.start_elsewhere(request, read, body)
+    elsewhere = placement.start_elsewhere(request, read, body, idempotency_key, _ROUTE)
     if elsewhere is not None:
         return elsewhere
     # The caller is part of the request: another caller reusing a key must not be handed
@@ -376,7 +376,7 @@ def _replayed(session, bridge: LiveBridge, answer: JSONResponse) -> JSONResponse
 
 
 @router.get("", response_model=SessionPage)
-def list_sessions(request: Request, session: DbSession, caller: AnyCaller, paging: Pagination,
+def list_sessions(request: Request, read: ShortReads, caller: AnyCaller, paging: Pagination,
                   state: SessionStateName | None = None,
                   student: Annotated[str | None, Query(max_length=200)] = None,
                   library_id: Annotated[str | None, Query(max_length=64)] = None,
@@ -386,7 +386,9 @@ def list_sessions(request: Request, session: DbSession, caller: AnyCaller, pagin
         filters["owner_hash"] = caller.token_hash
     elif caller.role == SESSION:
         raise Problem(403, "Forbidden", "a session token reads its own session only")
-    rows, total = queries.list_live_sessions(session, filters, paging.limit, paging.offset)
+    # Read before asking other instances: no unit of work is held while they answer.
+    rows, total = read(lambda db: queries.list_live_sessions(db, filters, paging.limit,
+                                                             paging.offset))
     # The sessions labelled here from memory, those of other live instances asked of
     # them: a listing takes no session over, and answers while the live bridge is down.
     bridge = request.app.state.live
@@ -397,7 +399,7 @@ def list_sessions(request: Request, session: DbSession, caller: AnyCaller, pagin
                  and r.id not in here and r.instance is not None}
     if elsewhere and bridge is not None and not request.headers.get(FORWARDED_BY):
         elsewhere.discard(bridge.name)
-        owners = ownership.live_instances(session, sorted(elsewhere))
+        owners = read(lambda db: ownership.live_instances(db, sorted(elsewhere)))
         glances.update(request.app.state.forwarder.glances(request, owners))
     return {"items": [{**_summary(r), "glance": glances.get(r.id)} for r in rows],
             "total": total}

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 from support import expert_library
 
 from service.store.library_models import library_models
@@ -86,3 +88,51 @@ def test_what_the_bridge_remembers_of_ended_sessions_is_bounded(monkeypatch):
         owned.ended(f"s{i}")
     assert owned.known == dict.fromkeys(["s2", "s3", "s4"], SessionState.ENDED)
     assert dropped == [f"s{i}" for i in range(5)] and len(owned) == 0
+
+
+def test_a_takeover_waiting_for_the_database_holds_up_no_request_that_holds_it(client):
+    # A start holds the database (SQLite's write lock, or the rows it wrote) and then asks
+    # how many sessions are labelled here; a takeover waits for the database. The
+    # takeover must not hold the sessions' lock meanwhile, or both wait for good (the
+    # 30-minute soak with two labelling processes stopped so, all requests behind them).
+    import threading
+    import uuid
+
+    from sqlalchemy import text
+
+    from service.store import queries
+    from service.store.engine import transaction
+
+    library_id = expert_library(client, n=8, seed=13)
+    bridge = client.app.state.live
+    with transaction(client.app.state.sessions) as db:
+        orphan = queries.add_live_session(
+            db, library_id=library_id, tooth=11, group="incisor", student="orphan",
+            lookahead_s=1.0, tooth_frame=None, token_hash=uuid.uuid4().hex,
+            owner_hash=None, counts={}, instance="gone:1:0000").id
+    taken, counted = [], []
+    holding, done = threading.Event(), threading.Event()
+
+    def hold_then_count():
+        with transaction(client.app.state.sessions) as db:
+            db.execute(text("UPDATE live_sessions SET last_seq = last_seq WHERE id = :id"),
+                       {"id": orphan})
+            holding.set()
+            time.sleep(0.5)  # the takeover is waiting for the database now
+            counted.append(len(bridge.owned))
+            done.wait(timeout=5)  # and it keeps waiting while this goes on
+
+    holder = threading.Thread(target=hold_then_count)
+    holder.start()
+    holding.wait(timeout=10)
+    taker = threading.Thread(target=lambda: taken.append(bridge.get(orphan)))
+    taker.start()
+    deadline = time.monotonic() + 5
+    while not counted and time.monotonic() < deadline:
+        time.sleep(0.01)
+    done.set()
+    holder.join(timeout=60)
+    taker.join(timeout=60)
+    assert counted, "the count waited behind the takeover"
+    assert taken and taken[0] is not None  # taken over once the database was free
+    assert bridge.end(orphan) is not None

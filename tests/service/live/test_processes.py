@@ -10,6 +10,8 @@ import os
 import signal
 import subprocess
 import time
+from collections import Counter
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import httpx
@@ -20,7 +22,12 @@ from support import expert_library_over_http, send_rows, start_service, wait_unt
 from mdssb import synthetic
 from service.live import ownership
 from service.live.bridge import new_core
-from service.live.processes import process_environment, shifted_endpoints
+from service.live.processes import (
+    PLACED_S,
+    LabellingProcesses,
+    process_environment,
+    shifted_endpoints,
+)
 from service.live.transport import free_port
 from service.live.wire import ROW_WIDTH
 from service.settings import Settings
@@ -116,20 +123,52 @@ def test_endpoints_and_environment_of_a_labelling_process():
     assert (read.tokens, read.session_idle_s, read.url) == \
         (settings.tokens, 42.0, settings.url)
     assert read.labelling_processes == 1 and Settings(live_processes=0).labelling_processes \
-        == len(os.sched_getaffinity(0))
+        == min(len(os.sched_getaffinity(0)), 64)
+    # The advertise URL of a process is plain HTTP on the instance's host: a proxy's
+    # scheme and path in front of the instance are not the process's.
+    behind = Settings(advertise_url="https://mdssb.lab.example/api", live_processes=2)
+    assert process_environment(behind, 1, "n", 9001)["MDSSB_ADVERTISE_URL"] == \
+        "http://mdssb.lab.example:9001"
+
+
+def test_starts_at_the_same_moment_are_ranked_one_at_a_time():
+    processes = LabellingProcesses(Settings(live_processes=3), None, "front")
+    # The fewest sessions first, the instance among equals first, and each start ranked
+    # counts for its process until its session is committed.
+    assert processes.rank({}, ["front", "a", "b"]) == ["front", "a", "b"]
+    assert processes.rank({}, ["front", "a", "b"])[0] == "a"
+    assert processes.rank({}, ["front", "a", "b"])[0] == "b"
+    assert processes.rank({"front": 2}, ["front", "a", "b"]) == ["a", "b", "front"]
+    processes.placed("b")  # a's refused it: the next one took it
+    assert processes.rank({"front": 2}, ["front", "a", "b"])[0] == "a"
 
 
 @pytest.mark.timeout(120)
 def test_sessions_are_spread_over_the_processes_and_answered_through_the_instance(served):
     child = served.labeller()
-    starts = [_start(served, tooth) for tooth in (11, 21, 36, 46)]
-    owners = [served.owner(s["id"]) for s in starts]
-    # The fewest sessions first: two each, the instance itself among equals first.
-    assert sorted(owners) == sorted([served.name, served.name, child["instance"],
-                                     child["instance"]]), owners
-    assert owners[0] == served.name and owners[1] == child["instance"]
+    # The fewest sessions first, the instance itself among equals first ...
+    starts = [_start(served, 11)]
+    assert served.owner(starts[0]["id"]) == served.name
+    starts.append(_start(served, 21))
     there = starts[1]
+    assert served.owner(there["id"]) == child["instance"]
     assert there["endpoints"] != [served.endpoint] and len(there["endpoints"]) == 1
+    # ... and a class starting at once is spread before its sessions are committed.
+    with ThreadPoolExecutor(6) as pool:
+        starts += list(pool.map(lambda tooth: _start(served, tooth), (36, 46, 13, 33, 24, 45)))
+    owners = Counter(served.owner(s["id"]) for s in starts)
+    assert set(owners) == {served.name, child["instance"]}, owners
+    assert min(owners.values()) >= 3, owners
+    # A start repeated with its Idempotency-Key is the same session, where it is.
+    key = {"Idempotency-Key": "start-of-rig-7"}
+    body = {"library_id": served.library_id, "tooth": 16, "student": "s"}
+    first, again = (served.http.post("/v1/sessions", json=body, headers=key)
+                    for _ in range(2))
+    assert first.status_code == again.status_code == 201, again.text
+    assert again.headers["idempotent-replayed"] == "true"
+    assert again.json()["id"] == first.json()["id"]
+    assert again.json()["endpoints"] == first.json()["endpoints"]
+    starts.append(first.json())
     # A session fed from ROS 2 keys stays where the lab's bridge connects.
     ros = _start(served, 31, ros={"pose_key": "rig7/pose", "wrench_key": "rig7/wrench"})
     assert served.owner(ros["id"]) == served.name
@@ -142,7 +181,7 @@ def test_sessions_are_spread_over_the_processes_and_answered_through_the_instanc
         astray.listen(there["id"])
         astray.stream(there["id"], rows[:50], batch=10, speed=0)
         assert astray.wait_for(there["id"], "rejected")
-        (_, told), *_ = [(at, ev) for at, ev in astray.events(there["id"])]
+        told = next(ev for _, ev in astray.events(there["id"]) if ev["type"] == "rejected")
         assert there["endpoints"][0] in told["reasons"][0], told
     finally:
         astray.close()
@@ -168,7 +207,7 @@ def test_sessions_are_spread_over_the_processes_and_answered_through_the_instanc
     # Labelled by the labelling process as the recording is labelled in batch.
     assert len(final["labels"]["segment_labels"]) == len(rows) // 100
     assert final["labels"]["segment_labels"] == served.batch_labels(there["id"])
-    for s in starts[:1] + starts[2:] + [ros]:
+    for s in [*starts[:1], *starts[2:], ros]:
         assert served.http.post(f"/v1/sessions/{s['id']}/end").status_code == 200
 
 
@@ -179,7 +218,9 @@ def test_a_killed_labelling_process_is_replaced_and_its_session_loses_nothing(se
     n = len(e.t)
     with Client(served.base, retries=5) as client:
         live = StudentSession(client, library_id=served.library_id, tooth=36, student="k")
-        # The instance has no session now and takes the first: start one for it first.
+        # Neither has a session, and no start was placed for a while: the instance takes
+        # the first, the labelling process the next.
+        time.sleep(PLACED_S)
         first = _start(served, 11)
         live.start()
         try:
@@ -203,8 +244,9 @@ def test_a_killed_labelling_process_is_replaced_and_its_session_loses_nothing(se
             final = live.end()
         finally:
             live.close()
-    # Its instance saw it die and deleted its row: no lease to wait out.
-    assert took < 5, took
+    # Its instance saw it die and deleted its row: no lease to wait out (the lease
+    # would have meant at least its length less a heartbeat).
+    assert took < ownership.LEASE_S - ownership.HEARTBEAT_S, took
     assert final.state == "ended" and final.last_seq == n - 1
     assert final.counts.gaps == 0
     # The labels of the session moved on are those of its recording labelled in batch.
@@ -230,7 +272,8 @@ def test_the_labelling_processes_end_with_their_instance(tmp_path):
         # Stopped cleanly: it deleted its row (a killed one's would stay for the lease).
         assert not served.owner_alive(child["instance"])
     finally:
-        os.killpg(served.process.pid, signal.SIGKILL)
+        if served.process.poll() is None:
+            served.process.kill()
         served.http.close()
         served.engine.dispose()
 

@@ -300,9 +300,12 @@ def test_jobs_wait_in_the_queue_while_no_scheduler_answers(tmp_path):
         client = httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=30)
         ids = upload(client, 3, seed=3)
         job_id = submit(client, {"params": {"n_bootstrap": 0}, "filter": {"ids": ids}})
-        time.sleep(5)
+        # The dispatcher has tried the scheduler (and says so) however busy the machine,
+        # and the job is still queued, no attempt spent on it.
+        wait_until(lambda: "no Dask scheduler at" in (tmp_path / "service.log").read_text(),
+                   "the dispatcher to report the missing scheduler", timeout=60)
+        time.sleep(1)
         state = client.get(f"/v1/jobs/{job_id}").json()
         assert (state["status"], state["attempts"]) == ("queued", 0)
     finally:
         kill_all(process)
-    assert "no Dask scheduler at" in (tmp_path / "service.log").read_text()

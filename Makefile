@@ -24,7 +24,8 @@ lint: $(STAMP)
 
 # Two tests at a time (most wait on processes, sockets and the clock), a file's tests in
 # one worker (they share its fixtures); then the tests marked alone, by themselves:
-# they time labels against real time or load the machine on purpose.
+# they time labels against real time, load the machine on purpose, or (Schemathesis's)
+# are not made for pytest-xdist.
 test: lint
 	$(BIN)/python -m pytest -n 2 --dist loadfile -m "not alone"
 	$(BIN)/python -m pytest -m alone

@@ -24,6 +24,10 @@ from schemathesis.specs.openapi.checks import positive_data_acceptance
 from service.app import create_app
 from service.settings import Settings
 
+# Alone, after the others (Makefile, test): under pytest-xdist Schemathesis hands its
+# operations to the workers as one test instead of one per operation.
+pytestmark = pytest.mark.alone
+
 # The schema is read when the module is collected, so the app exists from then on; the
 # fixture below runs its lifespan (migrations) around the tests and removes its folder.
 _FOLDER = Path(tempfile.mkdtemp(prefix="mdssb-contract-"))

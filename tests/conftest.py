@@ -33,3 +33,9 @@ def expert_groups(expert_library):
 @pytest.fixture(scope="session")
 def fitted(expert_features):
     return MDSSB(m_sim="auto", n_bootstrap=4).fit(expert_features)
+
+
+def pytest_collection_modifyitems(items):
+    # The tests marked first start first: the soak holds one of make test's two workers
+    # for minutes while the other takes the rest, instead of running on alone at the end.
+    items.sort(key=lambda item: item.get_closest_marker("first") is None)

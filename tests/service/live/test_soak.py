@@ -16,6 +16,7 @@ SOAK = Path(__file__).resolve().parents[3] / "benchmarks" / "bench_soak.py"
 
 # Not alone: what it checks is what is kept and stored, not how fast, and most of its
 # three minutes the machine has room for other tests.
+@pytest.mark.first
 @pytest.mark.timeout(600)
 def test_three_minutes_of_classes_keep_every_sample_and_leave_nothing_behind():
     run = subprocess.run([sys.executable, str(SOAK), "--minutes", "3", "--seats", "20",

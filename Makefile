@@ -23,11 +23,12 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 
 # Two tests at a time (most wait on processes, sockets and the clock), a file's tests in
-# one worker (they share its fixtures); then the tests marked alone, by themselves:
+# one worker (they share its fixtures), in the order collected (the soak first, not the
+# files of most tests); then the tests marked alone, by themselves:
 # they time labels against real time, load the machine on purpose, or (Schemathesis's)
 # are not made for pytest-xdist.
 test: lint
-	$(BIN)/python -m pytest -n 2 --dist loadfile -m "not alone"
+	$(BIN)/python -m pytest -n 2 --dist loadfile --no-loadscope-reorder -m "not alone"
 	$(BIN)/python -m pytest -m alone
 
 # The web view's pictures in docs/screenshots/, taken by its browser tests (docs/web.md).

@@ -77,6 +77,39 @@ class SessionSetup:
     ros: dict | None = None
 
 
+def _follows(t: list[float], last: float) -> bool:
+    """Whether every time of ``t`` follows the one before it (the first ``last``, -inf
+    for none) by more than 0 and at most `MAX_STEP_S`."""
+    previous = last
+    for ti in t:
+        if not (ti > previous and (ti - previous <= MAX_STEP_S or previous == -np.inf)):
+            return False
+        previous = ti
+    return True
+
+
+class _SeenSeqs:
+    """The ``seq`` values a session has seen: a byte per ``seq`` up to the largest seen.
+
+    A set of ints costs about 60 bytes an entry: a 2-hour session's 720,000 samples would
+    hold over 40 MB for nothing but its duplicate check; here they hold 720 KB.
+    """
+
+    __slots__ = ("_flags",)
+
+    def __init__(self):
+        self._flags = bytearray()
+
+    def __contains__(self, seq: int) -> bool:
+        return seq < len(self._flags) and self._flags[seq] == 1
+
+    def add_range(self, lo: int, hi: int) -> None:
+        """Mark ``lo`` to ``hi - 1`` seen."""
+        if hi > len(self._flags):
+            self._flags.extend(bytes(hi - len(self._flags)))
+        self._flags[lo:hi] = b"\x01" * (hi - lo)
+
+
 def _counts() -> dict[str, int]:
     return {"received": 0, "stored": 0, "duplicates": 0, "reordered": 0, "late": 0,
             "gaps": 0, "missing": 0, "rejected": 0}
@@ -120,7 +153,7 @@ class SessionCore:
         self.feedback: dict | None = None
         #: When the session started, last stored a new sample or was rebuilt.
         self.idle_since = now
-        self._seen: set[int] = set()
+        self._seen = _SeenSeqs()
         self._max_seen = -1
         self._next_seq = 0
         self._waiting: dict[int, tuple[np.ndarray, float]] = {}
@@ -178,7 +211,7 @@ class SessionCore:
         """``rows`` without those whose ``seq`` is beyond `SessionSetup.max_samples`,
         which are refused."""
         cap = self.setup.max_samples
-        if len(rows) == 0 or rows[:, 0].max() < cap:
+        if len(rows) == 0 or max(rows[:, 0].tolist()) < cap:  # no numpy call for 5 rows
             return rows
         over = rows[:, 0] >= cap
         self.refuse(int(over.sum()), [
@@ -189,12 +222,12 @@ class SessionCore:
     def _accept(self, rows: np.ndarray, now: float) -> None:
         if len(rows) == 0:
             return
-        seq = rows[:, 0]
-        if (not self._waiting and seq[0] == self._next_seq == self._max_seen + 1
-                and (len(seq) == 1 or (np.diff(seq) == 1).all())):
-            # The usual case, the next rows in order: taken as one block.
-            first, last = self._next_seq, self._next_seq + len(seq)
-            self._seen.update(range(first, last))
+        first, last = self._next_seq, self._next_seq + len(rows)
+        if (not self._waiting and first == self._max_seen + 1
+                and rows[:, 0].tolist() == list(range(first, last))):
+            # The usual case, the next rows in order: taken as one block (compared as
+            # Python numbers: numpy's fixed cost is most of the time of a 5-row message).
+            self._seen.add_range(first, last)
             self._unstored.append(rows)
             self._in_order.append(rows)
             self.counts["stored"] += len(rows)
@@ -208,7 +241,7 @@ class SessionCore:
                 self.counts["duplicates"] += 1
                 self._duplicates.append(seq)
                 continue
-            self._seen.add(seq)
+            self._seen.add_range(seq, seq + 1)
             self._unstored.append(row[None, :])
             self.counts["stored"] += 1
             self.idle_since = now
@@ -294,9 +327,7 @@ class SessionCore:
 
     def _check_order(self, rows: np.ndarray) -> None:
         t = rows[:, 1]
-        steps = np.diff(t, prepend=self._last_t)  # the first is inf for a first row
-        first_row = not np.isfinite(self._last_t)
-        if steps.min() > 0 and steps[int(first_row):].max(initial=0.0) <= MAX_STEP_S:
+        if _follows(t.tolist(), self._last_t):
             self._last_t = float(t[-1])
             self._unlabelled.append(rows)
             return

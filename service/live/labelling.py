@@ -204,21 +204,22 @@ class LabellingLoop:
                  now: float) -> None:
         """Decode and deliver each session's messages; a session looked up on the way
         (rebuilt, taken over) is added to ``sessions``."""
-        delivered = []
+        found = []
         for session_id, payloads in by_session.items():
             core = sessions.get(session_id) or self._lookup(session_id, len(payloads))
-            if core is None:
-                continue
-            sessions[session_id] = core
-            with self.busy.timed("decode_s"):
+            if core is not None:
+                sessions[session_id] = core
+                found.append((session_id, core, payloads))
+        with self.busy.timed("decode_s"):  # timed once a tick: timing costs too
+            delivered = []
+            for session_id, core, payloads in found:
                 try:
                     delivered.append((core, self._decode(core, payloads)))
                 except Exception:  # a bug with one session's messages costs it alone
                     log.exception("the messages of session %s could not be decoded",
                                   session_id)
-        if not delivered:
-            return
-        with self.busy.timed("decode_s"):
+            if not delivered:
+                return
             # Good traffic is the rule: one test over every session's rows of this tick
             # instead of one per message; rows are checked one by one only when it fails.
             usable = all_usable(np.concatenate([rows for _, rows in delivered]))

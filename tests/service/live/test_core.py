@@ -1,5 +1,7 @@
 """The live session core: order, duplicates, gaps, refusals, restart, feedback."""
 
+import tracemalloc
+
 import numpy as np
 import pytest
 
@@ -88,6 +90,28 @@ def test_in_order_batches_label_every_window_like_the_labeller(fitted, prevalenc
     assert live.counts["duplicates"] == live.counts["gaps"] == live.counts["rejected"] == 0
     assert events[-1]["type"] == "ended" and events[-1]["last_seq"] == len(rows) - 1
     assert live.snapshot()["labels"]["segment_labels"] == [ev["cluster"] for ev in windows]
+
+
+def test_a_long_session_holds_tens_of_bytes_a_sample_not_a_set_entry(fitted, prevalence):
+    # A class of 2-hour sessions: what a session keeps per sample must be the events it
+    # replays (about 20 bytes a sample), not a Python int in a set per seq (over 100).
+    e = synthetic.extraction(11, seed=41, duration_s=150)
+    live, rows = session(fitted, prevalence, e), rows_of(e)
+    tracemalloc.start()
+    try:
+        for i in range(0, len(rows), 100):
+            if i == 3000:
+                before = tracemalloc.get_traced_memory()[0]
+            live.receive(rows[i:i + 100], i / 100)
+            live.advance(i / 100)
+            live.take_unstored()
+        grown = tracemalloc.get_traced_memory()[0] - before
+    finally:
+        tracemalloc.stop()
+    assert live.counts["stored"] == len(rows) and live.labeller.n_segments > 100
+    assert grown / (len(rows) - 3000) < 50
+    live.receive(rows[5000:5010], 200.0)  # and a seq seen long ago is still a duplicate
+    assert live.counts["duplicates"] == 10
 
 
 def test_a_resent_batch_is_a_duplicate_and_is_stored_once(fitted, prevalence, recording):

@@ -253,6 +253,8 @@ class _ToothFrame(NamedTuple):
 
     origin: np.ndarray
     rotation: Rotation
+    #: The rotation's unit quaternion, w first.
+    quaternion: np.ndarray
 
 
 def _frame(tooth_frame) -> _ToothFrame:
@@ -273,7 +275,8 @@ def _frame(tooth_frame) -> _ToothFrame:
         raise InputError("tooth_frame.quaternion", "expected 4 finite numbers (w, x, y, z)")
     if np.linalg.norm(q) < _MIN_QUATERNION_NORM:
         raise InputError("tooth_frame.quaternion", "norm below 0.5, not a rotation")
-    return _ToothFrame(origin, Rotation.from_quat(q, scalar_first=True))
+    rotation = Rotation.from_quat(q, scalar_first=True)
+    return _ToothFrame(origin, rotation, rotation.as_quat(scalar_first=True))
 
 
 def to_tooth_frame(recording: Recording, tooth_frame, orientation: bool = True) -> Recording:
@@ -313,7 +316,11 @@ def to_tooth_frame(recording: Recording, tooth_frame, orientation: bool = True) 
     >>> bool(np.allclose(local.position, 0)), bool(np.allclose(abs(local.quaternion), [1, 0, 0, 0]))
     (True, True)
     """
-    origin, frame = _frame(tooth_frame)
+    origin, frame, frame_quaternion = _frame(tooth_frame)
+    if not orientation and all(v is None for v in (recording.position, recording.force,
+                                                   recording.torque)):
+        # Nothing to rotate now (orientations only, as a live window's): no inverse.
+        return replace(recording, orientation_frame=frame_quaternion)
     inverse = frame.inv()
     force = torque = None
     if recording.force is not None:
@@ -328,7 +335,7 @@ def to_tooth_frame(recording: Recording, tooth_frame, orientation: bool = True) 
         quaternion = _quaternions(_one(inverse.as_quat()) * _rotations(recording.quaternion))
         pending = None
     else:
-        quaternion, pending = recording.quaternion, frame.as_quat(scalar_first=True)
+        quaternion, pending = recording.quaternion, frame_quaternion
     position = None if recording.position is None else inverse.apply(recording.position - origin)
     return replace(
         recording,
@@ -430,6 +437,9 @@ def _interpolate_vectors(recording: Recording, i: np.ndarray, alpha: np.ndarray)
     return tuple(None if v is None else next(parts) for v in fields)
 
 
+_IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
+
+
 def _rotation_features_on_grid(parts) -> list[np.ndarray]:
     """`rotation_features` of slerp-resampled orientations, in few rotation operations.
 
@@ -468,14 +478,18 @@ def _rotation_features_on_grid(parts) -> list[np.ndarray]:
         moved = Rotation.from_rotvec(steps[i] * alpha[:, None, None]) * relative[i]
     else:
         moved = relative[i]
-    vectors = np.split(moved.as_rotvec()[:, 0], np.cumsum([len(p[1]) for p in parts])[:-1])
-    out = []
-    for v, (*_, frame) in zip(vectors, parts, strict=True):
-        if frame is not None:
-            v = Rotation.from_quat(np.asarray(frame, dtype=np.float64),
-                                   scalar_first=True).inv().apply(v)
-        out.append(v)
-    return out
+    vectors = moved.as_rotvec()[:, 0]
+    grid_lengths = [len(p[1]) for p in parts]
+    frames = [p[4] for p in parts]
+    if any(frame is not None for frame in frames):
+        # Every recording's frame in one operation, each grid row with its recording's
+        # (the identity for none).
+        quaternions = np.stack([_IDENTITY if f is None else np.asarray(f, dtype=np.float64)
+                                for f in frames])
+        axes = Rotation.from_quat(np.repeat(quaternions, grid_lengths, axis=0)[:, None],
+                                  scalar_first=True)
+        vectors = axes.inv().apply(vectors[:, None])[:, 0]
+    return np.split(vectors, np.cumsum(grid_lengths)[:-1])
 
 
 def rotation_features(quaternion, reference=None, frame=None) -> np.ndarray:

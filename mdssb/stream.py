@@ -293,10 +293,19 @@ class StreamingLabeller:
             filtered = _filtered(blocks, **{key: settings[key] for key in _FILTER_KEYS
                                             if key in settings})
             chunks.update(zip(members, filtered, strict=True))
-        # With no window left to label, the end still closes the open instances.
-        return [labeller._apply(plans[k][0], chunks[k], final) if k in chunks
-                else labeller._primitive_events(final) if final else []
-                for k, labeller in enumerate(labellers)]
+        events, changed = [], []
+        for k, labeller in enumerate(labellers):
+            if k in chunks:
+                segments, moved = labeller._apply(plans[k][0], chunks[k], final)
+            else:  # with no window left to label, the end still closes the open instances
+                segments, moved = [], final and first[id(labeller)] == k
+            events.append(segments)
+            if moved:
+                changed.append(k)
+        found = StreamingLabeller._instances([labellers[k] for k in changed], final)
+        for k, instances in zip(changed, found, strict=True):
+            events[k].extend(instances)
+        return events
 
     def _plan(self, final: bool):
         """(windows ready, the raw samples that reach new grid points), or None."""
@@ -329,8 +338,10 @@ class StreamingLabeller:
             end = min(end, ready * self.l_seg + self._lookahead)
         return self._grid_rows[lo - self._grid_lo:end - self._grid_lo]
 
-    def _apply(self, ready: int, features: np.ndarray, final: bool) -> list[dict]:
-        """Label the ready windows from their filtered chunk (see `_chunk`)."""
+    def _apply(self, ready: int, features: np.ndarray, final: bool
+               ) -> tuple[list[dict], bool]:
+        """Label the ready windows from their filtered chunk (see `_chunk`): their
+        events, and whether the primitive instances are to be looked at again."""
         lo = self._chunk_start
         events = []
         starts = np.arange(self.n_segments, ready) * self.l_seg - lo
@@ -358,10 +369,8 @@ class StreamingLabeller:
             events.append(event)
             self.segment_labels.append(int(label))
         self.n_segments = ready
-        if changed:
-            events.extend(self._primitive_events(final))
         self._trim()
-        return events
+        return events, bool(changed)
 
     def _assign(self, windows):
         model = self.model
@@ -395,10 +404,29 @@ class StreamingLabeller:
         if lo:
             self._parts = [tuple(None if c is None else c[lo:] for c in self._parts[0])]
 
-    def _primitive_events(self, final: bool) -> list[dict]:
-        if not self._library:
-            return []
-        labels = np.asarray(self.segment_labels[self._settled :], dtype=np.int64)
+    @staticmethod
+    def _instances(labellers, final: bool) -> list[list[dict]]:
+        """The primitive events of each labeller: the instances of its unsettled labels,
+        cut in one `MDSSB.primitive_spans` call per model (the labels of one labeller are
+        cut alone either way, and the call's fixed cost is most of its time)."""
+        labels = [np.asarray(lb.segment_labels[lb._settled:], dtype=np.int64)
+                  for lb in labellers]
+        spans: list = [[] for _ in labellers]
+        by_model: dict[int, list[int]] = {}
+        for k, labeller in enumerate(labellers):
+            if labeller._library:
+                by_model.setdefault(id(labeller.model), []).append(k)
+        for members in by_model.values():
+            found = labellers[members[0]].model.primitive_spans([labels[k] for k in members])
+            for k, one in zip(members, found, strict=True):
+                spans[k] = one
+        return [labeller._primitive_events(one, labels[k], final) if labeller._library
+                else [] for k, (labeller, one) in enumerate(zip(labellers, spans, strict=True))]
+
+    def _primitive_events(self, spans: list[dict], labels: np.ndarray,
+                          final: bool) -> list[dict]:
+        """Report the closed instances among ``spans`` (`MDSSB.primitive_spans` of the
+        unsettled ``labels``) and settle the windows that can start no instance again."""
         if final:
             closed = len(labels)
         else:
@@ -408,7 +436,7 @@ class StreamingLabeller:
                 closed -= 1
         events = []
         newest_end = 0
-        for span in self.model.primitive_spans([labels])[0]:
+        for span in spans:
             first, last = span["start"] // self.l_seg, span["end"] // self.l_seg
             if last > closed:
                 break

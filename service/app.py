@@ -29,6 +29,7 @@ from service.api.routers import (
 from service.jobs import make_dispatcher
 from service.live.bridge import LiveBridge
 from service.live.processes import LabellingProcesses
+from service.memory import Trimmer
 from service.settings import Settings
 from service.store import migrate
 from service.store.engine import make_engine, make_sessionmaker
@@ -58,9 +59,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         labellers = None
         if settings.labelling_processes > 1 and settings.instance_name is None:
             labellers = LabellingProcesses(settings, app.state.sessions, bridge.name)
+            bridge.owned.supervised = lambda: labellers.running
         app.state.labellers = labellers
         app.state.forwarder = Forwarder(bridge.name, labellers)
-        dispatcher = None
+        dispatcher, trimmer = None, Trimmer()
         try:  # from here on, a failure must still close the Zenoh session
             app.state.readiness["zenoh"] = True
             if labellers is not None:
@@ -69,12 +71,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 dispatcher = make_dispatcher(settings)
                 dispatcher.start()
             app.state.dispatcher = dispatcher
+            trimmer.start()
             # What start-up made (modules, the app, caches) lives as long as the process:
             # kept out of the cyclic collector, later collections stay short.
             gc.freeze()
             yield
         finally:
             app.state.readiness["zenoh"] = False
+            trimmer.stop()
             # Each process stores its own sessions: all of them stop at once.
             await asyncio.gather(run_in_threadpool(bridge.stop), *(
                 [run_in_threadpool(labellers.stop)] if labellers is not None else []))

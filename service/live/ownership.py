@@ -27,7 +27,7 @@ import threading
 import time
 import uuid
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from datetime import datetime, timedelta
 
 from sqlalchemy.orm import Session
@@ -36,7 +36,7 @@ from service import clock
 from service.live.core import SessionCore
 from service.live.wire import ROW_WIDTH
 from service.store import queries
-from service.store.engine import transaction
+from service.store.engine import SQLITE_BUSY_TIMEOUT_MS, transaction
 from service.store.models import LiveSession, ServiceInstance
 from service.store.states import SessionState
 
@@ -45,6 +45,12 @@ log = logging.getLogger("mdssb.instances")
 #: An instance whose heartbeat is older than this is gone; its sessions can be taken.
 LEASE_S = 10.0
 HEARTBEAT_S = 2.0
+#: The lease of an instance this process knows to run without asking the database (its
+#: own labelling process, or the instance that started it): SQLite's busy timeout, the
+#: longest a heartbeat waits for the write lock of a busy database without failing. A
+#: late heartbeat of a running process is no reason to take its sessions, whose rigs
+#: stream to it: their samples would be lost until they connected to the new owner.
+SUPERVISED_LEASE_S = SQLITE_BUSY_TIMEOUT_MS / 1000
 #: What `OwnedSessions.known` records for an active session another live instance owns.
 ELSEWHERE = "elsewhere"
 #: Ended sessions `OwnedSessions.known` remembers, the latest; an older one is read from
@@ -58,18 +64,31 @@ def new_name() -> str:
     return f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
 
 
-def is_alive(row: ServiceInstance | None, now: datetime | None = None) -> bool:
+def is_alive(row: ServiceInstance | None, now: datetime | None = None,
+             lease_s: float = LEASE_S) -> bool:
     """Whether ``row`` heartbeated within the lease."""
-    return row is not None and row.heartbeat_at > (now or clock.now()) - timedelta(seconds=LEASE_S)
+    return row is not None and row.heartbeat_at > (now or clock.now()) - timedelta(seconds=lease_s)
 
 
-def live_owner(db, name: str | None, me: str) -> ServiceInstance | None:
+def live_owner(db, name: str | None, me: str,
+               supervised: Collection[str] = ()) -> ServiceInstance | None:
     """The instance ``name`` if it is another one and alive, else None (no row, a stale
-    heartbeat, or a session made before instances were recorded: ``name`` None)."""
+    heartbeat, or a session made before instances were recorded: ``name`` None).
+
+    The instances named in ``supervised`` are known to run: their lease is
+    `SUPERVISED_LEASE_S`."""
     if name is None or name == me:
         return None
     row = queries.get_instance(db, name)
-    return row if is_alive(row) else None
+    lease_s = SUPERVISED_LEASE_S if name in supervised else LEASE_S
+    return row if is_alive(row, lease_s=lease_s) else None
+
+
+def parent_of(name: str) -> str | None:
+    """The instance that started the labelling process ``name`` (`LabellingProcesses`
+    names its processes ``{instance}/{k}-{random}``), or None."""
+    parent, slash, _ = name.rpartition("/")
+    return parent if slash and parent else None
 
 
 def live_instance_names(db) -> set[str]:
@@ -136,6 +155,10 @@ class Presence:
 
     def beat(self) -> None:
         with transaction(self.db) as db:
+            # The row is locked first (SQLite's write lock, PostgreSQL's row lock) and the
+            # time of the beat read after any wait for it: read before, a beat that waited
+            # seconds for a busy database would store a heartbeat already seconds old.
+            queries.lock_instance(db, self.name)
             if not queries.heartbeat_instance(db, self.name, clock.now()):
                 # Cleared by an instance starting meanwhile: this heartbeat was late, or
                 # that instance was given this one's advertise URL.
@@ -182,6 +205,12 @@ class OwnedSessions:
         ``build(db, row)``: the `SessionCore` of a session row, read in transaction ``db``.
     on_drop : callable
         ``on_drop(session_id)``: called after this instance stops labelling a session.
+
+    Attributes
+    ----------
+    supervised : callable
+        ``supervised()``: the names of the instances this process knows to run (see
+        `SUPERVISED_LEASE_S`); set by whoever knows.
     """
 
     def __init__(self, sessions, name: str,
@@ -193,6 +222,13 @@ class OwnedSessions:
         self.lock = threading.RLock()
         self._loading = threading.Lock()  # one rebuild or takeover at a time
         self._ended: deque[str] = deque()  # ids this instance ended, oldest first
+        parent = parent_of(name)
+        self.supervised: Callable[[], Collection[str]] = lambda: () if parent is None else (
+            parent,)
+
+    def owner(self, db: Session, name: str | None) -> ServiceInstance | None:
+        """`live_owner` of a session recorded as labelled by ``name``, read in ``db``."""
+        return live_owner(db, name, self.name, self.supervised())
 
     def load(self) -> None:
         """Learn the state of every stored session, and which are owned by live others."""
@@ -328,7 +364,7 @@ class OwnedSessions:
                         with self.lock:
                             self.known[session_id] = row.state
                     return False
-                owner = live_owner(db, row.instance, self.name)
+                owner = self.owner(db, row.instance)
             if owner is not None:
                 with self.lock:
                     self.known[session_id] = ELSEWHERE

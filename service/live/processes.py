@@ -133,6 +133,13 @@ class LabellingProcesses:
         with self._lock:
             return [s.name for s in self._slots if s.process is not None and s.ready]
 
+    @property
+    def running(self) -> list[str]:
+        """The instance names of the processes that run now, answering or not yet."""
+        with self._lock:
+            return [s.name for s in self._slots
+                    if s.process is not None and s.process.poll() is None]
+
     def rank(self, active: dict[str, int], names: list[str]) -> list[str]:
         """``names`` (the instance first), those with the fewest sessions first: their
         ``active`` sessions and the starts placed on them in the last `PLACED_S`

@@ -527,6 +527,12 @@ def live_instances(session: Session, names: list[str], since) -> list[ServiceIns
         ServiceInstance.name.in_(names), ServiceInstance.heartbeat_at > since)))
 
 
+def lock_instance(session: Session, name: str) -> None:
+    """Hold the row of instance ``name`` (if any) until the transaction ends."""
+    session.execute(select(ServiceInstance.name).where(ServiceInstance.name == name)
+                    .with_for_update())
+
+
 def heartbeat_instance(session: Session, name: str, now) -> bool:
     """Record that ``name`` is alive; False when its row is gone."""
     result = session.execute(update(ServiceInstance).where(ServiceInstance.name == name)

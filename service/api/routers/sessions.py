@@ -364,7 +364,7 @@ def _replayed(session, bridge: LiveBridge, answer: JSONResponse) -> JSONResponse
     row.token_hash = token_hash(token)
     # Where the session is labelled now: the first answer's endpoints may be those of an
     # instance that is gone, or of this one before a restart on port 0.
-    owner = ownership.live_owner(session, row.instance, bridge.name)
+    owner = bridge.owned.owner(session, row.instance)
     if owner is None and row.state == SessionState.ACTIVE:
         bridge.expect(row.id)
     # The rig will seal with the new token; the running core must open with it.

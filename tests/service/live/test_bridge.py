@@ -136,3 +136,80 @@ def test_a_takeover_waiting_for_the_database_holds_up_no_request_that_holds_it(c
     assert counted, "the count waited behind the takeover"
     assert taken and taken[0] is not None  # taken over once the database was free
     assert bridge.end(orphan) is not None
+
+
+def _session_of(client, library_id: str, instance: str, heartbeat_age_s: float) -> str:
+    """An active session recorded as labelled by ``instance``, whose last heartbeat is
+    ``heartbeat_age_s`` old."""
+    import uuid
+    from datetime import timedelta
+
+    from service import clock
+    from service.store import queries
+    from service.store.engine import transaction
+
+    with transaction(client.app.state.sessions) as db:
+        queries.add_instance(db, instance, "http://127.0.0.1:9", ["tcp/127.0.0.1:9"],
+                             clock.now() - timedelta(seconds=heartbeat_age_s))
+        return queries.add_live_session(
+            db, library_id=library_id, tooth=11, group="incisor", student="late",
+            lookahead_s=1.0, tooth_frame=None, token_hash=uuid.uuid4().hex,
+            owner_hash=None, counts={}, instance=instance).id
+
+
+def test_a_running_process_whose_heartbeat_is_late_keeps_its_sessions(client):
+    # A labelling process whose heartbeat waited for SQLite's write lock beyond the lease
+    # still labels its sessions, and their rigs stream to it: taken over, every sample
+    # they sent it until they learnt of the new owner was lost (the 30-minute soak lost
+    # parts of 2 sessions so). Its instance knows it runs; an unknown instance is gone.
+    import pytest
+
+    from service.live.ownership import LEASE_S, SUPERVISED_LEASE_S, OwnedElsewhere
+
+    library_id = expert_library(client, n=8, seed=14)
+    bridge = client.app.state.live
+    late = _session_of(client, library_id, "me/1-late", LEASE_S + 5)
+    gone = _session_of(client, library_id, "me/1-gone", SUPERVISED_LEASE_S + 5)
+    stranger = _session_of(client, library_id, "other:1:late", LEASE_S + 5)
+    bridge.owned.supervised = lambda: ["me/1-late", "me/1-gone"]
+    with pytest.raises(OwnedElsewhere) as elsewhere:
+        bridge.get(late)
+    assert elsewhere.value.owner.name == "me/1-late"
+    assert bridge.get(gone) is not None  # silent for longer than any wait for the lock
+    assert bridge.get(stranger) is not None
+    # A labelling process knows the instance that started it runs.
+    from service.live.ownership import OwnedSessions
+
+    assert list(OwnedSessions(None, "host:1:ab/1-cd", None, None).supervised()) == [
+        "host:1:ab"]
+    assert list(OwnedSessions(None, "host:1:ab", None, None).supervised()) == []
+
+
+def test_a_heartbeat_that_waited_for_the_write_lock_is_stored_with_the_time_it_got_it(
+        client):
+    import threading
+
+    from sqlalchemy import text
+
+    from service import clock
+    from service.store import queries
+    from service.store.engine import transaction
+
+    presence = client.app.state.live.presence
+    holding = threading.Event()
+
+    def hold():
+        with transaction(client.app.state.sessions) as db:
+            db.execute(text("UPDATE instances SET api_url = api_url"))
+            holding.set()
+            time.sleep(1.0)
+
+    holder = threading.Thread(target=hold)
+    holder.start()
+    holding.wait(timeout=10)
+    asked = clock.now()
+    presence.beat()
+    holder.join()
+    with transaction(client.app.state.sessions, read_only=True) as db:
+        stored = queries.get_instance(db, presence.name).heartbeat_at
+    assert (stored - asked).total_seconds() >= 0.8

@@ -96,7 +96,13 @@ def rig_main(args) -> None:
         while (api.get(f"/v1/sessions/{session_id}").json().get("last_seq") != n - 1
                and time.monotonic() < deadline):
             time.sleep(0.05)
-        r = api.post(f"/v1/sessions/{session_id}/end")
+        # And as the SDK does, a 503 (the owner did not answer in time) is asked again.
+        give_up = time.monotonic() + 60
+        while (r := api.post(f"/v1/sessions/{session_id}/end")).status_code == 503 \
+                and time.monotonic() < give_up:
+            time.sleep(float(r.headers.get("Retry-After", 1)))
+        if r.status_code == 409:  # ended by an earlier attempt that was not answered
+            r = api.get(f"/v1/sessions/{session_id}")
         return r.status_code, r.json()
 
     seats = [Seat(due=time.time() + random.uniform(0, 5)) for _ in range(args.seats)]
@@ -242,7 +248,7 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--minutes", type=float, default=30.0)
     parser.add_argument("--seats", type=int, default=200,
-                        help="students at rigs at once: 80% of MDSSB_LIVE_MAX_SESSIONS")
+                        help="students at rigs at once: 80%% of MDSSB_LIVE_MAX_SESSIONS")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--warm-up", type=float, default=5.0,
                         help="minutes after which RSS growth is measured")

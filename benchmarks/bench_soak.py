@@ -231,8 +231,9 @@ def watcher(base_url: str, stop: threading.Event, counts: dict, seed: int) -> No
                 pass
 
 
-def growth(records: list[dict], warm_up: float) -> dict:
-    under_load = [r for r in records if not r.get("after_load")]
+def growth(records: list[dict], warm_up: float, minutes: float) -> dict:
+    # Minutes past the last are the seats' last sessions ending, no longer the load.
+    under_load = [r for r in records if not r.get("after_load") and r["minute"] <= minutes]
     warm = next((r for r in under_load if r["minute"] >= warm_up), under_load[0])
     last, after = under_load[-1], records[-1]
     return {"rss_growth_after_warm_up_pct": round(100 * (last["rss_mb"] - warm["rss_mb"])
@@ -306,7 +307,7 @@ def main() -> None:
     print(json.dumps({"minutes": args.minutes, "seats": args.seats, **report,
                       "incomplete_sessions": len(report["incomplete"]), **counts,
                       "active_sessions_after": active,
-                      **growth(records, args.warm_up), "records": records}))
+                      **growth(records, args.warm_up, args.minutes), "records": records}))
 
 
 if __name__ == "__main__":

@@ -21,6 +21,7 @@ PACKAGES = {"mdssb": ROOT / "mdssb", "service": ROOT / "service",
 ALLOWED = {
     "service.clock": set(),
     "service.settings": set(),
+    "service.memory": set(),
     "service.store": {"service.clock"},
     "service.ingest": set(),
     "service.jobs": {"service.store", "service.clock", "service.settings"},

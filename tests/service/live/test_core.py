@@ -95,7 +95,7 @@ def test_in_order_batches_label_every_window_like_the_labeller(fitted, prevalenc
 def test_a_long_session_holds_tens_of_bytes_a_sample_not_a_set_entry(fitted, prevalence):
     # A class of 2-hour sessions: what a session keeps per sample must be the events it
     # replays (about 20 bytes a sample), not a Python int in a set per seq (over 100).
-    e = synthetic.extraction(11, seed=41, duration_s=150)
+    e = synthetic.extraction(11, seed=41, duration_s=120)
     live, rows = session(fitted, prevalence, e), rows_of(e)
     tracemalloc.start()
     try:

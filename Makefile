@@ -42,6 +42,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_library.py --scales 1 --hmm
 	$(BIN)/python benchmarks/bench_library.py --scales 1,100
 	$(BIN)/python benchmarks/bench_stream.py
+	$(BIN)/python benchmarks/bench_work_thread.py --sessions 250 --seconds 10
 	$(BIN)/python benchmarks/bench_mining.py
 	$(BIN)/python benchmarks/validate_watch.py
 	$(BIN)/python benchmarks/bench_api.py

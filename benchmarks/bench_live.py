@@ -35,6 +35,7 @@ time (GET /v1/live).
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import os
 import subprocess
@@ -90,6 +91,10 @@ def rig_main(args) -> None:
             rig[s].publisher(s)
             rows[s] = recordings[i % len(recordings)]
         n = len(next(iter(rows.values())))
+        # What set-up made stays out of the collector, as in the service: a full
+        # collection of it would hold up this one process standing in for N rigs, and
+        # the time the labels waited for it would count as label delay.
+        gc.freeze()
         cpu0, wall0 = time.process_time(), time.time()
         sent_at = {s: np.zeros(n) for s in sessions}
         sent = {s: 0 for s in sessions}

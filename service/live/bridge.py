@@ -329,7 +329,7 @@ class LiveBridge:
             feedback = core.compute_feedback(force=True)
             rows = core.take_unstored()
             snapshot = core.snapshot()
-            log_ = list(core.events)
+            log_ = core.events.to_list()
         try:
             stored = self.storage.finish(session_id, rows, snapshot, log_)
         except Exception:  # kept for the next try (IdleSessions tries again)

@@ -38,6 +38,7 @@ import numpy as np
 
 from mdssb import analysis
 from mdssb.stream import StreamingLabeller
+from service.live.event_log import EventLog
 from service.live.ros_feed import RosFeed
 from service.live.sealing import Seal, session_seals
 from service.live.wire import check_rows
@@ -149,7 +150,8 @@ class SessionCore:
         self.state = SessionState.ACTIVE
         self.counts = _counts()
         self.last_seq: int | None = None
-        self.events: list[dict] = []  # everything reported, in order: the SSE replay
+        #: Everything reported, in order: the SSE replay, stored at the end.
+        self.events = EventLog()
         self.feedback: dict | None = None
         #: When the session started, last stored a new sample or was rebuilt.
         self.idle_since = now
@@ -528,6 +530,6 @@ class SessionCore:
         self._unstored = []
         self._refusals, self._refused, self._duplicates = [], 0, []
         self.counts.update({k: v for k, v in (counts or {}).items() if k in self.counts})
-        self.events = [e for e in self.events if e["type"] in ("segment", "primitive", "gap")]
+        self.events.keep(("segment", "primitive", "gap"))
         self.idle_since = now
         self._grace_until = now + RESUME_GRACE_S

@@ -7,7 +7,6 @@ model is rebuilt with `MDSSB.from_dict`, new extractions are labelled with
 
 from __future__ import annotations
 
-import math
 from typing import Annotated, Literal
 
 import numpy as np
@@ -32,6 +31,7 @@ from service.api.schemas import (
     Page,
     PrevalenceTable,
 )
+from service.finite import finite
 from service.store import queries
 from service.store.library_models import BoundedCache, library_models
 
@@ -54,17 +54,6 @@ def _model(row) -> MDSSB:
 
 #: What a listing shows of each library, derived from its model once.
 _SUMMARIES: BoundedCache[dict] = BoundedCache(4096)
-
-
-def _finite(value):
-    """``value`` with NaN and infinities replaced by None (JSON has no such numbers)."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_finite(v) for v in value]
-    return value
 
 
 def _params(row, representation: str) -> dict:
@@ -130,12 +119,12 @@ def get_library(library_id: str, session: DbSession, caller: Reader):
         "extraction_ids": [i if i in seen else None for i in ids], "groups": row.groups,
         "m_sim": float(model.m_sim_),
         # The stability report holds NaN when no bootstrap was run.
-        "m_sim_search": _finite(model.m_sim_search_), "stability": _finite(model.stability_),
+        "m_sim_search": finite(model.m_sim_search_), "stability": finite(model.stability_),
         "n_clusters": len(model.clusters_), "cluster_sizes": model.cluster_sizes_.tolist(),
         "channels": list(model.channels_),
         "channel_labels": {c: CHANNEL_LABELS.get(c, c) for c in model.channels_},
         "preprocessing": model.preprocessing_, "primitives": primitives,
-        "warnings": _finite(analysis.evidence_warnings(row.groups, model.primitives_,
+        "warnings": finite(analysis.evidence_warnings(row.groups, model.primitives_,
                                                         row.prevalence)),
     }
 
@@ -147,19 +136,19 @@ def get_library(library_id: str, session: DbSession, caller: Reader):
 def get_prevalence(library_id: str, session: DbSession, _: Reader):
     """Per tooth group, the share of its samples each primitive explains (``values[g][p]``),
     with bootstrap confidence intervals."""
-    return _finite(_library(session, library_id).prevalence)
+    return finite(_library(session, library_id).prevalence)
 
 
 @router.get("/{library_id}/occurrence", response_model=OccurrenceTable)
 def get_occurrence(library_id: str, session: DbSession, _: Reader):
     """Per primitive, the share of its instances in each tooth group (``values[p][g]``)."""
-    return _finite(_library(session, library_id).occurrence)
+    return finite(_library(session, library_id).occurrence)
 
 
 @router.get("/{library_id}/fourier", response_model=FourierTable)
 def get_fourier(library_id: str, session: DbSession, _: Reader):
     """The Fourier + KDE baseline per tooth group and channel."""
-    return _finite(_library(session, library_id).fourier)
+    return finite(_library(session, library_id).fourier)
 
 
 # -- labels ------------------------------------------------------------------------------

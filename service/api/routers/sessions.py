@@ -530,12 +530,12 @@ async def _local_events(request: Request, live, stored: list | None, start: int
     sent, feedback = start, None
     while True:
         with live.lock:
-            new, latest, state = live.events[sent:], live.feedback, live.state
+            new, latest, state = live.events.since(sent), live.feedback, live.state
         if latest is not None and latest is not feedback:
             feedback = latest
             yield ServerSentEvent(data=latest, event="feedback")
-        for i, event in enumerate(new, sent):
-            yield ServerSentEvent(data=event, event=event["type"], id=str(i))
+        for i, (kind, text) in enumerate(new, sent):
+            yield ServerSentEvent(raw_data=text, event=kind, id=str(i))
         sent += len(new)
         if state != SessionState.ACTIVE and not new:
             return

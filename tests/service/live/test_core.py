@@ -1,5 +1,6 @@
 """The live session core: order, duplicates, gaps, refusals, restart, feedback."""
 
+import gc
 import tracemalloc
 
 import numpy as np
@@ -112,6 +113,26 @@ def test_a_long_session_holds_tens_of_bytes_a_sample_not_a_set_entry(fitted, pre
     assert grown / (len(rows) - 3000) < 50
     live.receive(rows[5000:5010], 200.0)  # and a seq seen long ago is still a duplicate
     assert live.counts["duplicates"] == 10
+
+
+def test_a_long_sessions_events_add_nothing_for_the_garbage_collector_to_walk(fitted,
+                                                                           prevalence):
+    # Every full collection walks every container object and holds up labelling while
+    # it does: a segment event kept as a dict of lists is five of them a second, which
+    # a class of 250 half-hour sessions would make two million.
+    e = synthetic.extraction(11, seed=41, duration_s=120)
+    live, rows = session(fitted, prevalence, e), rows_of(e)
+    for i in range(0, len(rows), 100):
+        if i == 3000:
+            gc.collect()
+            before, windows = len(gc.get_objects()), live.labeller.n_segments
+        live.receive(rows[i:i + 100], i / 100)
+        live.advance(i / 100)
+        live.take_unstored()
+    gc.collect()
+    grown, windows = len(gc.get_objects()) - before, live.labeller.n_segments - windows
+    assert windows > 80 and len(live.events) > windows
+    assert grown < windows / 2
 
 
 def test_a_resent_batch_is_a_duplicate_and_is_stored_once(fitted, prevalence, recording):

@@ -25,7 +25,11 @@ keys, half on keys of sessions that do not exist.
 Sessions the service refuses (503, docs/live.md "Admission") are counted and not
 streamed. Reported per N: samples sent and stored (lost = sent - stored), the label delay (from
 the window's last sample leaving the rig to its segment event arriving; the
-look-ahead of 1 s is part of it by design) as p50/p99/max, the CPU seconds of the
+look-ahead of 1 s is part of it by design) as p50/p99/max; the part of it that the
+service and the network take (from the message holding the sample that readied the
+window leaving the rig to the segment event arriving: the rest is the look-ahead and
+how the rig's 5-sample messages and jittered clock fall around a window) as
+``service_delay_p50/p90/p99_ms``; the CPU seconds of the
 service's processes (the instance and the labelling processes it started,
 ``--processes``; docs/live.md) per second of wall time, together and each, how many
 sessions each process labelled, and where the instance's own live threads spent their
@@ -118,7 +122,7 @@ def rig_main(args) -> None:
         end_due = max(start.values()) + n / 100.0
         behind = time.time() - end_due
         time.sleep(LOOKAHEAD_S + 1.0)
-        delays, segments = [], 0
+        delays, service_delays, segments = [], [], 0
         for s in sessions:
             t = rows[s][:, 1]
             for arrived, e in rig[s].events(s):
@@ -127,7 +131,13 @@ def rig_main(args) -> None:
                 segments += 1
                 last = int(np.searchsorted(t, e["t_end"] - 1e-9)) - 1
                 delays.append(arrived - sent_at[s][last])
-        result = {"sent": sent, "delays": delays, "segments": segments,
+                # The sample that readied the window: the first one past its last grid
+                # point by the look-ahead (StreamingLabeller.ready_at).
+                ready = int(np.searchsorted(t, t[0] + (e["end"] - 1) / 100.0 + LOOKAHEAD_S
+                                            - 1e-9))
+                service_delays.append(arrived - sent_at[s][min(ready, n - 1)])
+        result = {"sent": sent, "delays": delays, "service_delays": service_delays,
+                  "segments": segments,
                   "rig_behind_s": behind, "rig_cpu_per_s": rig_cpu,
                   "feedback_per_session_s": sum(len(rig[s].events(s, "feedback"))
                                                 for s in sessions) / len(sessions)
@@ -205,6 +215,8 @@ def run(client, service, endpoint, library_id, n: int, duration: float,
         "label_delay_p50_s": round(float(np.percentile(delays, 50)), 3),
         "label_delay_p99_s": round(float(np.percentile(delays, 99)), 3),
         "label_delay_max_s": round(float(delays.max()), 3),
+        **{f"service_delay_p{q}_ms": round(float(np.percentile(result["service_delays"], q))
+                                           * 1000, 1) for q in (50, 90, 99)},
         "target_p99_s": LOOKAHEAD_S + 0.1,
         "rig_behind_s": round(result["rig_behind_s"], 3),
         "rig_cpu_per_s": round(result["rig_cpu_per_s"], 2),

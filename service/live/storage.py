@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import zlib
 from collections.abc import Callable
 
 import numpy as np
@@ -24,6 +25,12 @@ from service.store.engine import transaction
 log = logging.getLogger("mdssb.live")
 
 STORE_S = 1.0
+#: Each pass of the store thread stores one of these slices of the sessions (by a hash
+#: of the id), so each session is stored once every `STORE_S`. All 250 sessions of a
+#: labelling process at once took 100-300 ms of wall time, and the process's labelling
+#: passes took three times as long while it ran: the store thread's CPU competes for
+#: the same cores. A fifth at a time spreads that over the second.
+STORE_SLICES = 5
 
 
 class Storage:
@@ -41,27 +48,33 @@ class Storage:
         self.db, self.owned, self.busy = sessions, owned, busy
 
     def run(self, stop: threading.Event, then: Callable[[], object] | None = None) -> None:
-        """Store every `STORE_S` until ``stop`` is set (the store thread), calling
-        ``then`` after each pass (`IdleSessions.sweep`)."""
-        while not stop.wait(STORE_S):
+        """Store every session once every `STORE_S`, a slice at a time, until ``stop``
+        is set (the store thread), calling ``then`` after each round
+        (`IdleSessions.sweep`)."""
+        part = 0
+        while not stop.wait(STORE_S / STORE_SLICES):
             try:
-                self.store()
+                self.store((part, STORE_SLICES))
             except Exception:  # the database may be briefly away; rows are kept
                 log.exception("storing live samples failed")
-            if then is not None:
+            part = (part + 1) % STORE_SLICES
+            if then is not None and part == 0:
                 try:
                     then()
                 except Exception:
                     log.exception("the pass after storing live samples failed")
 
-    def store(self) -> None:
-        """Write every session's new rows and counts in one transaction."""
+    def store(self, part: tuple[int, int] | None = None) -> None:
+        """Write the sessions' new rows and counts in one transaction: every session's,
+        or those of slice ``k`` of ``n`` for ``part=(k, n)``."""
         with self.busy.timed("store_s"):
-            self._store()
+            self._store(part)
 
-    def _store(self) -> None:
+    def _store(self, part: tuple[int, int] | None) -> None:
         taken = []
         for session_id, core in self.owned.snapshot().items():
+            if part is not None and zlib.crc32(session_id.encode()) % part[1] != part[0]:
+                continue
             with core.lock:
                 rows = core.take_unstored()
                 if rows is None:

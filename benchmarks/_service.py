@@ -20,6 +20,9 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from mdssb import synthetic  # noqa: E402
 
+#: The teeth the benchmarks' students extract, one after the other.
+TEETH = (11, 21, 13, 33, 24, 45, 16, 36)
+
 
 def serve(folder: str, port: int, *, zenoh_port: int = 0, tokens: str = "",
           env: dict | None = None) -> subprocess.Popen:

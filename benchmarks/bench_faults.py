@@ -55,7 +55,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
-from _service import build_library, postgres_database, served  # noqa: E402
+from _service import TEETH, build_library, postgres_database, served  # noqa: E402
 
 from mdssb import synthetic  # noqa: E402
 from service.live.bridge import new_core  # noqa: E402
@@ -66,7 +66,6 @@ from service.store import queries  # noqa: E402
 from service.store.engine import make_engine, make_sessionmaker, transaction  # noqa: E402
 from service.tools.rig import Rig, rows_of  # noqa: E402
 
-TEETH = (11, 21, 13, 33, 24, 45, 16, 36)
 BATCH = 5
 LIVE_TABLES = ("live_sessions", "live_session_chunks", "instances")
 

@@ -54,7 +54,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
-from _service import build_library, served  # noqa: E402
+from _service import TEETH, build_library, served  # noqa: E402
 
 from mdssb import synthetic  # noqa: E402
 from service.live.transport import free_port  # noqa: E402
@@ -64,7 +64,6 @@ LOOKAHEAD_S = 1.0
 ATTACKER = os.path.join(os.path.dirname(__file__), "..", "tests", "service", "attacker.py")
 BENCH_TOKENS = "admin:bench-admin"
 BATCH = 5
-TEETH = (11, 21, 13, 33, 24, 45, 16, 36)
 
 
 def cpu_seconds(pid: int) -> float:

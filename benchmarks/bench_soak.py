@@ -45,14 +45,13 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
-from _service import build_library, served  # noqa: E402
+from _service import TEETH, build_library, served  # noqa: E402
 
 from mdssb import synthetic  # noqa: E402
 from service.live.transport import free_port  # noqa: E402
 from service.live.wire import encode_rows  # noqa: E402
 from service.tools.rig import Rig, rows_of  # noqa: E402
 
-TEETH = (11, 21, 13, 33, 24, 45, 16, 36)
 BATCH = 5
 
 

@@ -4,12 +4,13 @@
 
 N `SessionCore`s of one library (40 synthetic expert extractions), each fed a synthetic
 recording as a rig sends it, 5 rows a binary message every 50 ms, the sessions' messages
-spread over the five 10 ms ticks of a message; `LabellingLoop` takes each tick's
-messages as its work thread does (decode, order, label in one batch, feedback),
-publishing to a function that only encodes the JSON. Reported: the CPU seconds of
-those ticks per simulated second, how many windows were labelled, and a digest of every
-session's labels and primitive instances, so that two versions of the code can be
-shown to label alike. One core, as the other in-process benchmarks.
+spread over the five 10 ms ticks of a message; `LabellingLoop.tick`, on a simulated
+clock, takes each tick's messages from its inbox as its work thread does (decode,
+order, label in one batch, feedback), publishing to a function that only encodes the
+JSON. Reported: the CPU seconds of those ticks per simulated second, how many windows
+were labelled, and a digest of every session's labels and primitive instances, so
+that two versions of the code can be shown to label alike. One core, as the other
+in-process benchmarks.
 """
 
 from __future__ import annotations
@@ -17,10 +18,12 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import queue
 import time
 
 import _common  # noqa: F401  (one core, no BLAS threads)
 import numpy as np
+from _service import TEETH
 
 from mdssb import MDSSB, analysis, preprocess_many, synthetic, teeth
 from service.live.core import SessionCore, SessionSetup
@@ -29,7 +32,6 @@ from service.live.timing import Busy
 from service.live.wire import session_key
 from service.tools.rig import rows_of
 
-TEETH = (11, 21, 13, 33, 24, 45, 16, 36)
 BATCH = 5
 
 
@@ -63,18 +65,22 @@ def main() -> None:
         setup = SessionSetup(id=f"s{k}", tooth=tooth.fdi, group=tooth.group,
                              tooth_name=tooth.name, tooth_frame=e.tooth_frame)
         cores[setup.id] = SessionCore(setup, model, table)
-    published = []
-    loop = LabellingLoop(None, Sessions(cores), lambda session_id, channel, payload, seal:
-                         published.append(json.dumps(payload).encode()), Busy())
+    published, inbox, now = [], queue.SimpleQueue(), [0.0]
+
+    def publish(session_id, channel, payload, seal):
+        if payload:  # as Transport.publish: nothing for an empty payload
+            published.append(json.dumps(payload).encode())
+
+    loop = LabellingLoop(inbox, Sessions(cores), publish, Busy(), clock=lambda: now[0])
     keys = [session_key(session_id, "samples") for session_id in cores]
     cpu = 0.0
     for tick in range(int(args.seconds * 100)):
-        first = tick // BATCH * BATCH
-        messages = [(keys[k], np.ascontiguousarray(rows[k % len(TEETH)][first:first + BATCH],
-                                                   dtype="<f8").tobytes(), 0.0)
-                    for k in range(tick % BATCH, args.sessions, BATCH)]
+        first, now[0] = tick // BATCH * BATCH, tick / 100
+        for k in range(tick % BATCH, args.sessions, BATCH):
+            inbox.put((keys[k], np.ascontiguousarray(rows[k % len(TEETH)][first:first + BATCH],
+                                                     dtype="<f8").tobytes(), now[0]))
         started = time.process_time()
-        loop._tick(messages, tick / 100)
+        loop.tick(timeout=0)
         cpu += time.process_time() - started
     labels = [[core.labeller.segment_labels,
                [(p["primitive"], p["start"], p["end"]) for p in core.labeller.primitives]]

@@ -226,8 +226,10 @@ def validate_recording(t, position, quaternion, force=None, torque=None) -> Reco
         raise InputError("t", f"must be strictly increasing; t[{i}]={float(t[i])!r} follows "
                               f"t[{i - 1}]={float(t[i - 1])!r}")
     # A median needs enough steps to mean anything; a short batch from a live rig may
-    # legitimately straddle a pause.
-    if n >= _UNIT_CHECK_SAMPLES and np.median(steps) > _MAX_MEDIAN_STEP_S:
+    # legitimately straddle a pause. It is sought only when some step is that large:
+    # the median is most of the cost of checking a live session's window of samples.
+    if (n >= _UNIT_CHECK_SAMPLES and steps.max() > _MAX_MEDIAN_STEP_S
+            and np.median(steps) > _MAX_MEDIAN_STEP_S):
         raise InputError(
             "t", f"median step is {np.median(steps):g} s; t must be in seconds (milliseconds?)"
         )

@@ -314,6 +314,8 @@ class SessionCore:
         return events
 
     def record(self, events: list[dict]) -> None:
+        if not events:  # most messages report nothing
+            return
         if any(e["type"] in ("segment", "primitive") for e in events):
             self._labelled_since_feedback = True
         self.events.extend(events)

@@ -7,7 +7,7 @@ decodes it (sample rows, or a ROS-fed session's pose and wrench through its
 every session that got rows or waits for some, labels every window that became ready
 in one batch (`StreamingLabeller.label_many`), and publishes the events; ten times a
 second it looks whether a session's feedback is due (docs/live.md: at least once a
-second, at most twice).
+second, at most twice), a tenth of the sessions every 10 ms.
 
 It runs on the bridge's *work* thread, the only thread that ever holds more than one
 session's lock. `catch_up` lets another thread wait until everything that arrived before
@@ -22,6 +22,7 @@ import logging
 import queue
 import threading
 import time
+import zlib
 from collections import defaultdict
 from collections.abc import Callable
 
@@ -41,6 +42,10 @@ TICK_S = 0.01
 _FEEDBACK_S = 0.5
 _FEEDBACK_AT_LEAST_S = 1.0
 _FEEDBACK_PASS_S = 0.1
+#: Each feedback pass looks at one of these slices of the sessions (by a hash of the
+#: id), a slice every `_FEEDBACK_PASS_S` / `_FEEDBACK_SLICES`: all of them at once made
+#: every tenth labelling pass half as long again, and the label delay's tail with it.
+_FEEDBACK_SLICES = 10
 #: Messages taken per tick at most, so one flood cannot starve publishing.
 _TICK_MESSAGES = 20_000
 #: One "ended"/unknown notice per session id and second at most.
@@ -73,12 +78,17 @@ class LabellingLoop:
         then samples for a session another instance labels came from a rig that
         connected here by mistake, and it is told where to go. On a shared network every
         instance sees every sample, and they are only counted.
+    clock : callable
+        The clock of the messages' arrival times, which paces feedback and notices (a
+        benchmark or a test runs the loop on a simulated one).
     """
 
     def __init__(self, inbox: queue.SimpleQueue, owned: OwnedSessions,
                  publish: Callable[[str, str, object, Seal | None], None], busy: Busy,
-                 sealed: bool = False, ros_routes: dict | None = None, alone: bool = False):
+                 sealed: bool = False, ros_routes: dict | None = None, alone: bool = False,
+                 clock: Callable[[], float] = time.monotonic):
         self.inbox, self.owned, self.publish, self.busy = inbox, owned, publish, busy
+        self.clock = clock
         self.sealed, self.alone = sealed, alone
         self.ros_routes: dict[str, tuple[str, str]] = ros_routes or {}
         self.stats = {"messages": 0, "samples": 0, "unknown_session_messages": 0,
@@ -92,6 +102,8 @@ class LabellingLoop:
         self._last_token_check: dict[str, float] = {}
         self._last_feedback: dict[str, float] = {}
         self._next_feedback_pass = 0.0
+        self._feedback_slice = 0
+        self._slice_of: dict[str, int] = {}  # a session's feedback slice, by its id
         #: How busy the loop is and how long messages wait for it.
         self.load = Load()
         self._running = threading.Event()
@@ -125,7 +137,7 @@ class LabellingLoop:
         if not self._running.is_set():
             return False
         done = threading.Event()
-        self.inbox.put((_MARK, done, time.monotonic()))
+        self.inbox.put((_MARK, done, self.clock()))
         return done.wait(timeout)  # a mark left as the loop stops is set on its way out
 
     def _release_marks(self) -> None:
@@ -147,11 +159,19 @@ class LabellingLoop:
         """Drop the pacing of a session this instance has stopped labelling."""
         self._last_feedback.pop(session_id, None)
         self._last_token_check.pop(session_id, None)
+        self._slice_of.pop(session_id, None)
+
+    def _slice(self, session_id: str) -> int:
+        """The feedback slice of a session: the same in every run (str's hash is not)."""
+        part = self._slice_of.get(session_id)
+        if part is None:
+            part = self._slice_of[session_id] = zlib.crc32(session_id.encode()) % _FEEDBACK_SLICES
+        return part
 
     def tick(self, timeout: float = TICK_S) -> None:
         """Deliver what arrived, advance every session, publish events and feedback."""
         messages = self._collect(timeout)
-        now = time.monotonic()
+        now = self.clock()
         lag = now - messages[0][2] if messages else 0.0
         self.lag_s = max(self.lag_s, lag)
         self.load.waited(lag, now, len(messages))
@@ -161,7 +181,7 @@ class LabellingLoop:
         finally:
             for done in marks:  # set even if the tick failed: its messages were taken
                 done.set()
-            done_at = time.monotonic()
+            done_at = self.clock()
             self.load.add(done_at - now, done_at)
 
     def _tick(self, messages: list[tuple[str, bytes, float]], now: float) -> None:
@@ -182,10 +202,13 @@ class LabellingLoop:
         for session_id, batch in self._advance(by_session, sessions, now).items():
             self.publish(session_id, "labels", batch, sessions[session_id].seal_of("labels"))
         if now >= self._next_feedback_pass:  # a look at every session ten times a second
-            self._next_feedback_pass = now + _FEEDBACK_PASS_S
-            self._forget_old_notices(now)
+            self._next_feedback_pass = now + _FEEDBACK_PASS_S / _FEEDBACK_SLICES
+            part = self._feedback_slice = (self._feedback_slice + 1) % _FEEDBACK_SLICES
+            if part == 0:
+                self._forget_old_notices(now)
             for session_id, core in sessions.items():
-                self._maybe_feedback(session_id, core, now)
+                if self._slice(session_id) == part:
+                    self._maybe_feedback(session_id, core, now)
 
     def _collect(self, timeout: float) -> list[tuple[str, bytes, float]]:
         try:
@@ -249,7 +272,7 @@ class LabellingLoop:
         """The core for messages of a session not labelled here yet, if this instance
         owns it (or takes it over); the messages are counted otherwise."""
         state = self.owned.known.get(session_id)
-        now = time.monotonic()
+        now = self.clock()
         if state == ELSEWHERE:
             # Its samples came here: its owner may be gone. Asked once a second at most.
             if now - self._last_owner_check.get(session_id, -np.inf) < _NOTICE_S:
@@ -346,7 +369,7 @@ class LabellingLoop:
         try:
             return core.seal_of("samples").open(payload)
         except WrongKey:
-            session_id, now = core.setup.id, time.monotonic()
+            session_id, now = core.setup.id, self.clock()
             if now - self._last_token_check.get(session_id, -np.inf) < _NOTICE_S:
                 raise
             self._last_token_check[session_id] = now

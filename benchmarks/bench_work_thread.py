@@ -9,13 +9,15 @@ clock, takes each tick's messages from its inbox as its work thread does (decode
 order, label in one batch, feedback), publishing to a function that only encodes the
 JSON. Reported: the CPU seconds of those ticks per simulated second, how many windows
 were labelled, and a digest of every session's labels and primitive instances, so
-that two versions of the code can be shown to label alike. One core, as the other
-in-process benchmarks.
+that two versions of the code can be shown to label alike; and the time the garbage
+collector took, its full collections and the longest of them (what a labelling
+process's every session waits for). One core, as the other in-process benchmarks.
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
 import hashlib
 import json
 import queue
@@ -43,6 +45,23 @@ class Sessions:
 
     def snapshot(self) -> dict[str, SessionCore]:
         return dict(self.cores)
+
+
+def collections() -> list[tuple[int, float]]:
+    """(generation, seconds) of every garbage collection from now on, with what was
+    made so far frozen out of the collector, as the service does after its start."""
+    gc.collect()
+    gc.freeze()
+    pauses, started = [], [0.0]
+
+    def timed(phase, info):
+        if phase == "start":
+            started[0] = time.perf_counter()
+        else:
+            pauses.append((info["generation"], time.perf_counter() - started[0]))
+
+    gc.callbacks.append(timed)
+    return pauses
 
 
 def main() -> None:
@@ -74,7 +93,11 @@ def main() -> None:
     loop = LabellingLoop(inbox, Sessions(cores), publish, Busy(), clock=lambda: now[0])
     keys = [session_key(session_id, "samples") for session_id in cores]
     cpu = 0.0
+    pauses = collections()
     for tick in range(int(args.seconds * 100)):
+        if tick % 100 == 0:  # what the store thread takes every second
+            for core in cores.values():
+                core.take_unstored()
         first, now[0] = tick // BATCH * BATCH, tick / 100
         for k in range(tick % BATCH, args.sessions, BATCH):
             inbox.put((keys[k], np.ascontiguousarray(rows[k % len(TEETH)][first:first + BATCH],
@@ -82,6 +105,7 @@ def main() -> None:
         started = time.process_time()
         loop.tick(timeout=0)
         cpu += time.process_time() - started
+    gc.callbacks.clear()
     labels = [[core.labeller.segment_labels,
                [(p["primitive"], p["start"], p["end"]) for p in core.labeller.primitives]]
               for core in cores.values()]
@@ -91,6 +115,10 @@ def main() -> None:
         "cpu_ms_per_session_s": round(1000 * cpu / args.seconds / args.sessions, 3),
         "windows": sum(core.labeller.n_segments for core in cores.values()),
         "messages_published": len(published),
+        "gc_ms_per_s": round(1000 * sum(p for _, p in pauses) / args.seconds, 2),
+        "full_collections": sum(1 for generation, _ in pauses if generation == 2),
+        "full_collection_max_ms": round(1000 * max(
+            [p for generation, p in pauses if generation == 2], default=0.0), 1),
         "labels_digest": hashlib.sha1(json.dumps(labels).encode()).hexdigest()[:12]}))
 
 

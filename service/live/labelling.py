@@ -22,7 +22,6 @@ import logging
 import queue
 import threading
 import time
-import zlib
 from collections import defaultdict
 from collections.abc import Callable
 
@@ -42,9 +41,9 @@ TICK_S = 0.01
 _FEEDBACK_S = 0.5
 _FEEDBACK_AT_LEAST_S = 1.0
 _FEEDBACK_PASS_S = 0.1
-#: Each feedback pass looks at one of these slices of the sessions (by a hash of the
-#: id), a slice every `_FEEDBACK_PASS_S` / `_FEEDBACK_SLICES`: all of them at once made
-#: every tenth labelling pass half as long again, and the label delay's tail with it.
+#: Each feedback pass looks at one of these slices of the sessions, a slice every
+#: `_FEEDBACK_PASS_S` / `_FEEDBACK_SLICES`: all of them at once made every tenth
+#: labelling pass half as long again.
 _FEEDBACK_SLICES = 10
 #: Messages taken per tick at most, so one flood cannot starve publishing.
 _TICK_MESSAGES = 20_000
@@ -103,7 +102,6 @@ class LabellingLoop:
         self._last_feedback: dict[str, float] = {}
         self._next_feedback_pass = 0.0
         self._feedback_slice = 0
-        self._slice_of: dict[str, int] = {}  # a session's feedback slice, by its id
         #: How busy the loop is and how long messages wait for it.
         self.load = Load()
         self._running = threading.Event()
@@ -159,14 +157,6 @@ class LabellingLoop:
         """Drop the pacing of a session this instance has stopped labelling."""
         self._last_feedback.pop(session_id, None)
         self._last_token_check.pop(session_id, None)
-        self._slice_of.pop(session_id, None)
-
-    def _slice(self, session_id: str) -> int:
-        """The feedback slice of a session: the same in every run (str's hash is not)."""
-        part = self._slice_of.get(session_id)
-        if part is None:
-            part = self._slice_of[session_id] = zlib.crc32(session_id.encode()) % _FEEDBACK_SLICES
-        return part
 
     def tick(self, timeout: float = TICK_S) -> None:
         """Deliver what arrived, advance every session, publish events and feedback."""
@@ -206,9 +196,10 @@ class LabellingLoop:
             part = self._feedback_slice = (self._feedback_slice + 1) % _FEEDBACK_SLICES
             if part == 0:
                 self._forget_old_notices(now)
-            for session_id, core in sessions.items():
-                if self._slice(session_id) == part:
-                    self._maybe_feedback(session_id, core, now)
+            # By place in the snapshot (in the order the sessions came), which shifts
+            # only as sessions come and go: at worst a session waits a pass more.
+            for session_id, core in list(sessions.items())[part::_FEEDBACK_SLICES]:
+                self._maybe_feedback(session_id, core, now)
 
     def _collect(self, timeout: float) -> list[tuple[str, bytes, float]]:
         try:

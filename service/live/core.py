@@ -169,6 +169,9 @@ class SessionCore:
         self._refused = 0
         self._duplicates: list[int] = []
         self._labelled_since_feedback = True
+        #: Samples each primitive's instances explain, over the first `_explained_to`.
+        self._explained = np.zeros(len(model.primitives_))
+        self._explained_to = 0
         #: Until when a hole waits for a resend rather than the look-ahead (`restore`).
         self._grace_until = -np.inf
 
@@ -450,9 +453,13 @@ class SessionCore:
             return None  # nothing to say before the first window is labelled
         self._labelled_since_feedback = False
         primitives = self.model.primitives_
-        explained = np.zeros(len(primitives))
-        for event in self.labeller.primitives:
-            explained[event["primitive"]] += event["end"] - event["start"]
+        # Summed over the instances found since the last feedback only: a session's
+        # instances grow for as long as it runs, and feedback comes twice a second.
+        found = self.labeller.primitives
+        for event in found[self._explained_to:]:
+            self._explained[event["primitive"]] += event["end"] - event["start"]
+        self._explained_to = len(found)
+        explained = self._explained.copy()
         n = self.labeller.n_segments * self.labeller.l_seg
         self.feedback = {
             "type": "feedback", "n_samples": int(n),

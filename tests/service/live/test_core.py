@@ -340,12 +340,9 @@ def test_feedback_compares_the_student_with_the_experts(fitted, prevalence, reco
     during = live.compute_feedback()
     assert during["evidence"] and not during["final"] and during["new"]
     assert during["n_samples"] == live.labeller.n_segments * fitted.l_seg
-    # The student's shares are the labeller's instances, by movement kind.
-    explained = {}
-    for event in live.labeller.primitives:
-        explained[event["kind"]] = explained.get(event["kind"], 0) + event["end"] - event["start"]
-    assert during["student"] == {k: pytest.approx(explained.get(k, 0) / during["n_samples"])
-                                 for k in during["movements"]}
+    # The student's shares are all of the labeller's instances, by movement kind (summed
+    # as they come: the first feedback had some of them already).
+    assert during["student"] == shares(live, during)
     row = prevalence["groups"].index("incisor")
     assert during["experts"]["twist"]["value"] == pytest.approx(
         prevalence["values"][row][prevalence["movements"].index("twist")])
@@ -355,6 +352,15 @@ def test_feedback_compares_the_student_with_the_experts(fitted, prevalence, reco
     assert final["final"] and final["new"]
     assert "so far" not in final["summary"] and "of your motion matched" in final["summary"]
     assert final["n_samples"] == live.labeller.n_segments * fitted.l_seg
+    assert final["student"] == shares(live, final)
+
+
+def shares(live, feedback):
+    explained = {}
+    for event in live.labeller.primitives:
+        explained[event["kind"]] = explained.get(event["kind"], 0) + event["end"] - event["start"]
+    return {k: pytest.approx(explained.get(k, 0) / feedback["n_samples"])
+            for k in feedback["movements"]}
 
 
 def test_a_seq_beyond_the_cap_is_refused_never_stored_and_makes_no_gap(fitted, prevalence,

@@ -24,6 +24,7 @@ import threading
 import time
 from collections import defaultdict
 from collections.abc import Callable
+from itertools import islice
 
 import numpy as np
 
@@ -198,7 +199,7 @@ class LabellingLoop:
                 self._forget_old_notices(now)
             # By place in the snapshot (in the order the sessions came), which shifts
             # only as sessions come and go: at worst a session waits a pass more.
-            for session_id, core in list(sessions.items())[part::_FEEDBACK_SLICES]:
+            for session_id, core in islice(sessions.items(), part, None, _FEEDBACK_SLICES):
                 self._maybe_feedback(session_id, core, now)
 
     def _collect(self, timeout: float) -> list[tuple[str, bytes, float]]:
